@@ -1,0 +1,33 @@
+//! `ortrack`: the command-line interface.
+
+mod cmd;
+
+use clap::{Parser, Subcommand};
+
+/// ORTrack: occlusion-robust real-time UAV tracking.
+#[derive(Parser)]
+#[command(name = "ortrack", version, about, long_about = None)]
+struct Cli {
+    /// Log filter (tracing `EnvFilter` syntax), e.g. `debug` or `ortrack=trace`.
+    #[arg(long, global = true, default_value = "info", env = "ORTRACK_LOG")]
+    log: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the network's parameter count and multiply-accumulates.
+    Profile(cmd::profile::Args),
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::new(&cli.log))
+        .with_writer(std::io::stderr)
+        .init();
+    match cli.command {
+        Command::Profile(a) => cmd::profile::run(a),
+    }
+}

@@ -1,0 +1,2 @@
+//! The fast CPU inference engine: the same network as [`crate::model`], built for
+//! batch-1 latency.

@@ -1,0 +1,1 @@
+//! The online tracker (one-pass evaluation protocol).

@@ -1,0 +1,2 @@
+//! Training: data sampling, augmentation, masking, losses and the training loops
+//! (teacher with ORR, student with AFKD).
