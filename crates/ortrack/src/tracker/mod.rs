@@ -1,1 +1,5 @@
 //! The online tracker (one-pass evaluation protocol).
+
+pub mod network;
+
+pub use network::{HeadMaps, TrackingNetwork};
