@@ -1,2 +1,4 @@
 //! Training: data sampling, augmentation, masking, losses and the training loops
 //! (teacher with ORR, student with AFKD).
+
+pub mod losses;
