@@ -1,4 +1,7 @@
 //! Training: data sampling, augmentation, masking, losses and the training loops
 //! (teacher with ORR, student with AFKD).
 
+pub mod checkpoint;
+pub mod config;
 pub mod losses;
+pub mod optim;

@@ -1,0 +1,77 @@
+# ORTrack-D-DeiT student: 6 blocks distilled from an ORTrack-DeiT teacher with AFKD
+# (paper section 3.3 / 4.1; reference experiments/ortrack/deit_tiny_distilled_patch16_224.yaml).
+# Run: ortrack distill --teacher runs/deit/checkpoints/ep0300.safetensors \
+#        --config configs/ortrack_d_deit.yaml --data GOT10K_vottrain=/data/got10k ... \
+#        --set MODEL.PRETRAIN_FILE=/models/deit_tiny_patch16_224-a1311bcf.pth --output runs/d_deit
+DATA:
+  MAX_SAMPLE_INTERVAL: 200
+  MEAN: [0.485, 0.456, 0.406]
+  STD: [0.229, 0.224, 0.225]
+  SEARCH:
+    CENTER_JITTER: 3
+    FACTOR: 4.0
+    SCALE_JITTER: 0.25
+    SIZE: 256
+    NUMBER: 1
+  TEMPLATE:
+    CENTER_JITTER: 0
+    FACTOR: 2.0
+    SCALE_JITTER: 0
+    SIZE: 128
+  TRAIN:
+    DATASETS_NAME: [LASOT, GOT10K_vottrain, COCO17, TRACKINGNET]
+    DATASETS_RATIO: [1, 1, 1, 1]
+    SAMPLE_PER_EPOCH: 60000
+  VAL:
+    DATASETS_NAME: [GOT10K_votval]
+    DATASETS_RATIO: [1]
+    SAMPLE_PER_EPOCH: 10000
+MODEL:
+  PRETRAIN_FILE: ""           # DeiT-tiny ImageNet .pth: the student takes its first 6 blocks
+  IS_DISTILL: True
+  EXTRA_MERGER: False
+  RETURN_INTER: False
+  BACKBONE:
+    TYPE: deit_tiny_distilled_patch16_224   # depth 6
+    STRIDE: 16
+    POS_EMBED_INIT: zero
+  HEAD:
+    TYPE: CENTER
+    NUM_CHANNELS: 256
+TRAIN:
+  BACKBONE_MULTIPLIER: 0.1
+  DROP_PATH_RATE: 0.1
+  BATCH_SIZE: 32
+  EPOCH: 300
+  GIOU_WEIGHT: 2.0
+  L1_WEIGHT: 5.0
+  GRAD_CLIP_NORM: 0.1
+  LR: 0.0004
+  LR_DROP_EPOCH: 240
+  NUM_WORKER: 8
+  OPTIMIZER: ADAMW
+  PRINT_INTERVAL: 50
+  SCHEDULER:
+    TYPE: step
+    DECAY_RATE: 0.1
+  VAL_EPOCH_INTERVAL: 20
+  WEIGHT_DECAY: 0.0001
+  AMP: False
+  SEED: 42
+  MASKING:
+    OPERATOR: cox
+    RATIO: 0.3
+  ORR:                        # the reference also trains the student with ORR
+    ENABLED: True
+    GAMMA: 0.0002
+  AFKD:
+    KD: 0.00002               # w_i = KD * (TAU0 + RHO * (g_i - mean g)): alpha = beta = 2e-4
+    TAU0: 10.0
+    RHO: 10.0                 # 0 = plain feature distillation (Table 4's KD)
+    STUDENT_INIT: imagenet    # or `teacher` (the teacher's first 6 blocks and head)
+TEST:
+  EPOCH: 300
+  SEARCH_FACTOR: 4.0
+  SEARCH_SIZE: 256
+  TEMPLATE_FACTOR: 2.0
+  TEMPLATE_SIZE: 128

@@ -1,0 +1,58 @@
+# A reduced teacher that trains on a CPU in minutes (README "Training"):
+#   ortrack synth --layout got10k --out /tmp/synth
+#   ortrack train --config configs/smoke.yaml --data GOT10K=/tmp/synth --output /tmp/run
+# 64 x 64 template, 128 x 128 search (4 x 4 and 8 x 8 tokens), 2 blocks of width 64.
+DATA:
+  MAX_SAMPLE_INTERVAL: 200
+  SEARCH:
+    CENTER_JITTER: 3
+    FACTOR: 4.0
+    SCALE_JITTER: 0.25
+    SIZE: 128
+  TEMPLATE:
+    CENTER_JITTER: 0
+    FACTOR: 2.0
+    SCALE_JITTER: 0
+    SIZE: 64
+  TRAIN:
+    DATASETS_NAME: [GOT10K]
+    DATASETS_RATIO: [1]
+    SAMPLE_PER_EPOCH: 800
+  VAL:
+    ENABLED: False            # give DATA.VAL.DATASETS_NAME and --data val.NAME=DIR to validate
+    DATASETS_NAME: []
+    SAMPLE_PER_EPOCH: 64
+MODEL:
+  PRETRAIN_FILE: ""           # random backbone init (timm's: trunc-normal 0.02)
+  BACKBONE:
+    TYPE: deit_tiny_patch16_224
+    STRIDE: 16
+    EMBED_DIM: 64
+    DEPTH: 2
+    NUM_HEADS: 2
+  HEAD:
+    TYPE: CENTER
+    NUM_CHANNELS: 64
+TRAIN:
+  BACKBONE_MULTIPLIER: 0.1
+  DROP_PATH_RATE: 0.1
+  BATCH_SIZE: 8
+  EPOCH: 4
+  LR: 0.001
+  LR_DROP_EPOCH: 3
+  GRAD_CLIP_NORM: 0.1
+  NUM_WORKER: 2
+  PRINT_INTERVAL: 10
+  VAL_EPOCH_INTERVAL: 1
+  WEIGHT_DECAY: 0.0001
+  SEED: 42
+  CHECKPOINT_INTERVAL: 50
+  MASKING:
+    OPERATOR: cox
+    RATIO: 0.3
+  ORR:
+    ENABLED: True
+    GAMMA: 0.0002
+TEST:
+  SEARCH_SIZE: 128
+  TEMPLATE_SIZE: 64

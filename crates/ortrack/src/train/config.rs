@@ -1,0 +1,611 @@
+//! Run configuration: the reference's `experiments/ortrack/*.yaml` schema
+//! (DATA / MODEL / TRAIN / TEST, upper-case keys) plus our additions, and
+//! `--set KEY.PATH=VALUE` command-line overrides.
+//!
+//! Every key of the reference configs (`fixtures/config/*_resolved_cfg.json`, plus
+//! `MODEL.IS_DISTILL` of the ORTrack repository) is accepted; keys that only
+//! configure code paths ORTrack does not use (candidate elimination, `SEP_SEG`, ...)
+//! are parsed and ignored. Unknown keys are errors, so a typo in a config or an
+//! override never silently does nothing.
+//!
+//! Our additions (all optional, with the paper's values as defaults):
+//!
+//! | key | meaning |
+//! | --- | --- |
+//! | `MODEL.BACKBONE.EMBED_DIM / DEPTH / NUM_HEADS / MLP_RATIO` | size of a reduced model (default: from `TYPE`) |
+//! | `MODEL.BACKBONE.POS_EMBED_INIT` | `zero` (reference) or `imagenet` (bicubic from the ImageNet `pos_embed`) |
+//! | `TRAIN.SEED` | seed of all randomness of the run |
+//! | `TRAIN.FOCAL_WEIGHT` | weight of the focal loss (1) |
+//! | `TRAIN.CHECKPOINT_INTERVAL` | also checkpoint every N steps (0: only at epoch ends) |
+//! | `TRAIN.LOG_INTERVAL` | steps between metrics-log lines (default `PRINT_INTERVAL`) |
+//! | `TRAIN.MASKING.OPERATOR / RATIO` | `cox`, `uniform` or `none`; sigma (0.3) |
+//! | `TRAIN.ORR.ENABLED / GAMMA` | the ORR term and its weight (2e-4) |
+//! | `TRAIN.AFKD.KD / TAU0 / RHO` | AFKD weights (2e-5, 10, 10) |
+//! | `TRAIN.AFKD.STUDENT_INIT` | `imagenet` or `teacher` |
+//! | `DATA.VAL.ENABLED` | run validation every `VAL_EPOCH_INTERVAL` epochs |
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use crate::model::ModelConfig;
+
+/// Errors of configuration loading.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("config {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The YAML is malformed.
+    #[error("config {path}: YAML: {message}")]
+    Yaml {
+        /// The file (or `--set` for an override value).
+        path: String,
+        /// Parser message with line and column.
+        message: String,
+    },
+    /// A key or value does not fit the schema.
+    #[error("config {path}: {message}")]
+    Schema {
+        /// The file.
+        path: String,
+        /// What is wrong (names the key).
+        message: String,
+    },
+    /// A `--set` override is malformed.
+    #[error("override `{text}`: {message}")]
+    Override {
+        /// The override as given.
+        text: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+macro_rules! section {
+    ($(#[$m:meta])* $name:ident { $($(#[$fm:meta])* $field:ident : $ty:ty = $default:expr),* $(,)? }) => {
+        $(#[$m])*
+        #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+        #[serde(deny_unknown_fields, rename_all = "SCREAMING_SNAKE_CASE", default)]
+        pub struct $name { $($(#[$fm])* pub $field: $ty),* }
+        impl Default for $name {
+            fn default() -> Self { Self { $($field: $default),* } }
+        }
+    };
+}
+
+section!(
+    /// A crop (`DATA.TEMPLATE` / `DATA.SEARCH`).
+    CropConfig {
+        /// Output side in pixels.
+        size: usize = 128,
+        /// Crop side = factor x sqrt(w h).
+        factor: f64 = 2.0,
+        /// Centre jitter factor.
+        center_jitter: f64 = 0.0,
+        /// Scale jitter (log-normal sigma).
+        scale_jitter: f64 = 0.0,
+        /// Frames per pair (1).
+        number: usize = 1,
+    }
+);
+
+section!(
+    /// A dataset mix (`DATA.TRAIN` / `DATA.VAL`).
+    DatasetMix {
+        /// Dataset names (`GOT10K_vottrain`, `LASOT`, `COCO17`, `TRACKINGNET`, ...);
+        /// each must be given a folder with `--data NAME=DIR`.
+        datasets_name: Vec<String> = Vec::new(),
+        /// Sampling ratio of each dataset.
+        datasets_ratio: Vec<f64> = Vec::new(),
+        /// Pairs per epoch.
+        sample_per_epoch: usize = 60000,
+        /// Ours (`DATA.VAL` only): run validation.
+        enabled: bool = true,
+    }
+);
+
+section!(
+    /// `DATA`.
+    DataConfig {
+        /// Sampler mode of the reference (`causal`; ORTrack samples pairs).
+        sampler_mode: String = "causal".into(),
+        /// Normalisation mean.
+        mean: [f64; 3] = [0.485, 0.456, 0.406],
+        /// Normalisation standard deviation.
+        std: [f64; 3] = [0.229, 0.224, 0.225],
+        /// Largest frame gap of a pair.
+        max_sample_interval: usize = 200,
+        /// Training mix.
+        train: DatasetMix = DatasetMix::default(),
+        /// Validation mix.
+        val: DatasetMix = DatasetMix { sample_per_epoch: 10000, ..DatasetMix::default() },
+        /// Search crop.
+        search: CropConfig = CropConfig { size: 256, factor: 4.0, center_jitter: 3.0, scale_jitter: 0.25, number: 1 },
+        /// Template crop.
+        template: CropConfig = CropConfig::default(),
+    }
+);
+
+section!(
+    /// `MODEL.BACKBONE`.
+    BackboneConfig {
+        /// `deit_tiny_patch16_224`, `vit_tiny_patch16_224`, `deit_tiny_distilled_patch16_224` (6 blocks), ...
+        r#type: String = "deit_tiny_patch16_224".into(),
+        /// Patch size.
+        stride: usize = 16,
+        /// Reference key, unused.
+        mid_pe: bool = false,
+        /// Reference key, unused.
+        sep_seg: bool = false,
+        /// Reference key (`direct` only).
+        cat_mode: String = "direct".into(),
+        /// Reference key, unused.
+        merge_layer: usize = 0,
+        /// Reference key (must be false: no class token in the sequence).
+        add_cls_token: bool = false,
+        /// Reference key, unused.
+        cls_token_use_mode: String = "ignore".into(),
+        /// Reference key, unused (candidate elimination).
+        ce_loc: Vec<usize> = Vec::new(),
+        /// Reference key, unused.
+        ce_keep_ratio: Vec<f64> = Vec::new(),
+        /// Reference key, unused.
+        ce_template_range: String = "ALL".into(),
+        /// Ours: token width (default from `TYPE`).
+        embed_dim: Option<usize> = None,
+        /// Ours: number of blocks.
+        depth: Option<usize> = None,
+        /// Ours: attention heads.
+        num_heads: Option<usize> = None,
+        /// Ours: MLP ratio.
+        mlp_ratio: Option<usize> = None,
+        /// Ours: `zero` or `imagenet`.
+        pos_embed_init: String = "zero".into(),
+    }
+);
+
+section!(
+    /// `MODEL.HEAD`.
+    HeadConfig {
+        /// `CENTER`.
+        r#type: String = "CENTER".into(),
+        /// First head width (256).
+        num_channels: usize = 256,
+    }
+);
+
+section!(
+    /// `MODEL`.
+    ModelSection {
+        /// ImageNet backbone (`.pth` DeiT, `.npz` AugReg); empty: random init.
+        pretrain_file: String = String::new(),
+        /// ORTrack key: a student config.
+        is_distill: bool = false,
+        /// Reference key, unused.
+        extra_merger: bool = false,
+        /// Reference key, unused.
+        return_inter: bool = false,
+        /// Reference key, unused.
+        return_stages: Vec<usize> = Vec::new(),
+        /// Backbone.
+        backbone: BackboneConfig = BackboneConfig::default(),
+        /// Head.
+        head: HeadConfig = HeadConfig::default(),
+    }
+);
+
+section!(
+    /// `TRAIN.SCHEDULER`.
+    SchedulerConfig {
+        /// `step` (only this one is implemented).
+        r#type: String = "step".into(),
+        /// Learning-rate factor at each drop.
+        decay_rate: f64 = 0.1,
+    }
+);
+
+section!(
+    /// `TRAIN.MASKING` (ours).
+    MaskingConfig {
+        /// `cox`, `uniform` or `none`.
+        operator: String = "cox".into(),
+        /// Mask ratio sigma.
+        ratio: f64 = 0.3,
+    }
+);
+
+section!(
+    /// `TRAIN.ORR` (ours).
+    OrrConfig {
+        /// Second forward with the masked template.
+        enabled: bool = true,
+        /// Weight of the ORR term.
+        gamma: f64 = 2e-4,
+    }
+);
+
+section!(
+    /// `TRAIN.AFKD` (ours).
+    AfkdConfig {
+        /// Overall scale.
+        kd: f64 = 2e-5,
+        /// Base weight.
+        tau0: f64 = 10.0,
+        /// Difficulty slope (0: plain KD).
+        rho: f64 = 10.0,
+        /// `imagenet` (first blocks of `MODEL.PRETRAIN_FILE`) or `teacher`.
+        student_init: String = "imagenet".into(),
+        /// Weight of the prediction loss in the student objective (1; 0 isolates AFKD).
+        pred_weight: f64 = 1.0,
+    }
+);
+
+section!(
+    /// `TRAIN`.
+    TrainSection {
+        /// Base (head) learning rate.
+        lr: f64 = 4e-4,
+        /// AdamW weight decay.
+        weight_decay: f64 = 1e-4,
+        /// Epochs.
+        epoch: usize = 300,
+        /// Epochs between learning-rate drops.
+        lr_drop_epoch: usize = 240,
+        /// Pairs per step.
+        batch_size: usize = 32,
+        /// Data-loading worker threads.
+        num_worker: usize = 4,
+        /// `ADAMW`.
+        optimizer: String = "ADAMW".into(),
+        /// Backbone learning-rate multiplier.
+        backbone_multiplier: f64 = 0.1,
+        /// GIoU weight.
+        giou_weight: f64 = 2.0,
+        /// L1 weight.
+        l1_weight: f64 = 5.0,
+        /// Ours: focal weight.
+        focal_weight: f64 = 1.0,
+        /// Reference key, unused.
+        freeze_layers: Vec<usize> = vec![0],
+        /// Steps between progress lines.
+        print_interval: usize = 50,
+        /// Ours: steps between metrics-log lines (0: `PRINT_INTERVAL`).
+        log_interval: usize = 0,
+        /// Epochs between validations.
+        val_epoch_interval: usize = 20,
+        /// Global gradient-norm clip (0: off).
+        grad_clip_norm: f64 = 0.1,
+        /// Reference key (must be false).
+        amp: bool = false,
+        /// Reference key, unused.
+        ce_start_epoch: usize = 20,
+        /// Reference key, unused.
+        ce_warm_epoch: usize = 80,
+        /// Stochastic depth rate of the last block.
+        drop_path_rate: f64 = 0.1,
+        /// Schedule.
+        scheduler: SchedulerConfig = SchedulerConfig::default(),
+        /// Ours: seed.
+        seed: u64 = 42,
+        /// Ours: checkpoint every N steps as well (0: epoch ends only).
+        checkpoint_interval: usize = 0,
+        /// Ours: masking.
+        masking: MaskingConfig = MaskingConfig::default(),
+        /// Ours: ORR.
+        orr: OrrConfig = OrrConfig::default(),
+        /// Ours: AFKD.
+        afkd: AfkdConfig = AfkdConfig::default(),
+    }
+);
+
+section!(
+    /// `TEST`.
+    TestSection {
+        /// Template factor.
+        template_factor: f64 = 2.0,
+        /// Template size.
+        template_size: usize = 128,
+        /// Search factor.
+        search_factor: f64 = 4.0,
+        /// Search size.
+        search_size: usize = 256,
+        /// Epoch of the checkpoint to test.
+        epoch: usize = 300,
+    }
+);
+
+section!(
+    /// A whole run configuration.
+    RunConfig {
+        /// `DATA`.
+        data: DataConfig = DataConfig::default(),
+        /// `MODEL`.
+        model: ModelSection = ModelSection::default(),
+        /// `TRAIN`.
+        train: TrainSection = TrainSection::default(),
+        /// `TEST`.
+        test: TestSection = TestSection::default(),
+    }
+);
+
+impl RunConfig {
+    /// Reads a YAML file and applies `--set` overrides (`TRAIN.LR=1e-4`, values in
+    /// YAML syntax: `DATA.TRAIN.DATASETS_NAME=[GOT10K_vottrain]`).
+    pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_yaml(&text, &path.display().to_string(), overrides)
+    }
+
+    /// Parses YAML text (`origin` names it in errors) and applies overrides.
+    pub fn from_yaml(text: &str, origin: &str, overrides: &[String]) -> Result<Self, ConfigError> {
+        let mut tree: Value = if text.trim().is_empty() {
+            Value::Object(Default::default())
+        } else {
+            serde_norway::from_str(text).map_err(|e| ConfigError::Yaml {
+                path: origin.to_string(),
+                message: e.to_string(),
+            })?
+        };
+        if tree.is_null() {
+            tree = Value::Object(Default::default());
+        }
+        for o in overrides {
+            apply_override(&mut tree, o)?;
+        }
+        Self::from_tree(tree, origin)
+    }
+
+    /// The configuration from a JSON tree of YAML keys (e.g. stored in a checkpoint).
+    pub fn from_tree(tree: Value, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: RunConfig = serde_json::from_value(tree).map_err(|e| ConfigError::Schema {
+            path: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        cfg.validate().map_err(|message| ConfigError::Schema {
+            path: origin.to_string(),
+            message,
+        })?;
+        Ok(cfg)
+    }
+
+    /// The configuration as a JSON tree of YAML keys.
+    pub fn to_tree(&self) -> Value {
+        serde_json::to_value(self).expect("the config serialises")
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        let t = &self.train;
+        if t.batch_size == 0 {
+            return Err("TRAIN.BATCH_SIZE must be at least 1".into());
+        }
+        if t.scheduler.r#type.to_ascii_lowercase() != "step" {
+            return Err(format!(
+                "TRAIN.SCHEDULER.TYPE `{}`: only `step` is implemented",
+                t.scheduler.r#type
+            ));
+        }
+        if t.optimizer.to_ascii_uppercase() != "ADAMW" {
+            return Err(format!(
+                "TRAIN.OPTIMIZER `{}`: only ADAMW is implemented",
+                t.optimizer
+            ));
+        }
+        if t.amp {
+            return Err("TRAIN.AMP: mixed precision is not implemented".into());
+        }
+        if self.model.backbone.add_cls_token {
+            return Err(
+                "MODEL.BACKBONE.ADD_CLS_TOKEN: ORTrack has no class token in the sequence".into(),
+            );
+        }
+        if !["cox", "uniform", "none"].contains(&t.masking.operator.as_str()) {
+            return Err(format!(
+                "TRAIN.MASKING.OPERATOR `{}`: expected cox, uniform or none",
+                t.masking.operator
+            ));
+        }
+        if !["zero", "imagenet"].contains(&self.model.backbone.pos_embed_init.as_str()) {
+            return Err(format!(
+                "MODEL.BACKBONE.POS_EMBED_INIT `{}`: expected zero or imagenet",
+                self.model.backbone.pos_embed_init
+            ));
+        }
+        if !["imagenet", "teacher"].contains(&t.afkd.student_init.as_str()) {
+            return Err(format!(
+                "TRAIN.AFKD.STUDENT_INIT `{}`: expected imagenet or teacher",
+                t.afkd.student_init
+            ));
+        }
+        let d = &self.data.train;
+        if !d.datasets_ratio.is_empty() && d.datasets_ratio.len() != d.datasets_name.len() {
+            return Err(format!(
+                "DATA.TRAIN: {} DATASETS_NAME but {} DATASETS_RATIO",
+                d.datasets_name.len(),
+                d.datasets_ratio.len()
+            ));
+        }
+        self.model_config().map(|_| ())
+    }
+
+    /// The network architecture: defaults from `MODEL.BACKBONE.TYPE`, then our size
+    /// overrides, crop sizes from `DATA.TEMPLATE/SEARCH.SIZE`, head width from
+    /// `MODEL.HEAD.NUM_CHANNELS`.
+    pub fn model_config(&self) -> Result<ModelConfig, String> {
+        let b = &self.model.backbone;
+        let ty = b.r#type.to_ascii_lowercase();
+        let base = if ty.contains("distill") || self.model.is_distill {
+            ModelConfig::ortrack_d_deit()
+        } else if ty.contains("tiny") && ty.contains("patch16") {
+            ModelConfig::ortrack_deit()
+        } else if b.embed_dim.is_some() && b.depth.is_some() && b.num_heads.is_some() {
+            ModelConfig::ortrack_deit()
+        } else {
+            return Err(format!(
+                "MODEL.BACKBONE.TYPE `{}`: expected a ViT/DeiT-tiny patch-16 backbone, or give EMBED_DIM, DEPTH and NUM_HEADS",
+                b.r#type
+            ));
+        };
+        let cfg = ModelConfig {
+            embed_dim: b.embed_dim.unwrap_or(base.embed_dim),
+            depth: b.depth.unwrap_or(base.depth),
+            num_heads: b.num_heads.unwrap_or(base.num_heads),
+            mlp_ratio: b.mlp_ratio.unwrap_or(base.mlp_ratio),
+            patch_size: b.stride,
+            template_size: self.data.template.size,
+            search_size: self.data.search.size,
+            head_channels: self.model.head.num_channels,
+        };
+        if cfg.embed_dim == 0 || cfg.num_heads == 0 || cfg.embed_dim % cfg.num_heads != 0 {
+            return Err(format!(
+                "MODEL.BACKBONE: EMBED_DIM {} must be a positive multiple of NUM_HEADS {}",
+                cfg.embed_dim, cfg.num_heads
+            ));
+        }
+        if cfg.patch_size == 0
+            || cfg.template_size % cfg.patch_size != 0
+            || cfg.search_size % cfg.patch_size != 0
+        {
+            return Err(format!(
+                "DATA.TEMPLATE.SIZE {} and DATA.SEARCH.SIZE {} must be multiples of MODEL.BACKBONE.STRIDE {}",
+                cfg.template_size, cfg.search_size, cfg.patch_size
+            ));
+        }
+        if cfg.head_channels < 8 || cfg.head_channels % 8 != 0 {
+            return Err(format!(
+                "MODEL.HEAD.NUM_CHANNELS {} must be a multiple of 8",
+                cfg.head_channels
+            ));
+        }
+        Ok(cfg)
+    }
+
+    /// Steps between metrics-log lines.
+    pub fn log_interval(&self) -> usize {
+        match self.train.log_interval {
+            0 => self.train.print_interval.max(1),
+            n => n,
+        }
+    }
+}
+
+/// Applies one `A.B.C=value` override to a YAML tree; the value is parsed as YAML.
+pub fn apply_override(tree: &mut Value, text: &str) -> Result<(), ConfigError> {
+    let err = |message: String| ConfigError::Override {
+        text: text.to_string(),
+        message,
+    };
+    let (key, value) = text
+        .split_once('=')
+        .ok_or_else(|| err("expected KEY.PATH=VALUE".into()))?;
+    let key = key.trim();
+    if key.is_empty() || key.split('.').any(str::is_empty) {
+        return Err(err("empty key segment".into()));
+    }
+    let value: Value = if value.trim().is_empty() {
+        Value::String(String::new())
+    } else {
+        serde_norway::from_str(value).map_err(|e| err(format!("value is not YAML: {e}")))?
+    };
+    let parts: Vec<&str> = key.split('.').collect();
+    let mut node = tree;
+    for (i, p) in parts.iter().enumerate() {
+        let obj = node
+            .as_object_mut()
+            .ok_or_else(|| err(format!("`{}` is not a section", parts[..i].join("."))))?;
+        if i + 1 == parts.len() {
+            obj.insert((*p).to_string(), value);
+            return Ok(());
+        }
+        node = obj
+            .entry((*p).to_string())
+            .or_insert_with(|| Value::Object(Default::default()));
+    }
+    unreachable!("the loop returns at the last segment")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reference_configs_parse_with_their_values() {
+        let dir = crate::fixtures::require_fixtures();
+        let c = RunConfig::load(&dir.join("config/ortrack_deit.yaml"), &[]).unwrap();
+        assert_eq!(c.model_config().unwrap(), ModelConfig::ortrack_deit());
+        assert_eq!(c.train.drop_path_rate, 0.0);
+        assert!(!c.model.extra_merger);
+        let d = RunConfig::load(&dir.join("config/ortrack_d_deit.yaml"), &[]).unwrap();
+        assert_eq!(d.model_config().unwrap(), ModelConfig::ortrack_d_deit());
+        // The resolved config (every key of the reference schema) parses too.
+        let json =
+            std::fs::read_to_string(dir.join("config/ortrack_deit_resolved_cfg.json")).unwrap();
+        let r = RunConfig::from_yaml(&json, "resolved", &[]).unwrap();
+        assert_eq!(r.train.lr, 1e-4);
+        assert_eq!(r.train.lr_drop_epoch, 400);
+        assert_eq!(r.data.train.datasets_name, vec!["LASOT", "GOT10K_vottrain"]);
+    }
+
+    #[test]
+    fn shipped_configs_parse() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        for name in [
+            "ortrack_deit.yaml",
+            "ortrack_vit.yaml",
+            "ortrack_d_deit.yaml",
+            "smoke.yaml",
+            "smoke_distill.yaml",
+        ] {
+            let c =
+                RunConfig::load(&root.join(name), &[]).unwrap_or_else(|e| panic!("{name}: {e}"));
+            c.model_config().unwrap();
+        }
+        let deit = RunConfig::load(&root.join("ortrack_deit.yaml"), &[]).unwrap();
+        assert_eq!(deit.train.lr, 4e-4);
+        assert_eq!(deit.train.batch_size, 32);
+        assert_eq!(deit.train.lr_drop_epoch, 240);
+        assert_eq!(deit.train.drop_path_rate, 0.1);
+        assert_eq!(deit.data.train.datasets_name.len(), 4);
+    }
+
+    #[test]
+    fn overrides_set_values_and_unknown_keys_fail() {
+        let c = RunConfig::from_yaml(
+            "TRAIN:\n  LR: 0.0004\n",
+            "t",
+            &[
+                "TRAIN.LR=1e-4".into(),
+                "TRAIN.MASKING.OPERATOR=uniform".into(),
+                "MODEL.BACKBONE.DEPTH=2".into(),
+                "DATA.TRAIN.DATASETS_NAME=[GOT10K_vottrain]".into(),
+            ],
+        )
+        .unwrap();
+        assert_eq!(c.train.lr, 1e-4);
+        assert_eq!(c.train.masking.operator, "uniform");
+        assert_eq!(c.model_config().unwrap().depth, 2);
+        assert_eq!(c.data.train.datasets_name, vec!["GOT10K_vottrain"]);
+        let e = RunConfig::from_yaml("", "t", &["TRAIN.LRR=1".into()]).unwrap_err();
+        assert!(e.to_string().contains("LRR"), "{e}");
+        let e = RunConfig::from_yaml("", "t", &["TRAIN.LR".into()]).unwrap_err();
+        assert!(e.to_string().contains("KEY.PATH=VALUE"), "{e}");
+        let e = RunConfig::from_yaml("TRAIN: [1\n", "bad.yaml", &[]).unwrap_err();
+        assert!(e.to_string().contains("bad.yaml"), "{e}");
+    }
+
+    #[test]
+    fn the_tree_round_trips() {
+        let c = RunConfig::from_yaml("", "t", &["TRAIN.SEED=7".into()]).unwrap();
+        assert_eq!(RunConfig::from_tree(c.to_tree(), "tree").unwrap(), c);
+    }
+}
