@@ -1,0 +1,702 @@
+//! Loading and saving network weights: official PyTorch checkpoints and safetensors.
+//!
+//! - PyTorch zip checkpoints (`*.pth.tar`, `*.pth`): the ORTrack/OSTrack training
+//!   format `{'net': state_dict, 'epoch': ..}`, the DeiT release format
+//!   `{'model': state_dict}` and bare state dicts. They are read through the restricted
+//!   unpickler of [`super::pickle`], which builds tensors and plain containers only and
+//!   refuses every other global, so loading a checkpoint never runs code.
+//! - safetensors, with the [`ModelConfig`] as JSON in the metadata (key
+//!   [`CONFIG_METADATA_KEY`]) for our own files, so a file is self-describing.
+//!
+//! Key names are PyTorch's (`backbone.blocks.0.attn.qkv.weight`, ...). Only
+//! floating-point tensors are kept (converted to f32); integer tensors such as
+//! BatchNorm's `num_batches_tracked` are skipped.
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::Read;
+use std::path::{Path, PathBuf};
+
+use super::pickle::{self, PickleError, StorageDtype, TensorRef, Value};
+use super::ModelConfig;
+
+/// safetensors metadata key under which our files store the [`ModelConfig`] as JSON.
+pub const CONFIG_METADATA_KEY: &str = "ortrack.config";
+
+/// One float32 tensor of a checkpoint, row-major (C-contiguous).
+#[derive(Debug, Clone, PartialEq)]
+pub struct WeightTensor {
+    /// Dimensions, outermost first.
+    pub shape: Vec<usize>,
+    /// `shape.iter().product()` values, row-major.
+    pub data: Vec<f32>,
+}
+
+/// Everything that can go wrong reading or writing weights.
+#[derive(Debug, thiserror::Error)]
+pub enum WeightsError {
+    /// The file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The file is not a checkpoint in any supported format.
+    #[error("{path}: not a checkpoint: {reason}")]
+    NotACheckpoint {
+        /// The file.
+        path: PathBuf,
+        /// What was wrong with it.
+        reason: String,
+    },
+    /// The checkpoint's pickle was refused or is malformed.
+    #[error("{path}: {source}")]
+    Pickle {
+        /// The file.
+        path: PathBuf,
+        /// What the unpickler said.
+        source: PickleError,
+    },
+    /// A tensor's storage is missing or too small in the archive.
+    #[error("{path}: tensor `{key}`: {reason}")]
+    BadTensor {
+        /// The file.
+        path: PathBuf,
+        /// The tensor's state-dict key.
+        key: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A key the network needs is absent.
+    #[error("{source_name}: missing weight `{key}` (expected shape {expected:?})")]
+    MissingKey {
+        /// Where the weights came from.
+        source_name: String,
+        /// The key.
+        key: String,
+        /// The shape the network expects.
+        expected: Vec<usize>,
+    },
+    /// A key has another shape than the network expects.
+    #[error("{source_name}: weight `{key}` has shape {got:?}, expected {expected:?}")]
+    Shape {
+        /// Where the weights came from.
+        source_name: String,
+        /// The key.
+        key: String,
+        /// The shape the network expects.
+        expected: Vec<usize>,
+        /// The shape in the file.
+        got: Vec<usize>,
+    },
+    /// The architecture could not be determined from the weights.
+    #[error("{source_name}: cannot infer the model configuration: {reason}")]
+    Config {
+        /// Where the weights came from.
+        source_name: String,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// A set of named float32 tensors with PyTorch key names, from a checkpoint file or
+/// built in memory.
+#[derive(Debug, Clone, Default)]
+pub struct Weights {
+    tensors: BTreeMap<String, WeightTensor>,
+    config: Option<ModelConfig>,
+    source: String,
+}
+
+impl Weights {
+    /// Weights from in-memory tensors; `source` names them in error messages.
+    pub fn from_tensors(
+        source: impl Into<String>,
+        tensors: impl IntoIterator<Item = (String, WeightTensor)>,
+        config: Option<ModelConfig>,
+    ) -> Self {
+        Self {
+            tensors: tensors.into_iter().collect(),
+            config,
+            source: source.into(),
+        }
+    }
+
+    /// Loads a checkpoint: a PyTorch zip pickle (`.pth.tar` / `.pth`: `{'net': sd}`,
+    /// `{'model': sd}` or a bare state dict) or a safetensors file. The format is
+    /// recognised from the content, not the file name.
+    pub fn load(path: impl AsRef<Path>) -> Result<Weights, WeightsError> {
+        let path = path.as_ref();
+        let bytes = std::fs::read(path).map_err(|source| WeightsError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let w = if bytes.starts_with(b"PK\x03\x04") {
+            load_torch_zip(path, &bytes)?
+        } else if looks_like_safetensors(&bytes) {
+            load_safetensors(path, &bytes)?
+        } else if bytes.first() == Some(&0x80) {
+            return Err(not_ckpt(
+                path,
+                "legacy (pre-1.6, non-zip) PyTorch serialization is not supported; re-save with torch.save(..., _use_new_zipfile_serialization=True)",
+            ));
+        } else {
+            return Err(not_ckpt(
+                path,
+                "neither a PyTorch zip checkpoint nor a safetensors file",
+            ));
+        };
+        tracing::debug!("loaded {} tensors from {}", w.tensors.len(), path.display());
+        Ok(w)
+    }
+
+    /// The tensor named `name`, if present.
+    pub fn get(&self, name: &str) -> Option<&WeightTensor> {
+        self.tensors.get(name)
+    }
+
+    /// The tensor named `name`, which must have shape `shape`; the error names the
+    /// key and both shapes.
+    pub fn require(&self, name: &str, shape: &[usize]) -> Result<&WeightTensor, WeightsError> {
+        match self.tensors.get(name) {
+            None => Err(WeightsError::MissingKey {
+                source_name: self.source.clone(),
+                key: name.to_string(),
+                expected: shape.to_vec(),
+            }),
+            Some(t) if t.shape != shape => Err(WeightsError::Shape {
+                source_name: self.source.clone(),
+                key: name.to_string(),
+                expected: shape.to_vec(),
+                got: t.shape.clone(),
+            }),
+            Some(t) => Ok(t),
+        }
+    }
+
+    /// All tensor names, sorted.
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.tensors.keys().map(|s| s.as_str())
+    }
+
+    /// All tensors, sorted by name.
+    pub fn iter(&self) -> impl Iterator<Item = (&str, &WeightTensor)> {
+        self.tensors.iter().map(|(k, v)| (k.as_str(), v))
+    }
+
+    /// Number of tensors.
+    pub fn len(&self) -> usize {
+        self.tensors.len()
+    }
+
+    /// Whether there are no tensors.
+    pub fn is_empty(&self) -> bool {
+        self.tensors.is_empty()
+    }
+
+    /// Where the weights came from (a path, or the name given to [`Weights::from_tensors`]).
+    pub fn source(&self) -> &str {
+        &self.source
+    }
+
+    /// Adds or replaces a tensor.
+    pub fn insert(&mut self, name: impl Into<String>, tensor: WeightTensor) {
+        self.tensors.insert(name.into(), tensor);
+    }
+
+    /// Removes a tensor, returning it.
+    pub fn remove(&mut self, name: &str) -> Option<WeightTensor> {
+        self.tensors.remove(name)
+    }
+
+    /// The config stored in the file's metadata, if any (our own safetensors files).
+    pub fn stored_config(&self) -> Option<&ModelConfig> {
+        self.config.as_ref()
+    }
+
+    /// The architecture: from the safetensors metadata if present, else inferred from
+    /// the keys and shapes.
+    ///
+    /// Inference: embed dim and patch size from `patch_embed.proj.weight`, depth from
+    /// the number of `blocks.{i}`, heads = embed dim / 64 (head width 64, as in every
+    /// ViT-tiny / DeiT-tiny), MLP ratio from `mlp.fc1`, template / search sizes from
+    /// the `pos_embed_z` / `pos_embed_x` token counts times the patch size, head
+    /// channels from `box_head.conv1_ctr.0.weight`. Keys may carry the `backbone.`
+    /// prefix (tracker checkpoints) or not (ImageNet backbones such as the DeiT
+    /// release, which have no `pos_embed_z/x` nor head: 128 / 256 / 256 are assumed).
+    pub fn config(&self) -> Result<ModelConfig, WeightsError> {
+        if let Some(c) = &self.config {
+            return Ok(c.clone());
+        }
+        let err = |reason: String| WeightsError::Config {
+            source_name: self.source.clone(),
+            reason,
+        };
+        let prefix = if self
+            .tensors
+            .contains_key("backbone.patch_embed.proj.weight")
+        {
+            "backbone."
+        } else if self.tensors.contains_key("patch_embed.proj.weight") {
+            ""
+        } else {
+            return Err(err(
+                "no `backbone.patch_embed.proj.weight` (nor `patch_embed.proj.weight`)".into(),
+            ));
+        };
+        let pe = &self.tensors[&format!("{prefix}patch_embed.proj.weight")];
+        let [embed_dim, 3, p1, p2] = pe.shape[..] else {
+            return Err(err(format!(
+                "`{prefix}patch_embed.proj.weight` has shape {:?}, expected [D, 3, P, P]",
+                pe.shape
+            )));
+        };
+        if p1 != p2 || p1 == 0 {
+            return Err(err(format!("non-square patch {p1}x{p2}")));
+        }
+        let patch_size = p1;
+        let block_prefix = format!("{prefix}blocks.");
+        let mut depth = 0;
+        for name in self.tensors.keys() {
+            if let Some(rest) = name.strip_prefix(&block_prefix) {
+                if let Some(i) = rest.split('.').next().and_then(|s| s.parse::<usize>().ok()) {
+                    depth = depth.max(i + 1);
+                }
+            }
+        }
+        if depth == 0 {
+            return Err(err(format!("no `{block_prefix}{{i}}.*` keys")));
+        }
+        if embed_dim % 64 != 0 {
+            return Err(err(format!(
+                "embed dim {embed_dim} is not a multiple of the head width 64"
+            )));
+        }
+        let num_heads = embed_dim / 64;
+        let fc1 = format!("{prefix}blocks.0.mlp.fc1.weight");
+        let mlp_ratio = match self.tensors.get(&fc1) {
+            Some(t)
+                if t.shape.len() == 2 && t.shape[1] == embed_dim && t.shape[0] % embed_dim == 0 =>
+            {
+                t.shape[0] / embed_dim
+            }
+            Some(t) => return Err(err(format!("`{fc1}` has shape {:?}", t.shape))),
+            None => return Err(err(format!("no `{fc1}`"))),
+        };
+        let side = |key: &str, default: usize| -> Result<usize, WeightsError> {
+            let name = format!("{prefix}{key}");
+            match self.tensors.get(&name) {
+                None => Ok(default),
+                Some(t) => {
+                    let n = match t.shape[..] {
+                        [1, n, d] if d == embed_dim => n,
+                        _ => {
+                            return Err(err(format!(
+                                "`{name}` has shape {:?}, expected [1, N, {embed_dim}]",
+                                t.shape
+                            )))
+                        }
+                    };
+                    let s = (n as f64).sqrt().round() as usize;
+                    if s * s != n {
+                        return Err(err(format!("`{name}` has {n} tokens, not a square grid")));
+                    }
+                    Ok(s * patch_size)
+                }
+            }
+        };
+        let template_size = side("pos_embed_z", 128)?;
+        let search_size = side("pos_embed_x", 256)?;
+        let head_channels = match self.tensors.get("box_head.conv1_ctr.0.weight") {
+            None => 256,
+            Some(t) => match t.shape[..] {
+                [c, d, 3, 3] if d == embed_dim => c,
+                _ => return Err(err(format!(
+                    "`box_head.conv1_ctr.0.weight` has shape {:?}, expected [C, {embed_dim}, 3, 3]",
+                    t.shape
+                ))),
+            },
+        };
+        Ok(ModelConfig {
+            embed_dim,
+            depth,
+            num_heads,
+            mlp_ratio,
+            patch_size,
+            template_size,
+            search_size,
+            head_channels,
+        })
+    }
+
+    /// Writes all tensors to a safetensors file (atomically: temporary file in the same
+    /// directory, then rename), with `config` as JSON in the metadata under
+    /// [`CONFIG_METADATA_KEY`].
+    pub fn save_safetensors(
+        &self,
+        path: impl AsRef<Path>,
+        config: Option<&ModelConfig>,
+    ) -> Result<(), WeightsError> {
+        let path = path.as_ref();
+        let bytes =
+            self.to_safetensors_bytes(config)
+                .map_err(|reason| WeightsError::NotACheckpoint {
+                    path: path.to_path_buf(),
+                    reason,
+                })?;
+        write_atomic(path, &bytes)
+    }
+
+    /// The safetensors serialisation of [`Weights::save_safetensors`].
+    fn to_safetensors_bytes(&self, config: Option<&ModelConfig>) -> Result<Vec<u8>, String> {
+        let raw: Vec<(&str, Vec<u8>, &[usize])> = self
+            .tensors
+            .iter()
+            .map(|(k, t)| {
+                let mut b = Vec::with_capacity(t.data.len() * 4);
+                for v in &t.data {
+                    b.extend_from_slice(&v.to_le_bytes());
+                }
+                (k.as_str(), b, t.shape.as_slice())
+            })
+            .collect();
+        let views = raw
+            .iter()
+            .map(|(k, b, s)| {
+                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.to_vec(), b)
+                    .map(|v| (*k, v))
+                    .map_err(|e| format!("tensor `{k}`: {e}"))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let meta = match config {
+            Some(c) => {
+                let mut m = HashMap::new();
+                m.insert(
+                    CONFIG_METADATA_KEY.to_string(),
+                    serde_json::to_string(c).map_err(|e| e.to_string())?,
+                );
+                Some(m)
+            }
+            None => None,
+        };
+        safetensors::tensor::serialize(views, meta).map_err(|e| e.to_string())
+    }
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same directory and a rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), WeightsError> {
+    use std::io::Write;
+    let io = |source| WeightsError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "out".into());
+    let tmp = dir.join(format!(".{name}.tmp.{}", std::process::id()));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.map_err(io)
+}
+
+fn not_ckpt(path: &Path, reason: impl Into<String>) -> WeightsError {
+    WeightsError::NotACheckpoint {
+        path: path.to_path_buf(),
+        reason: reason.into(),
+    }
+}
+
+fn looks_like_safetensors(bytes: &[u8]) -> bool {
+    bytes.len() >= 9 && bytes[8] == b'{'
+}
+
+fn load_safetensors(path: &Path, bytes: &[u8]) -> Result<Weights, WeightsError> {
+    let st = safetensors::SafeTensors::deserialize(bytes)
+        .map_err(|e| not_ckpt(path, format!("invalid safetensors: {e}")))?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(bytes)
+        .map_err(|e| not_ckpt(path, format!("invalid safetensors: {e}")))?;
+    let config = match meta
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get(CONFIG_METADATA_KEY))
+    {
+        None => None,
+        Some(js) => Some(serde_json::from_str::<ModelConfig>(js).map_err(|e| {
+            not_ckpt(
+                path,
+                format!("metadata `{CONFIG_METADATA_KEY}` is not a model config: {e}"),
+            )
+        })?),
+    };
+    let mut tensors = BTreeMap::new();
+    for (name, view) in st.tensors() {
+        let d = view.data();
+        let data: Vec<f32> = match view.dtype() {
+            safetensors::Dtype::F32 => d
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect(),
+            safetensors::Dtype::F64 => d
+                .chunks_exact(8)
+                .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")) as f32)
+                .collect(),
+            safetensors::Dtype::F16 => d
+                .chunks_exact(2)
+                .map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32())
+                .collect(),
+            safetensors::Dtype::BF16 => d
+                .chunks_exact(2)
+                .map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32())
+                .collect(),
+            other => {
+                tracing::debug!(
+                    "{}: skipping non-float tensor `{name}` ({other:?})",
+                    path.display()
+                );
+                continue;
+            }
+        };
+        tensors.insert(
+            name.to_string(),
+            WeightTensor {
+                shape: view.shape().to_vec(),
+                data,
+            },
+        );
+    }
+    Ok(Weights {
+        tensors,
+        config,
+        source: path.display().to_string(),
+    })
+}
+
+fn load_torch_zip(path: &Path, bytes: &[u8]) -> Result<Weights, WeightsError> {
+    let mut zip = zip::ZipArchive::new(std::io::Cursor::new(bytes))
+        .map_err(|e| not_ckpt(path, format!("damaged zip archive (truncated file?): {e}")))?;
+    let pkl_name = zip
+        .file_names()
+        .filter_map(|n| n.ok().map(|n| n.into_owned()))
+        .find(|n| n == "data.pkl" || n.ends_with("/data.pkl"))
+        .ok_or_else(|| {
+            not_ckpt(
+                path,
+                "zip archive without `data.pkl`: not a PyTorch checkpoint",
+            )
+        })?;
+    let prefix = pkl_name.strip_suffix("data.pkl").unwrap_or("").to_string();
+    let read_entry = |zip: &mut zip::ZipArchive<std::io::Cursor<&[u8]>>,
+                      name: &str|
+     -> Result<Option<Vec<u8>>, WeightsError> {
+        let mut f = match zip.by_name(name) {
+            Ok(f) => f,
+            Err(zip::result::ZipError::FileNotFound) => return Ok(None),
+            Err(e) => return Err(not_ckpt(path, format!("zip entry `{name}`: {e}"))),
+        };
+        let mut buf = Vec::with_capacity(f.size() as usize);
+        f.read_to_end(&mut buf)
+            .map_err(|e| not_ckpt(path, format!("zip entry `{name}`: {e}")))?;
+        Ok(Some(buf))
+    };
+    if let Some(bo) = read_entry(&mut zip, &format!("{prefix}byteorder"))? {
+        if bo.trim_ascii() != b"little" {
+            return Err(not_ckpt(path, "big-endian checkpoints are not supported"));
+        }
+    }
+    let pkl = read_entry(&mut zip, &pkl_name)?.expect("listed above");
+    let root = pickle::unpickle(&pkl).map_err(|source| WeightsError::Pickle {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let sd = find_state_dict(&root).ok_or_else(|| {
+        not_ckpt(
+            path,
+            format!(
+                "no state dict found (expected {{'net': state_dict}}, {{'model': state_dict}} or a bare state dict); top-level keys: {:?}",
+                dict_keys(&root)
+            ),
+        )
+    })?;
+    let mut storages: HashMap<String, Vec<u8>> = HashMap::new();
+    let mut tensors = BTreeMap::new();
+    for (k, v) in sd {
+        let Value::Str(name) = k else { continue };
+        let Value::Tensor(t) = v else {
+            tracing::debug!("{}: skipping non-tensor entry `{name}`", path.display());
+            continue;
+        };
+        if !t.dtype.is_float() {
+            tracing::debug!(
+                "{}: skipping non-float tensor `{name}` ({:?})",
+                path.display(),
+                t.dtype
+            );
+            continue;
+        }
+        if !storages.contains_key(&t.key) {
+            let entry = format!("{prefix}data/{}", t.key);
+            let buf = read_entry(&mut zip, &entry)?.ok_or_else(|| WeightsError::BadTensor {
+                path: path.to_path_buf(),
+                key: name.clone(),
+                reason: format!("storage `{entry}` missing from the archive"),
+            })?;
+            storages.insert(t.key.clone(), buf);
+        }
+        let data = gather(&storages[&t.key], t).map_err(|reason| WeightsError::BadTensor {
+            path: path.to_path_buf(),
+            key: name.clone(),
+            reason,
+        })?;
+        tensors.insert(
+            name.clone(),
+            WeightTensor {
+                shape: t.shape.clone(),
+                data,
+            },
+        );
+    }
+    Ok(Weights {
+        tensors,
+        config: None,
+        source: path.display().to_string(),
+    })
+}
+
+fn dict_keys(v: &Value) -> Vec<String> {
+    match v {
+        Value::Dict(d) => d
+            .iter()
+            .map(|(k, _)| match k {
+                Value::Str(s) => s.clone(),
+                other => format!("{other:?}"),
+            })
+            .collect(),
+        _ => Vec::new(),
+    }
+}
+
+fn is_state_dict(d: &[(Value, Value)]) -> bool {
+    !d.is_empty()
+        && d.iter().any(|(_, v)| matches!(v, Value::Tensor(_)))
+        && d.iter().all(|(k, _)| matches!(k, Value::Str(_)))
+}
+
+fn find_state_dict(root: &Value) -> Option<&[(Value, Value)]> {
+    let Value::Dict(d) = root else { return None };
+    for key in ["net", "model", "state_dict"] {
+        if let Some((_, Value::Dict(sd))) = d
+            .iter()
+            .find(|(k, _)| matches!(k, Value::Str(s) if s == key))
+        {
+            if is_state_dict(sd) {
+                return Some(sd);
+            }
+        }
+    }
+    is_state_dict(d).then_some(d.as_slice())
+}
+
+/// Copies the (possibly strided) view `t` out of its raw little-endian storage as f32.
+fn gather(storage: &[u8], t: &TensorRef) -> Result<Vec<f32>, String> {
+    let es = t.dtype.size();
+    let numel: usize = t.shape.iter().product();
+    if numel == 0 {
+        return Ok(Vec::new());
+    }
+    let max_index = t.offset
+        + t.shape
+            .iter()
+            .zip(&t.stride)
+            .map(|(&n, &s)| (n - 1) * s)
+            .sum::<usize>();
+    if (max_index + 1) * es > storage.len() {
+        return Err(format!(
+            "view needs {} bytes of storage `{}`, which has {} (truncated archive?)",
+            (max_index + 1) * es,
+            t.key,
+            storage.len()
+        ));
+    }
+    let read = |i: usize| -> f32 {
+        let b = &storage[i * es..(i + 1) * es];
+        match t.dtype {
+            StorageDtype::F32 => f32::from_le_bytes([b[0], b[1], b[2], b[3]]),
+            StorageDtype::F64 => f64::from_le_bytes(b.try_into().expect("8 bytes")) as f32,
+            StorageDtype::F16 => half::f16::from_le_bytes([b[0], b[1]]).to_f32(),
+            StorageDtype::BF16 => half::bf16::from_le_bytes([b[0], b[1]]).to_f32(),
+            _ => unreachable!("only float storages are gathered"),
+        }
+    };
+    let mut out = Vec::with_capacity(numel);
+    let rank = t.shape.len();
+    let mut idx = vec![0usize; rank];
+    for _ in 0..numel {
+        let lin = t.offset + idx.iter().zip(&t.stride).map(|(i, s)| i * s).sum::<usize>();
+        out.push(read(lin));
+        for d in (0..rank).rev() {
+            idx[d] += 1;
+            if idx[d] < t.shape[d] {
+                break;
+            }
+            idx[d] = 0;
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gather_follows_strides() {
+        // storage 0..6 as f32, view of shape [3, 2] with strides [1, 3] (a transpose).
+        let storage: Vec<u8> = (0..6).flat_map(|i| (i as f32).to_le_bytes()).collect();
+        let t = TensorRef {
+            key: "0".into(),
+            dtype: StorageDtype::F32,
+            offset: 0,
+            shape: vec![3, 2],
+            stride: vec![1, 3],
+        };
+        assert_eq!(gather(&storage, &t).unwrap(), vec![0., 3., 1., 4., 2., 5.]);
+        let short = TensorRef { offset: 1, ..t };
+        assert!(gather(&storage, &short).is_err());
+    }
+
+    #[test]
+    fn require_names_key_and_shapes() {
+        let w = Weights::from_tensors(
+            "mem",
+            [(
+                "a".to_string(),
+                WeightTensor {
+                    shape: vec![2, 3],
+                    data: vec![0.0; 6],
+                },
+            )],
+            None,
+        );
+        assert!(w.require("a", &[2, 3]).is_ok());
+        let e = w.require("a", &[3, 2]).unwrap_err().to_string();
+        assert!(
+            e.contains("`a`") && e.contains("[2, 3]") && e.contains("[3, 2]"),
+            "{e}"
+        );
+        let e = w.require("b", &[1]).unwrap_err().to_string();
+        assert!(e.contains("missing weight `b`"), "{e}");
+    }
+}
