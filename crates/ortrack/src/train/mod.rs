@@ -3,5 +3,7 @@
 
 pub mod checkpoint;
 pub mod config;
+pub mod logging;
 pub mod losses;
 pub mod optim;
+pub mod trainer;

@@ -1,0 +1,1023 @@
+//! The training loop shared by the teacher (`ortrack train`, ORR) and the student
+//! (`ortrack distill`, AFKD).
+//!
+//! One step: the batch's template and search crops go through the network in
+//! training mode; the prediction loss is computed on that clean forward; with ORR
+//! on, a second forward with the masked template gives `L_orr` (the masked forward
+//! detached); for a student the frozen teacher runs in eval mode without graph and
+//! `L_afkd` pulls the student's `backbone_feat` towards the teacher's. The total is
+//! back-propagated and AdamW steps (clipped gradients, backbone at 0.1x).
+//!
+//! Reproducibility: the data of batch `b` of epoch `e` depends only on
+//! `(seed, e, b)` (see [`BatchSource`]), and the masks and stochastic depth of
+//! global step `s` only on `(seed, s)`; a checkpoint holds the weights (BatchNorm
+//! statistics included), the optimiser moments and the position, so `--resume`
+//! continues with the very same sequence of numbers.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::VarMap;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::model::ModelConfig;
+use crate::train::checkpoint::{self, CheckpointError, TrainState, TRAIN_STATE_KEY};
+use crate::train::config::RunConfig;
+use crate::train::logging::{EventWriter, MetricsLog};
+use crate::train::losses::{self, Afkd, OrrLoss, PredictionLossWeights};
+use crate::train::optim::{self, AdamW, AdamWConfig, OptimError, StepDecay};
+
+/// Errors of a training run.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// A tensor operation failed.
+    #[error("training step {step}: {context}: {source}")]
+    Candle {
+        /// Global step.
+        step: u64,
+        /// What was being done.
+        context: &'static str,
+        /// The underlying error.
+        #[source]
+        source: candle_core::Error,
+    },
+    /// Optimiser failure.
+    #[error(transparent)]
+    Optim(#[from] OptimError),
+    /// Checkpoint failure.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    /// The data pipeline failed.
+    #[error("training data, epoch {epoch} batch {batch}: {message}")]
+    Data {
+        /// Epoch.
+        epoch: usize,
+        /// Batch.
+        batch: usize,
+        /// What failed.
+        message: String,
+    },
+    /// Log files could not be written.
+    #[error("log {path}: {source}")]
+    Log {
+        /// The file.
+        path: String,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The run cannot start as configured.
+    #[error("{0}")]
+    Setup(String),
+    /// The loss is not finite.
+    #[error("training step {step}: the loss is {value} (diverged)")]
+    Diverged {
+        /// Global step.
+        step: u64,
+        /// The loss.
+        value: f64,
+    },
+}
+
+/// How a forward pass runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ForwardMode {
+    /// Training: BatchNorm on batch statistics (updating the running ones),
+    /// stochastic depth drawn from this seed.
+    Train {
+        /// Seed of this forward's stochastic-depth draws.
+        seed: u64,
+    },
+    /// Evaluation: BatchNorm on running statistics, no stochastic depth.
+    Eval,
+}
+
+/// What the training losses need from a forward pass.
+#[derive(Debug, Clone)]
+pub struct NetworkOutput {
+    /// Final-LayerNorm output over all tokens, `[B, Nz + Nx, D]`.
+    pub backbone_feat: Tensor,
+    /// Clamped-sigmoid score map `[B, 1, H, W]`.
+    pub score_map: Tensor,
+    /// Clamped-sigmoid size map `[B, 2, H, W]`.
+    pub size_map: Tensor,
+    /// Offset map `[B, 2, H, W]`.
+    pub offset_map: Tensor,
+}
+
+/// A network the loop can train: the candle network with its parameters in a `VarMap`.
+pub trait TrainableNetwork {
+    /// Its architecture.
+    fn model_config(&self) -> &ModelConfig;
+    /// Batched forward of normalised crops `[B, 3, Hz, Wz]` and `[B, 3, Hx, Wx]`.
+    fn forward_train(
+        &self,
+        template: &Tensor,
+        search: &Tensor,
+        mode: ForwardMode,
+    ) -> candle_core::Result<NetworkOutput>;
+}
+
+/// One training batch, on the training device.
+#[derive(Debug, Clone)]
+pub struct Batch {
+    /// Normalised template crops `[B, 3, Hz, Wz]`.
+    pub template: Tensor,
+    /// Normalised search crops `[B, 3, Hx, Wx]`.
+    pub search: Tensor,
+    /// Search GT `(x, y, w, h)` normalised to the crop, `[B, 4]` (not clamped).
+    pub search_anno: Tensor,
+    /// Gaussian heat-map targets `[B, H, W]`.
+    pub heatmap: Tensor,
+}
+
+/// A deterministic source of batches: batch `index` of `epoch` (1-based) must be
+/// the same whenever it is asked for, so runs are reproducible and resumable.
+pub trait BatchSource {
+    /// The batch.
+    fn batch(&mut self, epoch: usize, index: usize) -> Result<Batch, String>;
+}
+
+/// Masks template crops (the ORR operator `m`).
+pub trait TemplateMasker {
+    /// The masked templates `[B, 3, Hz, Wz]`, random draws from `rng`.
+    fn mask(&self, template: &Tensor, rng: &mut ChaCha8Rng) -> candle_core::Result<Tensor>;
+}
+
+/// The distillation part of a student run.
+pub struct Distillation<'a> {
+    /// The frozen teacher.
+    pub teacher: &'a dyn TrainableNetwork,
+    /// The AFKD weights.
+    pub afkd: Afkd,
+}
+
+/// Command-line options of a run.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// `RUN_DIR`.
+    pub output: PathBuf,
+    /// Stop after this many optimiser steps in total (a checkpoint is written there).
+    pub max_steps: Option<u64>,
+    /// Continue from the latest checkpoint in `RUN_DIR/checkpoints/`.
+    pub resume: bool,
+    /// Show a progress bar.
+    pub progress: bool,
+}
+
+/// Averages over a logging window.
+#[derive(Debug, Default, Clone)]
+struct Window {
+    n: usize,
+    sums: HashMap<&'static str, f64>,
+}
+
+impl Window {
+    fn add(&mut self, k: &'static str, v: f64) {
+        *self.sums.entry(k).or_insert(0.0) += v;
+    }
+    fn mean(&self, k: &str) -> f64 {
+        self.sums.get(k).copied().unwrap_or(0.0) / self.n.max(1) as f64
+    }
+}
+
+/// Figures of a finished (or stopped) run.
+#[derive(Debug, Clone)]
+pub struct RunSummary {
+    /// Optimiser steps done in total.
+    pub global_step: u64,
+    /// Last epoch worked on.
+    pub epoch: usize,
+    /// The last checkpoint written (weights file).
+    pub last_checkpoint: Option<PathBuf>,
+}
+
+/// Differentiable box decoding of the center head (OSTrack `cal_bbox`): the
+/// score map's argmax cell (first maximum), size and offset read there;
+/// `(cx, cy, w, h)` normalised, `[B, 4]`.
+pub fn decode_boxes(score: &Tensor, size: &Tensor, offset: &Tensor) -> candle_core::Result<Tensor> {
+    let (b, _, h, w) = score.dims4()?;
+    let idx = score.flatten_from(1)?.argmax_keepdim(1)?; // [B, 1] u32
+    let idx2 = idx.unsqueeze(1)?.expand((b, 2, 1))?.contiguous()?;
+    let size = size
+        .flatten_from(2)?
+        .contiguous()?
+        .gather(&idx2, 2)?
+        .squeeze(2)?; // [B, 2]
+    let offset = offset
+        .flatten_from(2)?
+        .contiguous()?
+        .gather(&idx2, 2)?
+        .squeeze(2)?;
+    let idx_f = idx.to_dtype(DType::F32)?.to_dtype(score.dtype())?;
+    let col = (&idx_f - ((&idx_f / w as f64)?.floor()? * w as f64)?)?;
+    let row = (&idx_f / w as f64)?.floor()?;
+    let cx = ((col + offset.narrow(1, 0, 1)?)? / w as f64)?;
+    let cy = ((row + offset.narrow(1, 1, 1)?)? / h as f64)?;
+    Tensor::cat(&[cx, cy, size], 1)
+}
+
+/// Names and variables of a `VarMap`, sorted by name.
+pub fn named_vars(varmap: &VarMap) -> Vec<(String, Var)> {
+    let data = varmap.data().lock().expect("VarMap lock");
+    let mut v: Vec<(String, Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+fn seed_for(seed: u64, stream: u64, position: u64) -> u64 {
+    // SplitMix64 finaliser over the combined words: independent streams per use.
+    let mut z = seed
+        ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ position.wrapping_mul(0xD1B5_4A32_D192_ED03);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Runs training (teacher when `distill` is `None`, student otherwise).
+#[allow(clippy::too_many_arguments)]
+pub fn run(
+    cfg: &RunConfig,
+    net: &dyn TrainableNetwork,
+    varmap: &VarMap,
+    data: &mut dyn BatchSource,
+    mut validation: Option<&mut dyn BatchSource>,
+    masker: Option<&dyn TemplateMasker>,
+    distill: Option<Distillation<'_>>,
+    opts: &RunOptions,
+) -> Result<RunSummary, TrainError> {
+    let t = &cfg.train;
+    let ckpt_dir = opts.output.join("checkpoints");
+    std::fs::create_dir_all(&ckpt_dir).map_err(|source| TrainError::Log {
+        path: ckpt_dir.display().to_string(),
+        source,
+    })?;
+    let vars = named_vars(varmap);
+    let groups = optim::backbone_head_groups(vars.clone(), t.backbone_multiplier);
+    let mut opt = AdamW::new(
+        groups,
+        t.lr,
+        AdamWConfig {
+            weight_decay: t.weight_decay,
+            ..AdamWConfig::default()
+        },
+    );
+    let schedule = StepDecay {
+        base_lr: t.lr,
+        drop_epoch: t.lr_drop_epoch,
+        decay_rate: t.scheduler.decay_rate,
+    };
+    let steps_per_epoch = (cfg.data.train.sample_per_epoch / t.batch_size).max(1);
+    let (mut epoch, mut batch, mut global_step) = (1usize, 0usize, 0u64);
+    if opts.resume {
+        match checkpoint::latest_checkpoint(&ckpt_dir)? {
+            Some((weights, train_file, state)) => {
+                load_weights(&weights, &vars)?;
+                opt.load(&train_file)?;
+                if state.seed != t.seed {
+                    return Err(TrainError::Setup(format!(
+                        "--resume: the checkpoint was trained with TRAIN.SEED {} but the config says {}",
+                        state.seed, t.seed
+                    )));
+                }
+                epoch = state.epoch;
+                batch = state.batch_in_epoch;
+                global_step = state.global_step;
+                tracing::info!(
+                    "resuming from {} (epoch {epoch}, batch {batch}, step {global_step})",
+                    weights.display()
+                );
+            }
+            None => tracing::warn!(
+                "--resume: no checkpoint in {}, starting afresh",
+                ckpt_dir.display()
+            ),
+        }
+    }
+    let metrics_path = opts.output.join("metrics.jsonl");
+    let log_err = |p: &Path| {
+        let path = p.display().to_string();
+        move |source| TrainError::Log { path, source }
+    };
+    let mut metrics =
+        MetricsLog::open(&metrics_path, Some(global_step)).map_err(log_err(&metrics_path))?;
+    let tb_dir = opts.output.join("tensorboard");
+    let mut tb = EventWriter::create(&tb_dir).map_err(log_err(&tb_dir))?;
+    let total_steps = (t.epoch * steps_per_epoch) as u64;
+    let end_step = opts.max_steps.map_or(total_steps, |m| m.min(total_steps));
+    let bar = if opts.progress {
+        let b = indicatif::ProgressBar::new(end_step);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{bar:30} {pos}/{len} [{elapsed_precise}<{eta_precise}] {msg}",
+            )
+            .expect("valid template"),
+        );
+        b.set_position(global_step);
+        b
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    let weights = PredictionLossWeights {
+        giou: t.giou_weight,
+        l1: t.l1_weight,
+        focal: t.focal_weight,
+    };
+    let orr = t.orr.enabled.then_some(OrrLoss { gamma: t.orr.gamma });
+    if orr.is_some() && masker.is_none() {
+        return Err(TrainError::Setup(
+            "TRAIN.ORR.ENABLED needs a masking operator".into(),
+        ));
+    }
+    let pred_weight = if distill.is_some() {
+        t.afkd.pred_weight
+    } else {
+        1.0
+    };
+    let model_cfg = net.model_config().clone();
+    let nz = model_cfg.num_template_tokens();
+    let clip = (t.grad_clip_norm > 0.0).then_some(t.grad_clip_norm);
+    let mut window = Window::default();
+    let mut last_checkpoint = None;
+    let mut window_start = Instant::now();
+    let log_every = cfg.log_interval() as u64;
+    let save = |tag: &str,
+                epoch: usize,
+                batch: usize,
+                step: u64,
+                opt: &AdamW|
+     -> Result<PathBuf, TrainError> {
+        save_checkpoint(
+            &ckpt_dir, tag, &vars, &model_cfg, opt, cfg, epoch, batch, step,
+        )
+    };
+
+    'epochs: while epoch <= t.epoch {
+        opt.set_learning_rate(schedule.lr_at(epoch));
+        while batch < steps_per_epoch {
+            if global_step >= end_step {
+                break 'epochs;
+            }
+            let step = global_step + 1;
+            let ce = |context: &'static str| {
+                move |source| TrainError::Candle {
+                    step,
+                    context,
+                    source,
+                }
+            };
+            let b = data
+                .batch(epoch, batch)
+                .map_err(|message| TrainError::Data {
+                    epoch,
+                    batch,
+                    message,
+                })?;
+            let mode = ForwardMode::Train {
+                seed: seed_for(t.seed, 1, step),
+            };
+            let out = net
+                .forward_train(&b.template, &b.search, mode)
+                .map_err(ce("forward"))?;
+            let pred_boxes = decode_boxes(&out.score_map, &out.size_map, &out.offset_map)
+                .map_err(ce("box decode"))?;
+            let pl = losses::prediction_loss(
+                &pred_boxes,
+                &out.score_map,
+                &b.search_anno,
+                &b.heatmap,
+                weights,
+            )
+            .map_err(ce("prediction loss"))?;
+            let mut total = (&pl.total * pred_weight).map_err(ce("loss"))?;
+            let mut loss_orr = 0.0;
+            if let (Some(orr), Some(masker)) = (orr, masker) {
+                let mut rng = ChaCha8Rng::seed_from_u64(seed_for(t.seed, 2, step));
+                let masked = masker.mask(&b.template, &mut rng).map_err(ce("masking"))?;
+                let mode = ForwardMode::Train {
+                    seed: seed_for(t.seed, 3, step),
+                };
+                let out_m = net
+                    .forward_train(&masked, &b.search, mode)
+                    .map_err(ce("masked forward"))?;
+                let l = orr
+                    .loss(&out.backbone_feat, &out_m.backbone_feat, nz)
+                    .map_err(ce("ORR loss"))?;
+                loss_orr = scalar(&l).map_err(ce("ORR loss"))?;
+                total = (total + (l * orr.gamma).map_err(ce("ORR loss"))?).map_err(ce("loss"))?;
+            }
+            let mut afkd_terms = None;
+            if let Some(d) = &distill {
+                let tout = d
+                    .teacher
+                    .forward_train(&b.template, &b.search, ForwardMode::Eval)
+                    .map_err(ce("teacher forward"))?;
+                let a = d
+                    .afkd
+                    .loss(
+                        &out.backbone_feat,
+                        &tout.backbone_feat.detach(),
+                        &pl.per_sample_giou_loss,
+                    )
+                    .map_err(ce("AFKD loss"))?;
+                let dist = scalar(&a.per_sample_mse.mean_all().map_err(ce("AFKD"))?)
+                    .map_err(ce("AFKD"))?;
+                afkd_terms = Some((scalar(&a.loss).map_err(ce("AFKD"))?, dist));
+                total = (total + a.loss).map_err(ce("loss"))?;
+            }
+            let loss = scalar(&total).map_err(ce("loss"))?;
+            if !loss.is_finite() {
+                return Err(TrainError::Diverged { step, value: loss });
+            }
+            let grads = total.backward().map_err(ce("backward"))?;
+            let rep = opt.step(&grads, clip)?;
+            global_step = step;
+            batch += 1;
+
+            window.n += 1;
+            window.add("loss", loss);
+            window.add("loss_giou", scalar(&pl.giou).map_err(ce("stats"))?);
+            window.add("loss_l1", scalar(&pl.l1).map_err(ce("stats"))?);
+            window.add("loss_focal", scalar(&pl.focal).map_err(ce("stats"))?);
+            window.add("loss_orr", loss_orr);
+            window.add("iou", scalar(&pl.mean_iou).map_err(ce("stats"))?);
+            window.add("grad_norm", rep.grad_norm);
+            if let Some((a, d)) = afkd_terms {
+                window.add("loss_afkd", a);
+                window.add("feat_distance", d);
+            }
+            bar.set_position(global_step);
+            if global_step % log_every == 0 || global_step == end_step {
+                let secs = window_start.elapsed().as_secs_f64().max(1e-9);
+                let pairs_per_s = (window.n * t.batch_size) as f64 / secs;
+                let mut rec = serde_json::json!({
+                    "step": global_step,
+                    "epoch": epoch,
+                    "lr": opt.learning_rate(),
+                    "pairs_per_s": pairs_per_s,
+                });
+                let mut keys = vec![
+                    "loss",
+                    "loss_giou",
+                    "loss_l1",
+                    "loss_focal",
+                    "loss_orr",
+                    "iou",
+                    "grad_norm",
+                ];
+                if distill.is_some() {
+                    keys.extend(["loss_afkd", "feat_distance"]);
+                }
+                for k in &keys {
+                    rec[*k] = serde_json::json!(window.mean(k));
+                }
+                metrics.write(&rec).map_err(log_err(&metrics_path))?;
+                let mut scalars: Vec<(&str, f32)> =
+                    keys.iter().map(|k| (*k, window.mean(k) as f32)).collect();
+                scalars.push(("lr", opt.learning_rate() as f32));
+                scalars.push(("pairs_per_s", pairs_per_s as f32));
+                tb.scalars(global_step, &scalars)
+                    .map_err(log_err(tb.path()))?;
+                let afkd_msg = if distill.is_some() {
+                    format!(
+                        " afkd {:.3e} dist {:.4}",
+                        window.mean("loss_afkd"),
+                        window.mean("feat_distance")
+                    )
+                } else {
+                    String::new()
+                };
+                bar.set_message(format!(
+                    "ep {epoch} loss {:.3} giou {:.3} l1 {:.3} focal {:.3} orr {:.4}{afkd_msg} IoU {:.3} lr {:.1e} {:.1} pairs/s",
+                    window.mean("loss"),
+                    window.mean("loss_giou"),
+                    window.mean("loss_l1"),
+                    window.mean("loss_focal"),
+                    window.mean("loss_orr"),
+                    window.mean("iou"),
+                    opt.learning_rate(),
+                    pairs_per_s
+                ));
+                if !opts.progress {
+                    tracing::info!(
+                        "step {global_step}: loss {:.4} IoU {:.3}",
+                        window.mean("loss"),
+                        window.mean("iou")
+                    );
+                }
+                window = Window::default();
+                window_start = Instant::now();
+            }
+            if t.checkpoint_interval > 0
+                && global_step % t.checkpoint_interval as u64 == 0
+                && batch < steps_per_epoch
+            {
+                last_checkpoint = Some(save(
+                    &format!("step{global_step:08}"),
+                    epoch,
+                    batch,
+                    global_step,
+                    &opt,
+                )?);
+            }
+        }
+        // End of the epoch: checkpoint, then validation.
+        let tag = format!("ep{epoch:04}");
+        last_checkpoint = Some(save(&tag, epoch + 1, 0, global_step, &opt)?);
+        if cfg.data.val.enabled && t.val_epoch_interval > 0 && epoch % t.val_epoch_interval == 0 {
+            if let Some(val) = validation.as_deref_mut() {
+                let v = validate(cfg, net, val, epoch, weights)?;
+                tracing::info!(
+                    "validation after epoch {epoch}: loss {:.4} IoU {:.3}",
+                    v.0,
+                    v.1
+                );
+                let rec = serde_json::json!({"step": global_step, "epoch": epoch, "val_loss": v.0, "val_iou": v.1});
+                metrics.write(&rec).map_err(log_err(&metrics_path))?;
+                tb.scalars(
+                    global_step,
+                    &[("val_loss", v.0 as f32), ("val_iou", v.1 as f32)],
+                )
+                .map_err(log_err(tb.path()))?;
+            }
+        }
+        epoch += 1;
+        batch = 0;
+    }
+    // Stopped by --max-steps mid-epoch: checkpoint there so --resume continues.
+    if global_step == end_step && batch > 0 && batch < steps_per_epoch {
+        last_checkpoint = Some(save(
+            &format!("step{global_step:08}"),
+            epoch,
+            batch,
+            global_step,
+            &opt,
+        )?);
+    }
+    bar.finish();
+    Ok(RunSummary {
+        global_step,
+        epoch: epoch.min(t.epoch),
+        last_checkpoint,
+    })
+}
+
+fn scalar(t: &Tensor) -> candle_core::Result<f64> {
+    t.to_dtype(DType::F64)?.to_scalar::<f64>()
+}
+
+/// Mean prediction loss and IoU over the validation batches of `epoch`, in eval mode.
+fn validate(
+    cfg: &RunConfig,
+    net: &dyn TrainableNetwork,
+    val: &mut dyn BatchSource,
+    epoch: usize,
+    weights: PredictionLossWeights,
+) -> Result<(f64, f64), TrainError> {
+    let n = (cfg.data.val.sample_per_epoch / cfg.train.batch_size).max(1);
+    let (mut loss, mut iou) = (0.0, 0.0);
+    for i in 0..n {
+        let ce = |context: &'static str| {
+            move |source| TrainError::Candle {
+                step: 0,
+                context,
+                source,
+            }
+        };
+        let b = val.batch(epoch, i).map_err(|message| TrainError::Data {
+            epoch,
+            batch: i,
+            message,
+        })?;
+        let out = net
+            .forward_train(&b.template, &b.search, ForwardMode::Eval)
+            .map_err(ce("validation forward"))?;
+        let boxes = decode_boxes(&out.score_map, &out.size_map, &out.offset_map)
+            .map_err(ce("validation"))?;
+        let pl =
+            losses::prediction_loss(&boxes, &out.score_map, &b.search_anno, &b.heatmap, weights)
+                .map_err(ce("validation loss"))?;
+        loss += scalar(&pl.total).map_err(ce("validation"))?;
+        iou += scalar(&pl.mean_iou).map_err(ce("validation"))?;
+    }
+    Ok((loss / n as f64, iou / n as f64))
+}
+
+/// Writes checkpoint `tag`: the weights (official key names, model config in the
+/// metadata) then the optimiser moments with the trainer state.
+#[allow(clippy::too_many_arguments)]
+pub fn save_checkpoint(
+    dir: &Path,
+    tag: &str,
+    vars: &[(String, Var)],
+    model: &ModelConfig,
+    opt: &AdamW,
+    cfg: &RunConfig,
+    epoch: usize,
+    batch_in_epoch: usize,
+    global_step: u64,
+) -> Result<PathBuf, TrainError> {
+    let (wpath, tpath) = checkpoint::checkpoint_paths(dir, tag);
+    let tensors: Vec<(String, Tensor)> = vars
+        .iter()
+        .map(|(n, v)| (n.clone(), v.as_tensor().clone()))
+        .collect();
+    let mut meta = HashMap::new();
+    meta.insert(
+        "ortrack.epoch".to_string(),
+        epoch.saturating_sub(1).to_string(),
+    );
+    meta.insert("ortrack.global_step".to_string(), global_step.to_string());
+    checkpoint::save_weights(&wpath, &tensors, model, meta)?;
+    let state = TrainState {
+        epoch,
+        global_step,
+        batch_in_epoch,
+        seed: cfg.train.seed,
+        config: cfg.to_tree(),
+    };
+    let (moments, mut meta) = opt.state_tensors();
+    meta.insert(
+        TRAIN_STATE_KEY.to_string(),
+        serde_json::to_string(&state).expect("TrainState serialises"),
+    );
+    checkpoint::write_safetensors(&tpath, &moments, meta)?;
+    tracing::debug!("checkpoint {}", wpath.display());
+    Ok(wpath)
+}
+
+/// Copies a weight file's tensors into the variables of the same names (all must be there).
+pub fn load_weights(path: &Path, vars: &[(String, Var)]) -> Result<(), TrainError> {
+    let fmt = |message: String| {
+        TrainError::Checkpoint(CheckpointError::Format {
+            path: path.display().to_string(),
+            message,
+        })
+    };
+    let device = vars
+        .first()
+        .map(|(_, v)| v.device().clone())
+        .unwrap_or(Device::Cpu);
+    let tensors = candle_core::safetensors::load(path, &device).map_err(|e| fmt(e.to_string()))?;
+    for (name, var) in vars {
+        let t = tensors
+            .get(name)
+            .ok_or_else(|| fmt(format!("missing `{name}`")))?;
+        if t.dims() != var.dims() {
+            return Err(fmt(format!(
+                "`{name}` has shape {:?}, the model {:?}",
+                t.dims(),
+                var.dims()
+            )));
+        }
+        var.set(&t.to_dtype(var.dtype()).map_err(|e| fmt(e.to_string()))?)
+            .map_err(|e| fmt(format!("`{name}`: {e}")))?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    //! The loop on a tiny stand-in network (patch embedding + one linear token mixer
+    //! + 1x1-conv heads) and synthetic batches: real losses, optimiser, checkpoints.
+    use super::*;
+    use candle_nn::{Module, VarBuilder};
+    use rand::Rng;
+
+    pub(crate) struct TinyNet {
+        cfg: ModelConfig,
+        patch: candle_nn::Conv2d,
+        mix: candle_nn::Linear,
+        norm: candle_nn::LayerNorm,
+        ctr: candle_nn::Conv2d,
+        size: candle_nn::Conv2d,
+        offset: candle_nn::Conv2d,
+    }
+
+    impl TinyNet {
+        pub(crate) fn new(vb: VarBuilder, cfg: ModelConfig) -> candle_core::Result<Self> {
+            let d = cfg.embed_dim;
+            let cc = candle_nn::Conv2dConfig {
+                stride: cfg.patch_size,
+                ..Default::default()
+            };
+            Ok(Self {
+                patch: candle_nn::conv2d(
+                    3,
+                    d,
+                    cfg.patch_size,
+                    cc,
+                    vb.pp("backbone.patch_embed.proj"),
+                )?,
+                mix: candle_nn::linear(d, d, vb.pp("backbone.blocks.0.mlp.fc1"))?,
+                norm: candle_nn::layer_norm(d, 1e-6, vb.pp("backbone.norm"))?,
+                ctr: candle_nn::conv2d(d, 1, 1, Default::default(), vb.pp("box_head.conv5_ctr"))?,
+                size: candle_nn::conv2d(d, 2, 1, Default::default(), vb.pp("box_head.conv5_size"))?,
+                offset: candle_nn::conv2d(
+                    d,
+                    2,
+                    1,
+                    Default::default(),
+                    vb.pp("box_head.conv5_offset"),
+                )?,
+                cfg,
+            })
+        }
+    }
+
+    impl TrainableNetwork for TinyNet {
+        fn model_config(&self) -> &ModelConfig {
+            &self.cfg
+        }
+        fn forward_train(
+            &self,
+            z: &Tensor,
+            x: &Tensor,
+            _mode: ForwardMode,
+        ) -> candle_core::Result<NetworkOutput> {
+            let tz = self.patch.forward(z)?.flatten_from(2)?.transpose(1, 2)?;
+            let tx = self.patch.forward(x)?.flatten_from(2)?.transpose(1, 2)?;
+            let t = Tensor::cat(&[tz, tx], 1)?;
+            // Global mixing so template tokens influence the search tokens.
+            let mixed = (&t
+                + self
+                    .mix
+                    .forward(&t.mean_keepdim(1)?)?
+                    .broadcast_as(t.shape())?)?;
+            let feat = self.norm.forward(&mixed)?;
+            let nz = self.cfg.num_template_tokens();
+            let s = self.cfg.search_feat_size();
+            let (b, n, d) = feat.dims3()?;
+            let xs = feat
+                .narrow(1, nz, n - nz)?
+                .transpose(1, 2)?
+                .reshape((b, d, s, s))?;
+            let sig = |t: Tensor| candle_nn::ops::sigmoid(&t)?.clamp(1e-4, 1.0 - 1e-4);
+            Ok(NetworkOutput {
+                score_map: sig(self.ctr.forward(&xs)?)?,
+                size_map: sig(self.size.forward(&xs)?)?,
+                offset_map: self.offset.forward(&xs)?,
+                backbone_feat: feat,
+            })
+        }
+    }
+
+    pub(crate) fn tiny_config() -> ModelConfig {
+        ModelConfig {
+            embed_dim: 8,
+            depth: 1,
+            num_heads: 1,
+            mlp_ratio: 1,
+            patch_size: 8,
+            template_size: 16,
+            search_size: 32,
+            head_channels: 8,
+        }
+    }
+
+    /// Bright squares on noise, a function of (seed, epoch, index) only.
+    pub(crate) struct SquareBatches {
+        pub(crate) seed: u64,
+        pub(crate) batch_size: usize,
+    }
+
+    impl BatchSource for SquareBatches {
+        fn batch(&mut self, epoch: usize, index: usize) -> Result<Batch, String> {
+            let mut rng =
+                ChaCha8Rng::seed_from_u64(seed_for(self.seed, epoch as u64, index as u64));
+            let bsz = self.batch_size;
+            let (zs, xs, fs) = (16usize, 32usize, 4usize);
+            let mut z = vec![0f32; bsz * 3 * zs * zs];
+            let mut x = vec![0f32; bsz * 3 * xs * xs];
+            let mut anno = Vec::new();
+            let mut heat = vec![0f32; bsz * fs * fs];
+            for i in 0..bsz {
+                for v in z[i * 3 * zs * zs..(i + 1) * 3 * zs * zs].iter_mut() {
+                    *v = rng.random_range(-0.5..0.5);
+                }
+                for v in x[i * 3 * xs * xs..(i + 1) * 3 * xs * xs].iter_mut() {
+                    *v = rng.random_range(-0.5..0.5);
+                }
+                let (w, h) = (8usize, 8usize);
+                let x0 = rng.random_range(0..xs - w);
+                let y0 = rng.random_range(0..xs - h);
+                for c in 0..3 {
+                    for r in 0..h {
+                        for q in 0..w {
+                            x[((i * 3 + c) * xs + y0 + r) * xs + x0 + q] = 2.0;
+                        }
+                    }
+                    for r in 4..12 {
+                        for q in 4..12 {
+                            z[((i * 3 + c) * zs + r) * zs + q] = 2.0;
+                        }
+                    }
+                }
+                anno.extend([
+                    x0 as f32 / xs as f32,
+                    y0 as f32 / xs as f32,
+                    w as f32 / xs as f32,
+                    h as f32 / xs as f32,
+                ]);
+                let cx = ((x0 as f32 + 4.0) / xs as f32 * fs as f32).floor() as usize;
+                let cy = ((y0 as f32 + 4.0) / xs as f32 * fs as f32).floor() as usize;
+                heat[i * fs * fs + cy.min(fs - 1) * fs + cx.min(fs - 1)] = 1.0;
+            }
+            let dev = Device::Cpu;
+            let e = |e: candle_core::Error| e.to_string();
+            Ok(Batch {
+                template: Tensor::from_vec(z, (bsz, 3, zs, zs), &dev).map_err(e)?,
+                search: Tensor::from_vec(x, (bsz, 3, xs, xs), &dev).map_err(e)?,
+                search_anno: Tensor::from_vec(anno, (bsz, 4), &dev).map_err(e)?,
+                heatmap: Tensor::from_vec(heat, (bsz, fs, fs), &dev).map_err(e)?,
+            })
+        }
+    }
+
+    /// Zeroes random 8x8 blocks.
+    pub(crate) struct HalfMask;
+
+    impl TemplateMasker for HalfMask {
+        fn mask(&self, z: &Tensor, rng: &mut ChaCha8Rng) -> candle_core::Result<Tensor> {
+            let (b, _, h, w) = z.dims4()?;
+            let mut m = vec![1f32; b * h * w];
+            for i in 0..b {
+                let (by, bx) = (rng.random_range(0..h / 8), rng.random_range(0..w / 8));
+                for r in 0..8 {
+                    for c in 0..8 {
+                        m[(i * h + by * 8 + r) * w + bx * 8 + c] = 0.0;
+                    }
+                }
+            }
+            let m = Tensor::from_vec(m, (b, 1, h, w), z.device())?;
+            z.broadcast_mul(&m)
+        }
+    }
+
+    pub(crate) fn tiny_run_config(steps_per_epoch: usize, epochs: usize) -> RunConfig {
+        let mut cfg = RunConfig::from_yaml("", "test", &[]).unwrap();
+        cfg.train.batch_size = 4;
+        cfg.data.train.sample_per_epoch = 4 * steps_per_epoch;
+        cfg.train.epoch = epochs;
+        cfg.train.lr = 1e-2;
+        cfg.train.lr_drop_epoch = 2;
+        cfg.train.log_interval = 1;
+        cfg.train.checkpoint_interval = 2;
+        cfg.data.val.sample_per_epoch = 8;
+        cfg.train.val_epoch_interval = 1;
+        cfg
+    }
+
+    fn train_once(cfg: &RunConfig, dir: &Path, max_steps: Option<u64>, resume: bool) -> RunSummary {
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let net = TinyNet::new(vb, tiny_config()).unwrap();
+        // Deterministic init (candle's own initialisers draw from an unseeded generator).
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for (_, v) in named_vars(&varmap) {
+            let n = v.elem_count();
+            let vals: Vec<f32> = (0..n).map(|_| rng.random_range(-0.3..0.3)).collect();
+            v.set(&Tensor::from_vec(vals, v.shape(), &Device::Cpu).unwrap())
+                .unwrap();
+        }
+        let mut data = SquareBatches {
+            seed: 1,
+            batch_size: 4,
+        };
+        let mut val = SquareBatches {
+            seed: 99,
+            batch_size: 4,
+        };
+        run(
+            cfg,
+            &net,
+            &varmap,
+            &mut data,
+            Some(&mut val),
+            Some(&HalfMask),
+            None,
+            &RunOptions {
+                output: dir.to_path_buf(),
+                max_steps,
+                resume,
+                progress: false,
+            },
+        )
+        .unwrap()
+    }
+
+    pub(crate) fn losses_of(dir: &Path) -> Vec<(u64, f64)> {
+        std::fs::read_to_string(dir.join("metrics.jsonl"))
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+            .filter(|v| v.get("loss").is_some())
+            .map(|v| (v["step"].as_u64().unwrap(), v["loss"].as_f64().unwrap()))
+            .collect()
+    }
+
+    #[test]
+    fn killed_and_resumed_run_repeats_the_uninterrupted_loss_curve() {
+        let cfg = tiny_run_config(5, 2);
+        let a = tempfile::tempdir().unwrap();
+        let full = train_once(&cfg, a.path(), None, false);
+        assert_eq!(full.global_step, 10);
+        let b = tempfile::tempdir().unwrap();
+        // Stop at step 7 (mid-epoch 2), then drop that checkpoint: as if killed after
+        // the step-6 periodic checkpoint had been written.
+        train_once(&cfg, b.path(), Some(7), false);
+        let ck = b.path().join("checkpoints");
+        std::fs::remove_file(ck.join("step00000007.safetensors")).unwrap();
+        std::fs::remove_file(ck.join("step00000007.train.safetensors")).unwrap();
+        let resumed = train_once(&cfg, b.path(), None, true);
+        assert_eq!(resumed.global_step, 10);
+        let (la, lb) = (losses_of(a.path()), losses_of(b.path()));
+        assert_eq!(la.len(), 10);
+        assert_eq!(la, lb, "same loss curve, step by step, bit for bit");
+        // Epoch checkpoints of both runs hold identical weights.
+        let load = |d: &Path| {
+            candle_core::safetensors::load(d.join("checkpoints/ep0002.safetensors"), &Device::Cpu)
+                .unwrap()
+        };
+        let (wa, wb) = (load(a.path()), load(b.path()));
+        assert_eq!(wa.len(), wb.len());
+        for (k, t) in &wa {
+            let x: Vec<f32> = t.flatten_all().unwrap().to_vec1().unwrap();
+            let y: Vec<f32> = wb[k].flatten_all().unwrap().to_vec1().unwrap();
+            assert_eq!(x, y, "final weights of {k} differ");
+        }
+        // The metrics log has the required fields; validation ran after each epoch.
+        let text = std::fs::read_to_string(a.path().join("metrics.jsonl")).unwrap();
+        let first: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
+        for k in [
+            "step",
+            "loss",
+            "loss_giou",
+            "loss_l1",
+            "loss_focal",
+            "loss_orr",
+            "iou",
+            "lr",
+        ] {
+            assert!(first.get(k).is_some(), "metrics lack {k}");
+        }
+        assert!(
+            first["loss_orr"].as_f64().unwrap() > 0.0,
+            "the ORR forward ran"
+        );
+        assert_eq!(text.lines().filter(|l| l.contains("val_iou")).count(), 2);
+        // LR_DROP_EPOCH 2: both epochs run at the base rate.
+        let lr: Vec<f64> = text
+            .lines()
+            .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+            .filter_map(|v| v.get("lr").and_then(|x| x.as_f64()))
+            .collect();
+        assert!(lr.iter().all(|&x| x == 1e-2));
+        assert!(
+            std::fs::read_dir(a.path().join("tensorboard"))
+                .unwrap()
+                .count()
+                >= 1
+        );
+    }
+
+    #[test]
+    fn the_tiny_network_learns_the_squares() {
+        let mut cfg = tiny_run_config(60, 1);
+        cfg.train.checkpoint_interval = 0;
+        cfg.data.val.enabled = false;
+        cfg.train.log_interval = 20;
+        let d = tempfile::tempdir().unwrap();
+        train_once(&cfg, d.path(), None, false);
+        let l = losses_of(d.path());
+        assert_eq!(l.len(), 3);
+        assert!(l[2].1 < l[0].1, "loss falls: {l:?}");
+    }
+
+    #[test]
+    fn decode_boxes_reads_size_and_offset_at_the_argmax() {
+        let dev = Device::Cpu;
+        let mut score = vec![0f32; 16];
+        score[6] = 0.9; // row 1, col 2
+        let score = Tensor::from_vec(score, (1, 1, 4, 4), &dev).unwrap();
+        let mut size = vec![0f32; 32];
+        size[6] = 0.5;
+        size[16 + 6] = 0.25;
+        let mut off = vec![0f32; 32];
+        off[6] = 0.5;
+        off[16 + 6] = 0.25;
+        let size = Tensor::from_vec(size, (1, 2, 4, 4), &dev).unwrap();
+        let off = Tensor::from_vec(off, (1, 2, 4, 4), &dev).unwrap();
+        let b: Vec<f32> = decode_boxes(&score, &size, &off)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert_eq!(b, vec![2.5 / 4.0, 1.25 / 4.0, 0.5, 0.25]);
+    }
+}
