@@ -3,7 +3,9 @@
 
 pub mod checkpoint;
 pub mod config;
+pub mod data;
 pub mod logging;
 pub mod losses;
+pub mod masking;
 pub mod optim;
 pub mod trainer;
