@@ -4,6 +4,8 @@
 pub mod checkpoint;
 pub mod config;
 pub mod data;
+pub mod distill;
+pub mod init;
 pub mod logging;
 pub mod losses;
 pub mod masking;

@@ -748,7 +748,14 @@ pub(crate) mod tests {
                     .mix
                     .forward(&t.mean_keepdim(1)?)?
                     .broadcast_as(t.shape())?)?;
-            let feat = self.norm.forward(&mixed)?;
+            // LayerNorm written out: candle_nn's fused layer_norm has no backward pass.
+            let mu = mixed.mean_keepdim(2)?;
+            let xc = mixed.broadcast_sub(&mu)?;
+            let var = xc.sqr()?.mean_keepdim(2)?;
+            let feat = xc
+                .broadcast_div(&(var + 1e-6)?.sqrt()?)?
+                .broadcast_mul(self.norm.weight())?
+                .broadcast_add(self.norm.bias().expect("affine LayerNorm"))?;
             let nz = self.cfg.num_template_tokens();
             let s = self.cfg.search_feat_size();
             let (b, n, d) = feat.dims3()?;
