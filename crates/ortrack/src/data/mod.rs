@@ -1,2 +1,8 @@
 //! Frames and boxes in: image loading, frame views, sequences on disk and the
 //! synthetic occlusion benchmark.
+
+pub mod frame;
+pub mod frame_dir;
+
+pub use frame::{Frame, FrameBuf, FrameError};
+pub use frame_dir::{FrameDir, FrameDirError};
