@@ -1,0 +1,712 @@
+//! Matrix multiplication with the right-hand operand packed once at load time.
+//!
+//! # Why a hand-written GEMM and not the `gemm` crate
+//!
+//! The `gemm` crate (0.19) is as fast as MKL on large products, but every call
+//! packs both operands again and heap-allocates bookkeeping (`vec![false; mc / MR]`
+//! per call and per thread in `gemm-common`), so a forward pass built on it
+//! allocates ~100 times per frame, and it cannot use weights packed in advance.
+//! At this network's shapes (M = 320 or 256 rows, K = 64..2304, N = 32..768) the
+//! weights are re-read every frame either way, so packing them once, in the
+//! microkernel's own panel layout, removes a copy of every weight per frame and all
+//! per-call allocation; the measured comparison is in `engine::bench` and the
+//! README's performance section. The microkernels are the classic register-blocked
+//! outer-product form (AVX-512: 8 rows x 32 columns, 16 accumulators; AVX2:
+//! 6 x 16, 12 accumulators), with the bias, ReLU and residual add done on the
+//! accumulators before the single store (a fused epilogue `gemm` has no hook for).
+//!
+//! Layout: `B` is logically `K x N`; it is stored as `ceil(N / NR)` panels, each
+//! `K x NR` row-major, zero-padded past `N`. `A` (activations) is read in place,
+//! row-major with any row stride; `C` likewise.
+
+use super::cpu::Isa;
+use super::kernels;
+
+/// Depth of one pass over a panel: a `KC x NR` slice of `B` (32 KiB at NR = 32)
+/// stays in L1 while every row tile of `A` streams past it.
+const KC: usize = 256;
+
+/// A right-hand GEMM operand (`K x N`) in the microkernel's panel layout, with an
+/// optional per-column bias.
+#[derive(Debug, Clone)]
+pub struct PackedB {
+    k: usize,
+    n: usize,
+    nr: usize,
+    data: Vec<f32>,
+    bias: Option<Vec<f32>>,
+}
+
+impl PackedB {
+    /// A zero operand of shape `k x n` for `isa`'s panel width, to be filled by
+    /// [`PackedB::pack_strided`] (per-frame packing of activations, e.g. K^T and V).
+    pub fn zeros(isa: Isa, k: usize, n: usize) -> Self {
+        let nr = isa.panel_width();
+        let panels = n.div_ceil(nr);
+        Self {
+            k,
+            n,
+            nr,
+            data: vec![0.0; panels * k * nr],
+            bias: None,
+        }
+    }
+
+    /// Packs `B[kk][j] = src[kk * rs + j * cs]` for a `k x n` operand.
+    pub fn from_strided(isa: Isa, src: &[f32], k: usize, n: usize, rs: usize, cs: usize) -> Self {
+        let mut p = Self::zeros(isa, k, n);
+        p.pack_strided(src, rs, cs);
+        p
+    }
+
+    /// Packs a PyTorch `Linear` / flattened conv weight `w` of shape `[n, k]`
+    /// (`y = x w^T + bias`), i.e. `B = w^T`.
+    pub fn from_linear(isa: Isa, w: &[f32], n: usize, k: usize, bias: Option<&[f32]>) -> Self {
+        assert_eq!(
+            w.len(),
+            n * k,
+            "linear weight has {} values, expected {n} x {k}",
+            w.len()
+        );
+        let mut p = Self::from_strided(isa, w, k, n, 1, k);
+        if let Some(b) = bias {
+            p.set_bias(b);
+        }
+        p
+    }
+
+    /// Sets the per-column bias (`n` values).
+    pub fn set_bias(&mut self, bias: &[f32]) {
+        assert_eq!(bias.len(), self.n, "bias length");
+        let mut b = vec![0.0; self.panels() * self.nr];
+        b[..self.n].copy_from_slice(bias);
+        self.bias = Some(b);
+    }
+
+    /// Re-packs the whole operand from `src` (`B[kk][j] = src[kk * rs + j * cs]`);
+    /// allocation-free, used per frame.
+    pub fn pack_strided(&mut self, src: &[f32], rs: usize, cs: usize) {
+        let (k, n, nr) = (self.k, self.n, self.nr);
+        if k == 0 || n == 0 {
+            return;
+        }
+        let last = (k - 1) * rs + (n - 1) * cs;
+        assert!(
+            last < src.len(),
+            "pack source too short: {} <= {last}",
+            src.len()
+        );
+        for p in 0..self.panels() {
+            let j0 = p * nr;
+            let w = nr.min(n - j0);
+            let panel = &mut self.data[p * k * nr..(p + 1) * k * nr];
+            if cs == 1 {
+                for kk in 0..k {
+                    let s = kk * rs + j0;
+                    panel[kk * nr..kk * nr + w].copy_from_slice(&src[s..s + w]);
+                }
+            } else {
+                for kk in 0..k {
+                    let row = &mut panel[kk * nr..kk * nr + w];
+                    for (j, d) in row.iter_mut().enumerate() {
+                        *d = src[kk * rs + (j0 + j) * cs];
+                    }
+                }
+            }
+        }
+    }
+
+    /// Depth `K`.
+    pub fn k(&self) -> usize {
+        self.k
+    }
+
+    /// Columns `N`.
+    pub fn n(&self) -> usize {
+        self.n
+    }
+
+    /// Number of `NR`-wide panels.
+    pub fn panels(&self) -> usize {
+        self.n.div_ceil(self.nr)
+    }
+
+    fn panel_ptr(&self, p: usize, k0: usize) -> *const f32 {
+        self.data[p * self.k * self.nr + k0 * self.nr..].as_ptr()
+    }
+}
+
+/// What happens to a product tile before it is stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Activation {
+    /// `C = A B + bias`.
+    None,
+    /// `C = max(A B + bias, 0)`.
+    Relu,
+    /// `C = gelu(A B + bias)` with exact (erf) GELU.
+    Gelu,
+}
+
+/// One GEMM call's operands: `C[m x n] (+)= act(A[m x k] B + bias)`.
+#[derive(Clone, Copy)]
+pub struct MatMul<'a> {
+    /// Rows of `A` and `C`.
+    pub m: usize,
+    /// Left operand, row-major with row stride `lda` (at least `(m-1)*lda + k` values).
+    pub a: &'a [f32],
+    /// Row stride of `a`.
+    pub lda: usize,
+    /// Packed right operand.
+    pub b: &'a PackedB,
+    /// Row stride of the output.
+    pub ldc: usize,
+    /// Add the product to the existing contents of `C` (a residual connection).
+    pub accumulate: bool,
+    /// Activation applied after the bias.
+    pub act: Activation,
+}
+
+/// Microkernel: `MR` rows x one full `NR`-wide panel over depth `k`.
+/// Arguments: k, a, lda, b panel (stride NR), c, ldc, load_c, bias (null: none), relu.
+type Kernel =
+    unsafe fn(usize, *const f32, usize, *const f32, *mut f32, usize, bool, *const f32, bool);
+
+/// The GEMM implementation for one instruction set.
+#[derive(Clone, Copy)]
+pub struct Gemm {
+    isa: Isa,
+    mr: usize,
+    nr: usize,
+    kernels: [Kernel; 8],
+}
+
+impl std::fmt::Debug for Gemm {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Gemm({}, {}x{})", self.isa, self.mr, self.nr)
+    }
+}
+
+/// Raw pointer that may cross to another rayon worker (each task writes a disjoint
+/// region; see the call sites).
+#[derive(Clone, Copy)]
+pub(crate) struct SendPtr(pub *mut f32);
+// SAFETY: only used to hand disjoint output regions to parallel tasks.
+unsafe impl Send for SendPtr {}
+// SAFETY: as above.
+unsafe impl Sync for SendPtr {}
+
+impl Gemm {
+    /// The GEMM for `isa` (which must be supported by this CPU: use [`Isa::supported`]).
+    pub fn new(isa: Isa) -> Self {
+        let isa = isa.supported();
+        let kernels: [Kernel; 8] = match isa {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => [
+                x86::k512::<1>,
+                x86::k512::<2>,
+                x86::k512::<3>,
+                x86::k512::<4>,
+                x86::k512::<5>,
+                x86::k512::<6>,
+                x86::k512::<7>,
+                x86::k512::<8>,
+            ],
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => [
+                x86::k256::<1>,
+                x86::k256::<2>,
+                x86::k256::<3>,
+                x86::k256::<4>,
+                x86::k256::<5>,
+                x86::k256::<6>,
+                x86::k256::<6>,
+                x86::k256::<6>,
+            ],
+            _ => [
+                kscalar::<1>,
+                kscalar::<2>,
+                kscalar::<3>,
+                kscalar::<4>,
+                kscalar::<4>,
+                kscalar::<4>,
+                kscalar::<4>,
+                kscalar::<4>,
+            ],
+        };
+        Self {
+            isa,
+            mr: isa.tile_rows(),
+            nr: isa.panel_width(),
+            kernels,
+        }
+    }
+
+    /// The instruction set the kernels use.
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+
+    /// Rows per microkernel tile.
+    pub fn tile_rows(&self) -> usize {
+        self.mr
+    }
+
+    fn check(&self, mm: &MatMul<'_>, c_len: usize) {
+        assert_eq!(
+            mm.b.nr, self.nr,
+            "operand packed for another instruction set"
+        );
+        if mm.m == 0 {
+            return;
+        }
+        assert!(mm.a.len() >= (mm.m - 1) * mm.lda + mm.b.k, "A too short");
+        assert!(c_len >= (mm.m - 1) * mm.ldc + mm.b.n, "C too short");
+    }
+
+    /// `C = ...` on one thread.
+    pub fn run(&self, mm: &MatMul<'_>, c: &mut [f32]) {
+        self.check(mm, c.len());
+        // SAFETY: bounds checked above; the whole range is ours.
+        unsafe { self.run_range(mm, c.as_mut_ptr(), 0..mm.m, 0..mm.b.panels()) }
+    }
+
+    /// `C = ...` on one thread, writing through a raw pointer (for parallel tasks that
+    /// each own a disjoint, non-contiguous block of one output).
+    ///
+    /// # Safety
+    /// `c` must be valid for writes of rows `0..m` x columns `0..n` at stride `ldc`,
+    /// and no one else may access that block meanwhile.
+    pub unsafe fn run_ptr(&self, mm: &MatMul<'_>, c: *mut f32) {
+        self.check(mm, usize::MAX);
+        self.run_range(mm, c, 0..mm.m, 0..mm.b.panels())
+    }
+
+    /// `C = ...` split over `threads` tasks on the current rayon pool: by panels
+    /// when there are enough of them (each thread then reads only its share of
+    /// the weights), else by row tiles.
+    pub fn run_par(&self, mm: &MatMul<'_>, c: &mut [f32], threads: usize) {
+        self.check(mm, c.len());
+        let panels = mm.b.panels();
+        let tiles = mm.m.div_ceil(self.mr);
+        if threads <= 1 || tiles * panels < 2 {
+            return self.run(mm, c);
+        }
+        let cp = SendPtr(c.as_mut_ptr());
+        let by_panels = panels >= threads && (panels % threads == 0 || panels >= 4 * threads);
+        use rayon::prelude::*;
+        (0..threads).into_par_iter().for_each(|t| {
+            let cp = cp;
+            let (rows, pans) = if by_panels {
+                (0..mm.m, split(panels, threads, t, 1))
+            } else {
+                let r = split(tiles, threads, t, 1);
+                (
+                    (r.start * self.mr).min(mm.m)..(r.end * self.mr).min(mm.m),
+                    0..panels,
+                )
+            };
+            // SAFETY: tasks write disjoint column panels or disjoint row ranges of C.
+            unsafe { self.run_range(mm, cp.0, rows, pans) }
+        });
+    }
+
+    /// `C = ...` split by rows over `threads` tasks; each task then calls
+    /// `after(rows, c)` on its finished rows while they are still in cache (the
+    /// fused residual + LayerNorm). `c` must be exactly the `m x ldc` output.
+    pub fn run_par_rows<F>(&self, mm: &MatMul<'_>, c: &mut [f32], threads: usize, after: F)
+    where
+        F: Fn(std::ops::Range<usize>, &mut [f32]) + Sync,
+    {
+        self.check(mm, c.len());
+        let tiles = mm.m.div_ceil(self.mr);
+        let threads = threads.max(1).min(tiles.max(1));
+        let cp = SendPtr(c.as_mut_ptr());
+        let clen = c.len();
+        let ldc = mm.ldc;
+        let task = |t: usize| {
+            let cp = cp;
+            let r = split(tiles, threads, t, 1);
+            let rows = (r.start * self.mr).min(mm.m)..(r.end * self.mr).min(mm.m);
+            if rows.is_empty() {
+                return;
+            }
+            // SAFETY: tasks own disjoint row ranges of C.
+            unsafe { self.run_range(mm, cp.0, rows.clone(), 0..mm.b.panels()) };
+            let lo = rows.start * ldc;
+            let hi = (rows.end * ldc).min(clen);
+            // SAFETY: the row range is this task's alone.
+            let mine = unsafe { std::slice::from_raw_parts_mut(cp.0.add(lo), hi - lo) };
+            after(rows, mine);
+        };
+        if threads <= 1 {
+            task(0);
+        } else {
+            use rayon::prelude::*;
+            (0..threads).into_par_iter().for_each(task);
+        }
+    }
+
+    /// # Safety
+    /// `c` must be valid for the rows and panels given (checked by the callers).
+    unsafe fn run_range(
+        &self,
+        mm: &MatMul<'_>,
+        c: *mut f32,
+        rows: std::ops::Range<usize>,
+        panels: std::ops::Range<usize>,
+    ) {
+        let (b, k, nr, mr) = (mm.b, mm.b.k, self.nr, self.mr);
+        let relu = mm.act == Activation::Relu;
+        let mut tmp = [0f32; 8 * 32];
+        let nk = k.div_ceil(KC).max(1);
+        // Loop order: depth chunk outer, panels inner. The A chunk (rows x KC) stays
+        // in L2 across all panels; each panel's KC x NR slice of B stays in L1
+        // across all row tiles; every weight is read from memory once per call.
+        for kc in 0..nk {
+            let k0 = kc * KC;
+            let kl = KC.min(k - k0.min(k));
+            let first = kc == 0;
+            let last = kc + 1 == nk;
+            let load_c = mm.accumulate || !first;
+            for p in panels.clone() {
+                let j0 = p * nr;
+                let w = nr.min(b.n - j0);
+                let bias = match (&b.bias, last) {
+                    (Some(v), true) => v.as_ptr().add(j0),
+                    _ => std::ptr::null(),
+                };
+                let relu_here = last && relu;
+                let bp = b.panel_ptr(p, k0);
+                let mut r = rows.start;
+                while r < rows.end {
+                    let h = mr.min(rows.end - r);
+                    let kern = self.kernels[h - 1];
+                    let ap = mm.a.as_ptr().add(r * mm.lda + k0);
+                    let cp = c.add(r * mm.ldc + j0);
+                    if w == nr {
+                        kern(kl, ap, mm.lda, bp, cp, mm.ldc, load_c, bias, relu_here);
+                    } else {
+                        // Partial last panel: go through a full-width stack tile.
+                        if load_c {
+                            for i in 0..h {
+                                for j in 0..w {
+                                    tmp[i * nr + j] = *cp.add(i * mm.ldc + j);
+                                }
+                            }
+                        }
+                        kern(
+                            kl,
+                            ap,
+                            mm.lda,
+                            bp,
+                            tmp.as_mut_ptr(),
+                            nr,
+                            load_c,
+                            bias,
+                            relu_here,
+                        );
+                        for i in 0..h {
+                            for j in 0..w {
+                                *cp.add(i * mm.ldc + j) = tmp[i * nr + j];
+                            }
+                        }
+                    }
+                    if last && mm.act == Activation::Gelu {
+                        for i in 0..h {
+                            let row = std::slice::from_raw_parts_mut(cp.add(i * mm.ldc), w);
+                            kernels::gelu(self.isa, row);
+                        }
+                    }
+                    r += h;
+                }
+            }
+        }
+    }
+}
+
+/// The `t`-th of `parts` near-equal contiguous pieces of `0..n` (in units of `unit`).
+pub(crate) fn split(n: usize, parts: usize, t: usize, unit: usize) -> std::ops::Range<usize> {
+    let units = n.div_ceil(unit);
+    let lo = units * t / parts;
+    let hi = units * (t + 1) / parts;
+    (lo * unit).min(n)..(hi * unit).min(n)
+}
+
+/// Portable microkernel (`NR` = 16).
+///
+/// # Safety
+/// Pointers valid for an `MR x 16` tile over depth `k`.
+#[allow(clippy::too_many_arguments)]
+unsafe fn kscalar<const MR: usize>(
+    k: usize,
+    a: *const f32,
+    lda: usize,
+    b: *const f32,
+    c: *mut f32,
+    ldc: usize,
+    load_c: bool,
+    bias: *const f32,
+    relu: bool,
+) {
+    const NR: usize = 16;
+    let mut acc = [[0f32; NR]; MR];
+    if load_c {
+        for (i, row) in acc.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = *c.add(i * ldc + j);
+            }
+        }
+    }
+    for kk in 0..k {
+        let brow = std::slice::from_raw_parts(b.add(kk * NR), NR);
+        for (i, row) in acc.iter_mut().enumerate() {
+            let av = *a.add(i * lda + kk);
+            for j in 0..NR {
+                row[j] += av * brow[j];
+            }
+        }
+    }
+    for (i, row) in acc.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            let mut x = *v;
+            if !bias.is_null() {
+                x += *bias.add(j);
+            }
+            if relu && x < 0.0 {
+                x = 0.0;
+            }
+            *c.add(i * ldc + j) = x;
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use std::arch::x86_64::*;
+
+    /// AVX-512 microkernel: `MR` (<= 8) rows x 32 columns, 2 x MR zmm accumulators.
+    ///
+    /// # Safety
+    /// CPU has AVX-512F; pointers valid for an `MR x 32` tile over depth `k`.
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn k512<const MR: usize>(
+        k: usize,
+        a: *const f32,
+        lda: usize,
+        b: *const f32,
+        c: *mut f32,
+        ldc: usize,
+        load_c: bool,
+        bias: *const f32,
+        relu: bool,
+    ) {
+        let mut c0 = [_mm512_setzero_ps(); MR];
+        let mut c1 = [_mm512_setzero_ps(); MR];
+        if load_c {
+            for i in 0..MR {
+                c0[i] = _mm512_loadu_ps(c.add(i * ldc));
+                c1[i] = _mm512_loadu_ps(c.add(i * ldc + 16));
+            }
+        }
+        let mut ap = a;
+        let mut bp = b;
+        for _ in 0..k {
+            let b0 = _mm512_loadu_ps(bp);
+            let b1 = _mm512_loadu_ps(bp.add(16));
+            for i in 0..MR {
+                let av = _mm512_set1_ps(*ap.add(i * lda));
+                c0[i] = _mm512_fmadd_ps(av, b0, c0[i]);
+                c1[i] = _mm512_fmadd_ps(av, b1, c1[i]);
+            }
+            ap = ap.add(1);
+            bp = bp.add(32);
+        }
+        if !bias.is_null() {
+            let b0 = _mm512_loadu_ps(bias);
+            let b1 = _mm512_loadu_ps(bias.add(16));
+            for i in 0..MR {
+                c0[i] = _mm512_add_ps(c0[i], b0);
+                c1[i] = _mm512_add_ps(c1[i], b1);
+            }
+        }
+        if relu {
+            let z = _mm512_setzero_ps();
+            for i in 0..MR {
+                c0[i] = _mm512_max_ps(c0[i], z);
+                c1[i] = _mm512_max_ps(c1[i], z);
+            }
+        }
+        for i in 0..MR {
+            _mm512_storeu_ps(c.add(i * ldc), c0[i]);
+            _mm512_storeu_ps(c.add(i * ldc + 16), c1[i]);
+        }
+    }
+
+    /// AVX2 + FMA microkernel: `MR` (<= 6) rows x 16 columns, 2 x MR ymm accumulators.
+    ///
+    /// # Safety
+    /// CPU has AVX2 and FMA; pointers valid for an `MR x 16` tile over depth `k`.
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn k256<const MR: usize>(
+        k: usize,
+        a: *const f32,
+        lda: usize,
+        b: *const f32,
+        c: *mut f32,
+        ldc: usize,
+        load_c: bool,
+        bias: *const f32,
+        relu: bool,
+    ) {
+        let mut c0 = [_mm256_setzero_ps(); MR];
+        let mut c1 = [_mm256_setzero_ps(); MR];
+        if load_c {
+            for i in 0..MR {
+                c0[i] = _mm256_loadu_ps(c.add(i * ldc));
+                c1[i] = _mm256_loadu_ps(c.add(i * ldc + 8));
+            }
+        }
+        let mut ap = a;
+        let mut bp = b;
+        for _ in 0..k {
+            let b0 = _mm256_loadu_ps(bp);
+            let b1 = _mm256_loadu_ps(bp.add(8));
+            for i in 0..MR {
+                let av = _mm256_broadcast_ss(&*ap.add(i * lda));
+                c0[i] = _mm256_fmadd_ps(av, b0, c0[i]);
+                c1[i] = _mm256_fmadd_ps(av, b1, c1[i]);
+            }
+            ap = ap.add(1);
+            bp = bp.add(16);
+        }
+        if !bias.is_null() {
+            let b0 = _mm256_loadu_ps(bias);
+            let b1 = _mm256_loadu_ps(bias.add(8));
+            for i in 0..MR {
+                c0[i] = _mm256_add_ps(c0[i], b0);
+                c1[i] = _mm256_add_ps(c1[i], b1);
+            }
+        }
+        if relu {
+            let z = _mm256_setzero_ps();
+            for i in 0..MR {
+                c0[i] = _mm256_max_ps(c0[i], z);
+                c1[i] = _mm256_max_ps(c1[i], z);
+            }
+        }
+        for i in 0..MR {
+            _mm256_storeu_ps(c.add(i * ldc), c0[i]);
+            _mm256_storeu_ps(c.add(i * ldc + 8), c1[i]);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lcg(seed: &mut u64) -> f32 {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((*seed >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+    }
+
+    fn naive(
+        m: usize,
+        k: usize,
+        n: usize,
+        a: &[f32],
+        lda: usize,
+        b: &[f32],
+        bias: &[f32],
+        c: &mut [f32],
+        ldc: usize,
+        acc: bool,
+        act: Activation,
+    ) {
+        for i in 0..m {
+            for j in 0..n {
+                let mut s = 0f64;
+                for kk in 0..k {
+                    s += a[i * lda + kk] as f64 * b[kk * n + j] as f64;
+                }
+                let mut v = s + bias[j] as f64;
+                if acc {
+                    v += c[i * ldc + j] as f64;
+                }
+                let v = match act {
+                    Activation::None => v,
+                    Activation::Relu => v.max(0.0),
+                    Activation::Gelu => kernels::gelu_ref(v),
+                };
+                c[i * ldc + j] = v as f32;
+            }
+        }
+    }
+
+    /// Every instruction set, tails in M, N and K, strides, bias, accumulate, activations,
+    /// one and two threads, against an f64 reference.
+    #[test]
+    fn packed_gemm_matches_naive_on_odd_shapes() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let mut seed = 7u64;
+        for isa in [Isa::Scalar, Isa::Avx2, Isa::Avx512] {
+            let g = Gemm::new(isa);
+            for &(m, k, n) in &[
+                (1, 1, 1),
+                (13, 7, 33),
+                (20, 300, 50),
+                (9, 520, 64),
+                (33, 64, 17),
+            ] {
+                for (acc, act) in [
+                    (false, Activation::None),
+                    (true, Activation::None),
+                    (false, Activation::Relu),
+                    (false, Activation::Gelu),
+                ] {
+                    let lda = k + 3;
+                    let ldc = n + 5;
+                    let a: Vec<f32> = (0..m * lda).map(|_| lcg(&mut seed)).collect();
+                    let b: Vec<f32> = (0..k * n).map(|_| lcg(&mut seed)).collect();
+                    let bias: Vec<f32> = (0..n).map(|_| lcg(&mut seed)).collect();
+                    let c0: Vec<f32> = (0..m * ldc).map(|_| lcg(&mut seed)).collect();
+                    let mut pb = PackedB::from_strided(g.isa(), &b, k, n, n, 1);
+                    pb.set_bias(&bias);
+                    let mm = MatMul {
+                        m,
+                        a: &a,
+                        lda,
+                        b: &pb,
+                        ldc,
+                        accumulate: acc,
+                        act,
+                    };
+                    let mut want = c0.clone();
+                    naive(m, k, n, &a, lda, &b, &bias, &mut want, ldc, acc, act);
+                    for threads in [1, 2] {
+                        let mut got = c0.clone();
+                        pool.install(|| g.run_par(&mm, &mut got, threads));
+                        for i in 0..m {
+                            for j in 0..n {
+                                let (x, y) = (got[i * ldc + j], want[i * ldc + j]);
+                                // f32 accumulation over k <= 520 terms of size <= 0.25: error << 1e-4.
+                                assert!((x - y).abs() < 1e-4, "{isa} {m}x{k}x{n} acc={acc} {act:?} t={threads} ({i},{j}): {x} vs {y}");
+                            }
+                            // Padding columns of C are untouched.
+                            for j in n..ldc {
+                                assert_eq!(got[i * ldc + j], c0[i * ldc + j]);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}

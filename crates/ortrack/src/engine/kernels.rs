@@ -1,0 +1,229 @@
+//! Element-wise and row-wise kernels the GEMM has no room for: LayerNorm, GELU,
+//! softmax, with vectorised polynomial `exp` and `erf`.
+//!
+//! Each kernel is one plain-Rust body, written so LLVM vectorises it (lane-wise
+//! accumulators, branch-free polynomials), and compiled three times: for AVX-512,
+//! for AVX2 + FMA and for the baseline target; [`Isa`] picks one at run time.
+//! They are hand-written because neither `gemm` nor rayon provides them, and
+//! because the standard library's `exp` / `erf`-free math would otherwise make
+//! GELU and softmax scalar library calls (the issue measured candle's scalar GELU
+//! as a bottleneck).
+
+use super::cpu::Isa;
+
+/// Lanes of the manual reduction accumulators (one zmm register of f32).
+const LANES: usize = 16;
+
+/// Defines `pub fn name(isa: Isa, args...)` dispatching to the body compiled for
+/// AVX-512, AVX2 + FMA or the baseline.
+macro_rules! multiversion {
+    ($(#[$m:meta])* pub fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $body:block) => {
+        $(#[$m])*
+        pub fn $name(isa: Isa, $($arg: $ty),*) {
+            #[inline(always)]
+            fn body($($arg: $ty),*) $body
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
+            unsafe fn v512($($arg: $ty),*) { body($($arg),*) }
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn v256($($arg: $ty),*) { body($($arg),*) }
+            match isa {
+                // SAFETY: an `Isa` above Scalar is only used where the CPU has it
+                // (`Isa::detect` / `Isa::supported`).
+                #[cfg(target_arch = "x86_64")]
+                Isa::Avx512 => unsafe { v512($($arg),*) },
+                #[cfg(target_arch = "x86_64")]
+                Isa::Avx2 => unsafe { v256($($arg),*) },
+                _ => body($($arg),*),
+            }
+        }
+    };
+}
+
+/// `exp(x)` for `x` in about [-87, 88] (Cephes `expf`: range reduction by ln 2 and a
+/// degree-5 polynomial; relative error ~2 ulp), branch-free so it vectorises.
+#[inline(always)]
+pub fn exp_approx(x: f32) -> f32 {
+    let x = x.clamp(-87.0, 88.0);
+    let fx = (x * std::f32::consts::LOG2_E + 0.5).floor();
+    let r = x - fx * 0.693_359_4 - fx * -2.121_944_4e-4;
+    let mut y = 1.987_569_1e-4_f32;
+    y = y * r + 1.398_2e-3;
+    y = y * r + 8.333_452e-3;
+    y = y * r + 4.166_579_6e-2;
+    y = y * r + 1.666_666_5e-1;
+    y = y * r + 5.000_000_1e-1;
+    y = y * r * r + r + 1.0;
+    let e = ((fx as i32 + 127) as u32) << 23;
+    y * f32::from_bits(e)
+}
+
+/// `erf(x)`: the rational approximation used by Eigen and XLA (odd degree-13 over
+/// even degree-8 polynomial on [-4, 4], saturating outside); max abs error 6e-8 in exact arithmetic, 4.5e-7 evaluated in f32.
+#[inline(always)]
+pub fn erf_approx(x: f32) -> f32 {
+    let x = x.clamp(-4.0, 4.0);
+    let x2 = x * x;
+    let mut p = -2.726_142_3e-10_f32;
+    p = p * x2 + 2.770_681_4e-8;
+    p = p * x2 + -2.101_024e-6;
+    p = p * x2 + -5.692_506_4e-5;
+    p = p * x2 + -7.349_906_3e-4;
+    p = p * x2 + -2.954_600_1e-3;
+    p = p * x2 + -1.609_603_3e-2;
+    p *= x;
+    let mut q = -1.456_607_2e-5_f32;
+    q = q * x2 + -2.133_740_6e-4;
+    q = q * x2 + -1.682_827e-3;
+    q = q * x2 + -7.373_329e-3;
+    q = q * x2 + -1.426_474e-2;
+    p / q
+}
+
+multiversion! {
+    /// In place: `x = 0.5 x (1 + erf(x / sqrt 2))` (exact GELU, PyTorch's default).
+    pub fn gelu(x: &mut [f32]) {
+        for v in x.iter_mut() {
+            let t = *v;
+            *v = 0.5 * t * (1.0 + erf_approx(t * std::f32::consts::FRAC_1_SQRT_2));
+        }
+    }
+}
+
+multiversion! {
+    /// In place, one row: `x = softmax(x)` (max-subtracted).
+    pub fn softmax(x: &mut [f32]) {
+        let mut m = [f32::NEG_INFINITY; LANES];
+        let mut chunks = x.chunks_exact(LANES);
+        for c in &mut chunks {
+            for i in 0..LANES {
+                m[i] = if c[i] > m[i] { c[i] } else { m[i] };
+            }
+        }
+        let mut mx = f32::NEG_INFINITY;
+        for &v in chunks.remainder().iter().chain(m.iter()) {
+            mx = if v > mx { v } else { mx };
+        }
+        let mut s = [0f32; LANES];
+        let mut chunks = x.chunks_exact_mut(LANES);
+        for c in &mut chunks {
+            for i in 0..LANES {
+                let e = exp_approx(c[i] - mx);
+                c[i] = e;
+                s[i] += e;
+            }
+        }
+        let mut sum = 0f32;
+        for v in chunks.into_remainder() {
+            let e = exp_approx(*v - mx);
+            *v = e;
+            sum += e;
+        }
+        sum += s.iter().sum::<f32>();
+        let inv = 1.0 / sum;
+        for v in x.iter_mut() {
+            *v *= inv;
+        }
+    }
+}
+
+multiversion! {
+    /// One row: `out = (x - mean) / sqrt(var + eps) * gamma + beta` (biased variance,
+    /// as `torch.nn.LayerNorm`).
+    pub fn layer_norm(x: &[f32], gamma: &[f32], beta: &[f32], eps: f32, out: &mut [f32]) {
+        let d = x.len();
+        let mean = lane_sum(x, |v| v) / d as f32;
+        let var = lane_sum(x, |v| (v - mean) * (v - mean)) / d as f32;
+        let rstd = 1.0 / (var + eps).sqrt();
+        for (((o, &v), &g), &b) in out.iter_mut().zip(x).zip(gamma).zip(beta) {
+            *o = (v - mean) * rstd * g + b;
+        }
+    }
+}
+
+/// `sum f(x_i)` with `LANES` independent accumulators (vectorisable).
+#[inline(always)]
+fn lane_sum(x: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut s = [0f32; LANES];
+    let mut chunks = x.chunks_exact(LANES);
+    for c in &mut chunks {
+        for i in 0..LANES {
+            s[i] += f(c[i]);
+        }
+    }
+    let mut t: f32 = chunks.remainder().iter().map(|&v| f(v)).sum();
+    t += s.iter().sum::<f32>();
+    t
+}
+
+/// Exact GELU in f64 (reference for tests).
+#[cfg(test)]
+pub(crate) fn gelu_ref(x: f64) -> f64 {
+    0.5 * x * (1.0 + libm::erf(x / std::f64::consts::SQRT_2))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const ISAS: [Isa; 3] = [Isa::Scalar, Isa::Avx2, Isa::Avx512];
+
+    #[test]
+    fn erf_and_exp_approximations_are_accurate() {
+        let mut max_erf = 0f64;
+        let mut max_exp = 0f64;
+        for i in -80_000..80_000 {
+            let x = i as f32 / 10_000.0;
+            max_erf = max_erf.max((erf_approx(x) as f64 - libm::erf(x as f64)).abs());
+            let xe = i as f32 / 1_000.0;
+            let want = (xe as f64).exp();
+            max_exp = max_exp.max(((exp_approx(xe) as f64 - want) / want).abs());
+        }
+        // The rational erf is ~6e-8 in exact arithmetic; f32 evaluation adds a few
+        // ulp of 1.0 (measured 4.5e-7), far below the 1e-4 forward tolerance.
+        assert!(max_erf < 1e-6, "erf max abs error {max_erf}");
+        // Cephes expf: a few ulp relative (ulp = 6e-8).
+        assert!(max_exp < 5e-7, "exp max rel error {max_exp}");
+    }
+
+    #[test]
+    fn row_kernels_match_f64_references_on_every_isa() {
+        let n = 37; // not a multiple of the lane count: exercises the remainders
+        let x: Vec<f32> = (0..n)
+            .map(|i| ((i * 7919) % 23) as f32 * 0.37 - 4.0)
+            .collect();
+        let g: Vec<f32> = (0..n).map(|i| 1.0 + i as f32 * 0.01).collect();
+        let b: Vec<f32> = (0..n).map(|i| i as f32 * -0.02).collect();
+        let xd: Vec<f64> = x.iter().map(|&v| v as f64).collect();
+        let mean = xd.iter().sum::<f64>() / n as f64;
+        let var = xd.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64;
+        let mx = xd.iter().cloned().fold(f64::MIN, f64::max);
+        let z: f64 = xd.iter().map(|v| (v - mx).exp()).sum();
+        for isa in ISAS {
+            let isa = isa.supported();
+            let mut y = x.clone();
+            gelu(isa, &mut y);
+            for (a, &v) in y.iter().zip(&xd) {
+                // erf error 1.5e-7 times |x| <= 4, plus f32 rounding.
+                assert!((*a as f64 - gelu_ref(v)).abs() < 1e-6, "{isa} gelu");
+            }
+            let mut s = x.clone();
+            softmax(isa, &mut s);
+            for (a, &v) in s.iter().zip(&xd) {
+                // softmax values <= 1 with a few ulp from exp and the sum.
+                assert!(
+                    (*a as f64 - (v - mx).exp() / z).abs() < 1e-6,
+                    "{isa} softmax"
+                );
+            }
+            let mut o = vec![0f32; n];
+            layer_norm(isa, &x, &g, &b, 1e-6, &mut o);
+            for i in 0..n {
+                let want = (xd[i] - mean) / (var + 1e-6).sqrt() * g[i] as f64 + b[i] as f64;
+                // normalised values are O(2): f32 rounding ~1e-6.
+                assert!((o[i] as f64 - want).abs() < 1e-5, "{isa} layer_norm");
+            }
+        }
+    }
+}

@@ -1,0 +1,986 @@
+//! [`FastNetwork`]: the ORTrack forward pass on pre-packed weights and buffers
+//! allocated once.
+//!
+//! Data layout: the token sequence is row-major `[T, D]` (T = 64 + 256 tokens for
+//! the paper's models), so the backbone is a chain of `[T, K] x [K, N]` products.
+//! The head works channels-last (`[H*W, C]`), which is exactly the layout of the
+//! search tokens, so its 3x3 convolutions are im2col + GEMM with no transpose.
+//!
+//! Fusions (each saves a pass over a `[T, D]` or larger buffer):
+//! - patch embedding: the position embedding and the conv bias are the GEMM's
+//!   starting value, and block 0's LayerNorm runs on each thread's rows as soon as
+//!   they are done;
+//! - attention: the 1/sqrt(d) scale is folded into the q rows of the qkv weights;
+//!   per head and per 32-query block, the scores (32 x T) are computed, softmaxed
+//!   and multiplied by V while they sit in L1;
+//! - projection and fc2: bias and residual add in the GEMM epilogue, then the next
+//!   LayerNorm (norm2, the next block's norm1, or the final norm) on the same rows;
+//! - fc1: bias + exact GELU on each output tile while it is in L1;
+//! - head: BatchNorm folded into the 3x3 convolutions (f64 arithmetic at load),
+//!   ReLU in the GEMM epilogue, and the three branches' first convolutions (which
+//!   share their input) as one GEMM with N = 3 x 256.
+
+use std::time::Instant;
+
+use super::cpu::Isa;
+use super::gemm::{Activation, Gemm, MatMul, PackedB, SendPtr};
+use super::kernels;
+use super::params::{ParamSource, BRANCHES};
+use super::EngineError;
+use crate::model::ModelConfig;
+use crate::tracker::network::NetworkError;
+use crate::tracker::{HeadMaps, TrackingNetwork};
+
+/// LayerNorm epsilon of the ViT blocks and final norm.
+const LN_EPS: f32 = 1e-6;
+/// BatchNorm2d epsilon of the head.
+const BN_EPS: f64 = 1e-5;
+/// Query rows per attention task: the 32 x T score block stays in L1.
+const QUERY_BLOCK: usize = 32;
+/// Clamp of the score and size maps (`clamp(sigmoid, 1e-4, 1 - 1e-4)`).
+const SIGMOID_CLAMP: f32 = 1e-4;
+
+struct Block {
+    ln1_g: Vec<f32>,
+    ln1_b: Vec<f32>,
+    qkv: PackedB,
+    proj: PackedB,
+    ln2_g: Vec<f32>,
+    ln2_b: Vec<f32>,
+    fc1: PackedB,
+    fc2: PackedB,
+}
+
+struct OutConv {
+    /// `[c, cin]`.
+    w: Vec<f32>,
+    b: Vec<f32>,
+    c: usize,
+}
+
+struct Params {
+    patch: PackedB,
+    /// `[T, D]`: position embedding + patch-embedding bias, the patch GEMM's start value.
+    pos_bias: Vec<f32>,
+    blocks: Vec<Block>,
+    norm_g: Vec<f32>,
+    norm_b: Vec<f32>,
+    /// The three branches' first 3x3 convolutions side by side (N = 3 x widths[0]).
+    conv1: PackedB,
+    /// Per branch: convolutions 2, 3, 4.
+    convs: Vec<Vec<PackedB>>,
+    out: Vec<OutConv>,
+}
+
+struct Buffers {
+    /// im2col scratch (patches, then the head's 3x3 windows).
+    cols: Vec<f32>,
+    /// Residual stream `[T, D]`.
+    x: Vec<f32>,
+    /// LayerNorm output `[T, D]` (input of qkv / fc1).
+    h: Vec<f32>,
+    /// `[T, 3D]`.
+    qkv: Vec<f32>,
+    /// Concatenated head outputs `[T, D]`.
+    attn: Vec<f32>,
+    /// `[T, mlp_ratio D]`.
+    mlp: Vec<f32>,
+    /// Per head: K^T (`hd x T`) and V (`T x hd`), packed per frame.
+    kt: Vec<PackedB>,
+    v: Vec<PackedB>,
+    /// Per worker thread: one `QUERY_BLOCK x T` score block.
+    scores: Vec<f32>,
+    /// Final LayerNorm output `[T, D]` (`backbone_feat`).
+    feat: Vec<f32>,
+    /// Head activations: after conv1 `[S, 3 w0]`, then per-branch ping-pong `[S, w]`.
+    head1: Vec<f32>,
+    head_a: Vec<f32>,
+    head_b: Vec<f32>,
+}
+
+/// Intermediate tensors of one forward pass, for parity checks (row-major `[T, D]`).
+#[derive(Debug, Clone, Default)]
+pub struct Trace {
+    /// Input of block 0: `[z + pos_embed_z; x + pos_embed_x]`.
+    pub tokens_in: Vec<f32>,
+    /// Output of block 0.
+    pub block0_out: Vec<f32>,
+    /// Output of the last block, before the final LayerNorm.
+    pub block_last_out: Vec<f32>,
+    /// After the final LayerNorm (`backbone_feat`).
+    pub backbone_feat: Vec<f32>,
+}
+
+/// The fast CPU ORTrack network.
+pub struct FastNetwork {
+    cfg: ModelConfig,
+    gemm: Gemm,
+    isa: Isa,
+    threads: usize,
+    pool: Option<rayon::ThreadPool>,
+    p: Params,
+    b: Buffers,
+    times: Vec<f64>,
+}
+
+impl std::fmt::Debug for FastNetwork {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FastNetwork")
+            .field("cfg", &self.cfg)
+            .field("isa", &self.isa)
+            .field("threads", &self.threads)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Runs `f(task, worker)` for `task in 0..n`, on the current rayon pool if
+/// `threads > 1`; `worker < threads` indexes per-thread scratch.
+fn par_tasks(threads: usize, n: usize, f: impl Fn(usize, usize) + Sync + Send) {
+    if threads <= 1 {
+        for i in 0..n {
+            f(i, 0);
+        }
+    } else {
+        use rayon::prelude::*;
+        (0..n)
+            .into_par_iter()
+            .with_max_len(1)
+            .for_each(|i| f(i, rayon::current_thread_index().unwrap_or(0) % threads));
+    }
+}
+
+/// Channels-last 3x3 / pad 1 im2col: `src` is `[fs*fs, c]` at row stride `ld`,
+/// `dst` is `[fs*fs, 9c]` with column `(ky*3 + kx)*c + ch`.
+fn im2col3x3(threads: usize, src: &[f32], ld: usize, c: usize, fs: usize, dst: &mut [f32]) {
+    let row_len = fs * 9 * c;
+    let dp = SendPtr(dst.as_mut_ptr());
+    assert!(dst.len() >= fs * row_len);
+    par_tasks(threads, fs, |y, _| {
+        let dp = dp;
+        // SAFETY: task y writes only output rows y*fs..(y+1)*fs.
+        let out = unsafe { std::slice::from_raw_parts_mut(dp.0.add(y * row_len), row_len) };
+        for x in 0..fs {
+            for ky in 0..3 {
+                for kx in 0..3 {
+                    let o = (x * 9 + ky * 3 + kx) * c;
+                    let d = &mut out[o..o + c];
+                    let (sy, sx) = (y as isize + ky as isize - 1, x as isize + kx as isize - 1);
+                    if sy < 0 || sx < 0 || sy >= fs as isize || sx >= fs as isize {
+                        d.fill(0.0);
+                    } else {
+                        let s = (sy as usize * fs + sx as usize) * ld;
+                        d.copy_from_slice(&src[s..s + c]);
+                    }
+                }
+            }
+        }
+    });
+}
+
+/// Patch im2col of one CHW image of side `size` into rows `[grid^2, 3 p p]`
+/// (column `ch*p*p + ky*p + kx`, the Conv2d weight's flattening).
+fn im2col_patches(img: &[f32], size: usize, p: usize, dst: &mut [f32]) {
+    let g = size / p;
+    let k = 3 * p * p;
+    for py in 0..g {
+        for px in 0..g {
+            let row = &mut dst[(py * g + px) * k..(py * g + px + 1) * k];
+            for ch in 0..3 {
+                for ky in 0..p {
+                    let s = ch * size * size + (py * p + ky) * size + px * p;
+                    let o = ch * p * p + ky * p;
+                    row[o..o + p].copy_from_slice(&img[s..s + p]);
+                }
+            }
+        }
+    }
+}
+
+fn owned(src: &dyn ParamSource, name: &str, shape: &[usize]) -> Result<Vec<f32>, EngineError> {
+    Ok(src.param(name, shape)?.to_vec())
+}
+
+impl FastNetwork {
+    /// Builds the network for `cfg` from `src` (official key names), packing every
+    /// weight for this CPU's best instruction set, with a pool of `threads` threads.
+    pub fn new(
+        cfg: &ModelConfig,
+        src: &dyn ParamSource,
+        threads: usize,
+    ) -> Result<Self, EngineError> {
+        Self::with_isa(cfg, src, threads, Isa::detect())
+    }
+
+    /// As [`FastNetwork::new`] with the instruction set capped at `isa`.
+    pub fn with_isa(
+        cfg: &ModelConfig,
+        src: &dyn ParamSource,
+        threads: usize,
+        isa: Isa,
+    ) -> Result<Self, EngineError> {
+        validate(cfg)?;
+        let isa = isa.supported();
+        let threads = threads.max(1);
+        let d = cfg.embed_dim;
+        let t = cfg.num_tokens();
+        let (tz, ts) = (cfg.num_template_tokens(), cfg.num_search_tokens());
+        let p = cfg.patch_size;
+        let hd = cfg.head_dim();
+        let hid = cfg.mlp_ratio * d;
+        let fs = cfg.search_feat_size();
+        let s = fs * fs;
+        let widths = cfg.head_widths();
+
+        // Patch embedding.
+        let pw = src.param("backbone.patch_embed.proj.weight", &[d, 3, p, p])?;
+        let pb = src.param("backbone.patch_embed.proj.bias", &[d])?;
+        let patch = PackedB::from_linear(isa, pw, d, 3 * p * p, None);
+        let pz = src.param("backbone.pos_embed_z", &[1, tz, d])?;
+        let px = src.param("backbone.pos_embed_x", &[1, ts, d])?;
+        let mut pos_bias = Vec::with_capacity(t * d);
+        for row in pz.chunks_exact(d).chain(px.chunks_exact(d)) {
+            pos_bias.extend(row.iter().zip(pb).map(|(a, b)| a + b));
+        }
+
+        // Blocks. The attention scale is folded into q's weights and bias
+        // (exact when head_dim is a power of 4, as 64 is: scale 0.125).
+        let scale = (hd as f32).powf(-0.5);
+        let mut blocks = Vec::with_capacity(cfg.depth);
+        for i in 0..cfg.depth {
+            let n = |s: &str| format!("backbone.blocks.{i}.{s}");
+            let mut qkv_w = owned(src, &n("attn.qkv.weight"), &[3 * d, d])?;
+            let mut qkv_b = owned(src, &n("attn.qkv.bias"), &[3 * d])?;
+            qkv_w[..d * d].iter_mut().for_each(|v| *v *= scale);
+            qkv_b[..d].iter_mut().for_each(|v| *v *= scale);
+            blocks.push(Block {
+                ln1_g: owned(src, &n("norm1.weight"), &[d])?,
+                ln1_b: owned(src, &n("norm1.bias"), &[d])?,
+                qkv: PackedB::from_linear(isa, &qkv_w, 3 * d, d, Some(&qkv_b)),
+                proj: PackedB::from_linear(
+                    isa,
+                    src.param(&n("attn.proj.weight"), &[d, d])?,
+                    d,
+                    d,
+                    Some(src.param(&n("attn.proj.bias"), &[d])?),
+                ),
+                ln2_g: owned(src, &n("norm2.weight"), &[d])?,
+                ln2_b: owned(src, &n("norm2.bias"), &[d])?,
+                fc1: PackedB::from_linear(
+                    isa,
+                    src.param(&n("mlp.fc1.weight"), &[hid, d])?,
+                    hid,
+                    d,
+                    Some(src.param(&n("mlp.fc1.bias"), &[hid])?),
+                ),
+                fc2: PackedB::from_linear(
+                    isa,
+                    src.param(&n("mlp.fc2.weight"), &[d, hid])?,
+                    d,
+                    hid,
+                    Some(src.param(&n("mlp.fc2.bias"), &[d])?),
+                ),
+            });
+        }
+        let norm_g = owned(src, "backbone.norm.weight", &[d])?;
+        let norm_b = owned(src, "backbone.norm.bias", &[d])?;
+
+        // Head: fold BN, reorder to im2col columns, fuse the branches' conv1.
+        let mut conv1_w: Vec<f32> = Vec::with_capacity(3 * widths[0] * 9 * d);
+        let mut conv1_b: Vec<f32> = Vec::with_capacity(3 * widths[0]);
+        let mut convs = Vec::with_capacity(3);
+        let mut out = Vec::with_capacity(3);
+        for br in BRANCHES {
+            let mut cin = d;
+            let mut rest = Vec::with_capacity(3);
+            for (l, &cout) in widths.iter().enumerate() {
+                let (w, b) =
+                    folded_conv3x3(src, &format!("box_head.conv{}_{br}", l + 1), cin, cout)?;
+                if l == 0 {
+                    conv1_w.extend_from_slice(&w);
+                    conv1_b.extend_from_slice(&b);
+                } else {
+                    rest.push(PackedB::from_linear(isa, &w, cout, 9 * cin, Some(&b)));
+                }
+                cin = cout;
+            }
+            convs.push(rest);
+            let c = if br == "ctr" { 1 } else { 2 };
+            out.push(OutConv {
+                w: owned(src, &format!("box_head.conv5_{br}.weight"), &[c, cin, 1, 1])?,
+                b: owned(src, &format!("box_head.conv5_{br}.bias"), &[c])?,
+                c,
+            });
+        }
+        let conv1 = PackedB::from_linear(isa, &conv1_w, 3 * widths[0], 9 * d, Some(&conv1_b));
+
+        let cols = (t * 3 * p * p).max(s * 9 * d).max(s * 9 * widths[0]);
+        let b = Buffers {
+            cols: vec![0.0; cols],
+            x: vec![0.0; t * d],
+            h: vec![0.0; t * d],
+            qkv: vec![0.0; t * 3 * d],
+            attn: vec![0.0; t * d],
+            mlp: vec![0.0; t * hid],
+            kt: (0..cfg.num_heads)
+                .map(|_| PackedB::zeros(isa, hd, t))
+                .collect(),
+            v: (0..cfg.num_heads)
+                .map(|_| PackedB::zeros(isa, t, hd))
+                .collect(),
+            scores: vec![0.0; threads * QUERY_BLOCK * t],
+            feat: vec![0.0; t * d],
+            head1: vec![0.0; s * 3 * widths[0]],
+            head_a: vec![0.0; s * widths[1].max(widths[3])],
+            head_b: vec![0.0; s * widths[2]],
+        };
+        let pool = if threads > 1 {
+            Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .thread_name(|i| format!("ortrack-engine-{i}"))
+                    .build()
+                    .map_err(|e| EngineError::ThreadPool(e.to_string()))?,
+            )
+        } else {
+            None
+        };
+        let n_stages = stage_count(cfg.depth);
+        Ok(Self {
+            cfg: cfg.clone(),
+            gemm: Gemm::new(isa),
+            isa,
+            threads,
+            pool,
+            p: Params {
+                patch,
+                pos_bias,
+                blocks,
+                norm_g,
+                norm_b,
+                conv1,
+                convs,
+                out,
+            },
+            b,
+            times: vec![0.0; n_stages],
+        })
+    }
+
+    /// The instruction set the kernels run with.
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+
+    /// Size of the thread pool.
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+
+    /// Seconds each stage of the last forward pass took, with the stage names
+    /// (patch embedding, each block's parts, the head).
+    pub fn last_profile(&self) -> Vec<(String, f64)> {
+        (0..self.times.len())
+            .map(|i| (stage_name(i, self.cfg.depth), self.times[i]))
+            .collect()
+    }
+
+    /// One forward pass that also returns the intermediate token tensors
+    /// (allocates; for parity checks only).
+    pub fn forward_traced(
+        &mut self,
+        template: &[f32],
+        search: &[f32],
+        out: &mut HeadMaps,
+    ) -> Result<Trace, NetworkError> {
+        let mut trace = Trace::default();
+        self.forward_dispatch(template, search, out, Some(&mut trace))?;
+        Ok(trace)
+    }
+
+    fn forward_dispatch(
+        &mut self,
+        template: &[f32],
+        search: &[f32],
+        out: &mut HeadMaps,
+        trace: Option<&mut Trace>,
+    ) -> Result<(), NetworkError> {
+        let zl = 3 * self.cfg.template_size * self.cfg.template_size;
+        let sl = 3 * self.cfg.search_size * self.cfg.search_size;
+        if template.len() != zl {
+            return Err(NetworkError::InputSize {
+                what: "template",
+                got: template.len(),
+                expected: zl,
+            });
+        }
+        if search.len() != sl {
+            return Err(NetworkError::InputSize {
+                what: "search",
+                got: search.len(),
+                expected: sl,
+            });
+        }
+        match self.pool.take() {
+            Some(pool) => {
+                pool.install(|| self.forward_impl(template, search, out, trace));
+                self.pool = Some(pool);
+            }
+            None => self.forward_impl(template, search, out, trace),
+        }
+        Ok(())
+    }
+
+    fn forward_impl(
+        &mut self,
+        template: &[f32],
+        search: &[f32],
+        out: &mut HeadMaps,
+        mut trace: Option<&mut Trace>,
+    ) {
+        let cfg = &self.cfg;
+        let (d, t, nt) = (cfg.embed_dim, cfg.num_tokens(), self.threads);
+        let (tz, p) = (cfg.num_template_tokens(), cfg.patch_size);
+        let (heads, hd, hid) = (cfg.num_heads, cfg.head_dim(), cfg.mlp_ratio * d);
+        let g = self.gemm;
+        let isa = self.isa;
+        let Params {
+            patch,
+            pos_bias,
+            blocks,
+            norm_g,
+            norm_b,
+            conv1,
+            convs,
+            out: outc,
+        } = &self.p;
+        let Buffers {
+            cols,
+            x,
+            h,
+            qkv,
+            attn,
+            mlp,
+            kt,
+            v,
+            scores,
+            feat,
+            head1,
+            head_a,
+            head_b,
+        } = &mut self.b;
+        let times = &mut self.times;
+        let mut clock = Instant::now();
+        let mut stage = 0usize;
+        let mut lap = |times: &mut Vec<f64>, stage: &mut usize| {
+            let now = Instant::now();
+            times[*stage] = (now - clock).as_secs_f64();
+            clock = now;
+            *stage += 1;
+        };
+
+        // Patch embedding (template tokens first), + pos + bias, then block 0's norm1.
+        let k = 3 * p * p;
+        im2col_patches(template, cfg.template_size, p, &mut cols[..tz * k]);
+        im2col_patches(search, cfg.search_size, p, &mut cols[tz * k..t * k]);
+        x.copy_from_slice(pos_bias);
+        let hp = SendPtr(h.as_mut_ptr());
+        let mm = MatMul {
+            m: t,
+            a: &cols[..t * k],
+            lda: k,
+            b: patch,
+            ldc: d,
+            accumulate: true,
+            act: Activation::None,
+        };
+        g.run_par_rows(
+            &mm,
+            x,
+            nt,
+            ln_rows(isa, d, &blocks[0].ln1_g, &blocks[0].ln1_b, hp),
+        );
+        if let Some(tr) = trace.as_deref_mut() {
+            tr.tokens_in = x.clone();
+        }
+        lap(times, &mut stage);
+
+        for (bi, blk) in blocks.iter().enumerate() {
+            // qkv
+            let mm = MatMul {
+                m: t,
+                a: h,
+                lda: d,
+                b: &blk.qkv,
+                ldc: 3 * d,
+                accumulate: false,
+                act: Activation::None,
+            };
+            g.run_par(&mm, qkv, nt);
+            lap(times, &mut stage);
+
+            // attention: pack K^T and V per head, then per (head, query block).
+            {
+                let qkv_r: &[f32] = qkv;
+                let ktp = kt.as_mut_ptr() as usize;
+                let vp = v.as_mut_ptr() as usize;
+                par_tasks(nt, 2 * heads, |i, _| {
+                    let hh = i / 2;
+                    // SAFETY: task i alone touches kt[hh] (even i) or v[hh] (odd i).
+                    unsafe {
+                        if i % 2 == 0 {
+                            (*(ktp as *mut PackedB).add(hh)).pack_strided(
+                                &qkv_r[d + hh * hd..],
+                                1,
+                                3 * d,
+                            );
+                        } else {
+                            (*(vp as *mut PackedB).add(hh)).pack_strided(
+                                &qkv_r[2 * d + hh * hd..],
+                                3 * d,
+                                1,
+                            );
+                        }
+                    }
+                });
+                let (kt_r, v_r): (&[PackedB], &[PackedB]) = (kt, v);
+                let qb = t.div_ceil(QUERY_BLOCK);
+                let sp = SendPtr(scores.as_mut_ptr());
+                let ap = SendPtr(attn.as_mut_ptr());
+                par_tasks(nt, heads * qb, |task, worker| {
+                    let (sp, ap) = (sp, ap);
+                    let (hh, q) = (task / qb, task % qb);
+                    let r0 = q * QUERY_BLOCK;
+                    let m = QUERY_BLOCK.min(t - r0);
+                    // SAFETY: one score block per worker thread; a worker runs one task at a time.
+                    let s = unsafe {
+                        std::slice::from_raw_parts_mut(sp.0.add(worker * QUERY_BLOCK * t), m * t)
+                    };
+                    let mm = MatMul {
+                        m,
+                        a: &qkv_r[r0 * 3 * d + hh * hd..],
+                        lda: 3 * d,
+                        b: &kt_r[hh],
+                        ldc: t,
+                        accumulate: false,
+                        act: Activation::None,
+                    };
+                    g.run(&mm, s);
+                    for row in s.chunks_exact_mut(t) {
+                        kernels::softmax(isa, row);
+                    }
+                    let mm = MatMul {
+                        m,
+                        a: s,
+                        lda: t,
+                        b: &v_r[hh],
+                        ldc: d,
+                        accumulate: false,
+                        act: Activation::None,
+                    };
+                    // SAFETY: task (hh, q) alone writes rows r0..r0+m, columns hh*hd..(hh+1)*hd.
+                    unsafe { g.run_ptr(&mm, ap.0.add(r0 * d + hh * hd)) };
+                });
+            }
+            lap(times, &mut stage);
+
+            // x += attn proj, then norm2 -> h.
+            let mm = MatMul {
+                m: t,
+                a: attn,
+                lda: d,
+                b: &blk.proj,
+                ldc: d,
+                accumulate: true,
+                act: Activation::None,
+            };
+            g.run_par_rows(&mm, x, nt, ln_rows(isa, d, &blk.ln2_g, &blk.ln2_b, hp));
+            lap(times, &mut stage);
+
+            // MLP: fc1 + GELU.
+            let mm = MatMul {
+                m: t,
+                a: h,
+                lda: d,
+                b: &blk.fc1,
+                ldc: hid,
+                accumulate: false,
+                act: Activation::Gelu,
+            };
+            g.run_par(&mm, mlp, nt);
+            lap(times, &mut stage);
+
+            // x += fc2, then the next norm (next block's norm1, or the final norm).
+            let last = bi + 1 == blocks.len();
+            let (ng, nb, dst) = if last {
+                (&norm_g[..], &norm_b[..], SendPtr(feat.as_mut_ptr()))
+            } else {
+                (&blocks[bi + 1].ln1_g[..], &blocks[bi + 1].ln1_b[..], hp)
+            };
+            let mm = MatMul {
+                m: t,
+                a: mlp,
+                lda: hid,
+                b: &blk.fc2,
+                ldc: d,
+                accumulate: true,
+                act: Activation::None,
+            };
+            g.run_par_rows(&mm, x, nt, ln_rows(isa, d, ng, nb, dst));
+            if let Some(tr) = trace.as_deref_mut() {
+                if bi == 0 {
+                    tr.block0_out = x.clone();
+                }
+                if last {
+                    tr.block_last_out = x.clone();
+                }
+            }
+            lap(times, &mut stage);
+        }
+        if blocks.is_empty() {
+            // Depth 0: backbone_feat is the final norm of the embedded tokens.
+            for r in 0..t {
+                kernels::layer_norm(
+                    isa,
+                    &x[r * d..(r + 1) * d],
+                    norm_g,
+                    norm_b,
+                    LN_EPS,
+                    &mut feat[r * d..(r + 1) * d],
+                );
+            }
+        }
+        if let Some(tr) = trace.as_deref_mut() {
+            tr.backbone_feat = feat.clone();
+        }
+
+        // Head on the search tokens (channels-last [S, D]).
+        let fs = cfg.search_feat_size();
+        let s = fs * fs;
+        let w = cfg.head_widths();
+        im2col3x3(nt, &feat[tz * d..], d, d, fs, cols);
+        let mm = MatMul {
+            m: s,
+            a: &cols[..s * 9 * d],
+            lda: 9 * d,
+            b: conv1,
+            ldc: 3 * w[0],
+            accumulate: false,
+            act: Activation::Relu,
+        };
+        g.run_par(&mm, head1, nt);
+        lap(times, &mut stage);
+
+        out.feat_size = fs;
+        out.score.resize(s, 0.0);
+        out.size.resize(2 * s, 0.0);
+        out.offset.resize(2 * s, 0.0);
+        for (bi, (rest, oc)) in convs.iter().zip(outc).enumerate() {
+            // conv2: input is this branch's slice of head1.
+            im2col3x3(nt, &head1[bi * w[0]..], 3 * w[0], w[0], fs, cols);
+            let mm = MatMul {
+                m: s,
+                a: &cols[..s * 9 * w[0]],
+                lda: 9 * w[0],
+                b: &rest[0],
+                ldc: w[1],
+                accumulate: false,
+                act: Activation::Relu,
+            };
+            g.run_par(&mm, &mut head_a[..s * w[1]], nt);
+            im2col3x3(nt, head_a, w[1], w[1], fs, cols);
+            let mm = MatMul {
+                m: s,
+                a: &cols[..s * 9 * w[1]],
+                lda: 9 * w[1],
+                b: &rest[1],
+                ldc: w[2],
+                accumulate: false,
+                act: Activation::Relu,
+            };
+            g.run_par(&mm, &mut head_b[..s * w[2]], nt);
+            im2col3x3(nt, head_b, w[2], w[2], fs, cols);
+            let mm = MatMul {
+                m: s,
+                a: &cols[..s * 9 * w[2]],
+                lda: 9 * w[2],
+                b: &rest[2],
+                ldc: w[3],
+                accumulate: false,
+                act: Activation::Relu,
+            };
+            g.run_par(&mm, &mut head_a[..s * w[3]], nt);
+            // conv5 (1x1) and the output non-linearity, channel-major maps.
+            let dst: &mut [f32] = match bi {
+                0 => &mut out.score,
+                1 => &mut out.offset,
+                _ => &mut out.size,
+            };
+            let cin = w[3];
+            for o in 0..oc.c {
+                let wr = &oc.w[o * cin..(o + 1) * cin];
+                for pos in 0..s {
+                    let xr = &head_a[pos * cin..(pos + 1) * cin];
+                    let z = oc.b[o] + xr.iter().zip(wr).map(|(a, b)| a * b).sum::<f32>();
+                    dst[o * s + pos] = if bi == 1 {
+                        z
+                    } else {
+                        (1.0 / (1.0 + (-z).exp())).clamp(SIGMOID_CLAMP, 1.0 - SIGMOID_CLAMP)
+                    };
+                }
+            }
+        }
+        lap(times, &mut stage);
+        debug_assert_eq!(stage, times.len());
+    }
+}
+
+/// The `after` step of a row-split GEMM: LayerNorm of the finished rows of `src`
+/// into the same rows of `dst` (`[T, d]`).
+fn ln_rows<'a>(
+    isa: Isa,
+    d: usize,
+    gamma: &'a [f32],
+    beta: &'a [f32],
+    dst: SendPtr,
+) -> impl Fn(std::ops::Range<usize>, &mut [f32]) + Sync + 'a {
+    move |rows, src| {
+        let dst = dst;
+        for (i, r) in rows.enumerate() {
+            // SAFETY: each task writes only its own rows of `dst`, a `[T, d]` buffer.
+            let o = unsafe { std::slice::from_raw_parts_mut(dst.0.add(r * d), d) };
+            kernels::layer_norm(isa, &src[i * d..(i + 1) * d], gamma, beta, LN_EPS, o);
+        }
+    }
+}
+
+/// Number of profiled stages: patch embedding, 5 per block, head conv1, head branches.
+fn stage_count(depth: usize) -> usize {
+    1 + 5 * depth + 2
+}
+
+fn stage_name(i: usize, depth: usize) -> String {
+    const PARTS: [&str; 5] = [
+        "qkv",
+        "attention (scores, softmax, x V)",
+        "proj + residual + norm2",
+        "fc1 + GELU",
+        "fc2 + residual + next norm",
+    ];
+    if i == 0 {
+        "patch embedding + pos + norm1".to_string()
+    } else if i <= 5 * depth {
+        format!("block {:2} {}", (i - 1) / 5, PARTS[(i - 1) % 5])
+    } else if i == 5 * depth + 1 {
+        "head conv1 (3 branches fused)".to_string()
+    } else {
+        "head conv2..5 (3 branches)".to_string()
+    }
+}
+
+/// Checks that `cfg` has shapes the engine (and the network) can represent.
+fn validate(cfg: &ModelConfig) -> Result<(), EngineError> {
+    let bad = |what: String| Err(EngineError::Config(what));
+    if cfg.embed_dim == 0 || cfg.num_heads == 0 || cfg.embed_dim % cfg.num_heads != 0 {
+        return bad(format!(
+            "embed_dim {} is not a positive multiple of num_heads {}",
+            cfg.embed_dim, cfg.num_heads
+        ));
+    }
+    if cfg.patch_size == 0
+        || cfg.template_size % cfg.patch_size != 0
+        || cfg.search_size % cfg.patch_size != 0
+    {
+        return bad(format!(
+            "crop sizes {} / {} are not multiples of patch_size {}",
+            cfg.template_size, cfg.search_size, cfg.patch_size
+        ));
+    }
+    if cfg.search_size == 0 || cfg.mlp_ratio == 0 || cfg.head_widths().iter().any(|&w| w == 0) {
+        return bad(format!("degenerate sizes in {cfg:?}"));
+    }
+    Ok(())
+}
+
+/// A 3x3 conv + BatchNorm (eval) folded into one conv, as a `[cout, 9 cin]` matrix
+/// in im2col column order `(ky*3 + kx)*cin + c`, and its bias. Folding in f64.
+fn folded_conv3x3(
+    src: &dyn ParamSource,
+    prefix: &str,
+    cin: usize,
+    cout: usize,
+) -> Result<(Vec<f32>, Vec<f32>), EngineError> {
+    let w = src.param(&format!("{prefix}.0.weight"), &[cout, cin, 3, 3])?;
+    let cb = src.param(&format!("{prefix}.0.bias"), &[cout])?;
+    let g = src.param(&format!("{prefix}.1.weight"), &[cout])?;
+    let be = src.param(&format!("{prefix}.1.bias"), &[cout])?;
+    let mean = src.param(&format!("{prefix}.1.running_mean"), &[cout])?;
+    let var = src.param(&format!("{prefix}.1.running_var"), &[cout])?;
+    let mut fw = vec![0f32; cout * 9 * cin];
+    let mut fb = vec![0f32; cout];
+    for o in 0..cout {
+        let sc = g[o] as f64 / (var[o] as f64 + BN_EPS).sqrt();
+        fb[o] = ((cb[o] as f64 - mean[o] as f64) * sc + be[o] as f64) as f32;
+        for c in 0..cin {
+            for tap in 0..9 {
+                fw[o * 9 * cin + tap * cin + c] = (w[(o * cin + c) * 9 + tap] as f64 * sc) as f32;
+            }
+        }
+    }
+    Ok((fw, fb))
+}
+
+impl TrackingNetwork for FastNetwork {
+    fn config(&self) -> &ModelConfig {
+        &self.cfg
+    }
+
+    fn forward(
+        &mut self,
+        template: &[f32],
+        search: &[f32],
+        out: &mut HeadMaps,
+    ) -> Result<(), NetworkError> {
+        self.forward_dispatch(template, search, out, None)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::engine::{reference, SyntheticWeights};
+
+    fn image(len: usize, seed: u32) -> Vec<f32> {
+        (0..len)
+            .map(|i| {
+                (((i as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 16) % 1000) as f32
+                    / 400.0
+                    - 1.2
+            })
+            .collect()
+    }
+
+    fn max_diff(a: &[f32], b: &[f64]) -> f64 {
+        assert_eq!(a.len(), b.len());
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (*x as f64 - y).abs())
+            .fold(0.0, f64::max)
+    }
+
+    /// Reduced configurations (odd widths, several query blocks, tails in every
+    /// GEMM dimension) on every instruction set and 1 / 2 threads, against the naive
+    /// f64 reference.
+    #[test]
+    fn matches_naive_reference_on_reduced_configs() {
+        let configs = [
+            ModelConfig {
+                embed_dim: 40,
+                depth: 2,
+                num_heads: 2,
+                mlp_ratio: 4,
+                patch_size: 8,
+                template_size: 16,
+                search_size: 32,
+                head_channels: 24,
+            },
+            ModelConfig {
+                embed_dim: 64,
+                depth: 1,
+                num_heads: 4,
+                mlp_ratio: 2,
+                patch_size: 4,
+                template_size: 16,
+                search_size: 40,
+                head_channels: 32,
+            },
+        ];
+        for (ci, cfg) in configs.iter().enumerate() {
+            let w = SyntheticWeights::new(cfg, 11 + ci as u64);
+            let z = image(3 * cfg.template_size * cfg.template_size, 1);
+            let x = image(3 * cfg.search_size * cfg.search_size, 2);
+            let (feat, score, size, offset) = reference::forward(cfg, &w, &z, &x);
+            for isa in [Isa::Scalar, Isa::Avx2, Isa::Avx512] {
+                for threads in [1, 2] {
+                    let mut net = FastNetwork::with_isa(cfg, &w, threads, isa).unwrap();
+                    let mut out = HeadMaps::default();
+                    let tr = net.forward_traced(&z, &x, &mut out).unwrap();
+                    let tag = format!("cfg {ci} {} t{threads}", net.isa());
+                    // f32 sums of <= 4k terms against f64: ~1e-6 relative on O(1) values.
+                    assert!(
+                        max_diff(&tr.backbone_feat, &feat) < 1e-4,
+                        "{tag} feat {}",
+                        max_diff(&tr.backbone_feat, &feat)
+                    );
+                    assert!(
+                        max_diff(&out.score, &score) < 1e-5,
+                        "{tag} score {}",
+                        max_diff(&out.score, &score)
+                    );
+                    assert!(
+                        max_diff(&out.size, &size) < 1e-5,
+                        "{tag} size {}",
+                        max_diff(&out.size, &size)
+                    );
+                    assert!(
+                        max_diff(&out.offset, &offset) < 1e-4,
+                        "{tag} offset {}",
+                        max_diff(&out.offset, &offset)
+                    );
+                    // A second pass on the same buffers gives the same bits.
+                    let mut again = HeadMaps::default();
+                    net.forward(&z, &x, &mut again).unwrap();
+                    assert_eq!(again, out, "{tag} repeat");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn rejects_wrong_input_sizes_and_bad_configs() {
+        let cfg = ModelConfig {
+            embed_dim: 16,
+            depth: 1,
+            num_heads: 2,
+            mlp_ratio: 2,
+            patch_size: 8,
+            template_size: 16,
+            search_size: 16,
+            head_channels: 8,
+        };
+        let w = SyntheticWeights::new(&cfg, 3);
+        let mut net = FastNetwork::new(&cfg, &w, 1).unwrap();
+        let mut out = HeadMaps::default();
+        let err = net
+            .forward(&[0.0; 5], &vec![0.0; 3 * 256], &mut out)
+            .unwrap_err();
+        assert!(
+            matches!(
+                err,
+                NetworkError::InputSize {
+                    what: "template",
+                    got: 5,
+                    ..
+                }
+            ),
+            "{err}"
+        );
+        let bad = ModelConfig {
+            num_heads: 3,
+            ..cfg.clone()
+        };
+        assert!(matches!(
+            FastNetwork::new(&bad, &w, 1),
+            Err(EngineError::Config(_))
+        ));
+        let wider = ModelConfig {
+            embed_dim: 32,
+            ..cfg
+        };
+        match FastNetwork::new(&wider, &w, 1) {
+            Err(EngineError::ParamShape { name, .. }) => {
+                assert_eq!(name, "backbone.patch_embed.proj.weight")
+            }
+            other => panic!("expected a shape error, got {other:?}"),
+        }
+    }
+}
