@@ -17,6 +17,11 @@ pub mod params;
 #[cfg(test)]
 mod reference;
 
+use std::path::Path;
+
+use crate::model::{Weights, WeightsError};
+use crate::tracker::TrackingNetwork;
+
 pub use cpu::Isa;
 pub use network::{FastNetwork, Trace};
 pub use params::{inference_param_shapes, ParamSource, SyntheticWeights};
@@ -46,4 +51,62 @@ pub enum EngineError {
     /// The thread pool could not be created.
     #[error("thread pool: {0}")]
     ThreadPool(String),
+    /// The checkpoint could not be read.
+    #[error(transparent)]
+    Weights(#[from] WeightsError),
+}
+
+impl ParamSource for Weights {
+    fn param(&self, name: &str, shape: &[usize]) -> Result<&[f32], EngineError> {
+        Ok(&self.require(name, shape)?.data)
+    }
+}
+
+/// Which implementation of the ORTrack network runs the forward passes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum EngineKind {
+    /// [`FastNetwork`], this module's engine (the default).
+    #[default]
+    Fast,
+}
+
+impl std::fmt::Display for EngineKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            EngineKind::Fast => "fast",
+        })
+    }
+}
+
+impl std::str::FromStr for EngineKind {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "fast" => Ok(EngineKind::Fast),
+            other => Err(format!("unknown engine {other:?} (available: fast)")),
+        }
+    }
+}
+
+impl FastNetwork {
+    /// Loads a checkpoint (any format [`Weights::load`] reads) and builds the
+    /// engine for the configuration stored in or inferred from it.
+    pub fn load(path: impl AsRef<Path>, threads: usize) -> Result<Self, EngineError> {
+        let w = Weights::load(path)?;
+        let cfg = w.config()?;
+        Self::new(&cfg, &w, threads)
+    }
+}
+
+/// The network the tracker, `track`, `eval`, `forward` and `bench` run: the
+/// checkpoint at `path` on engine `kind` with `threads` threads.
+pub fn load_network(
+    path: impl AsRef<Path>,
+    kind: EngineKind,
+    threads: usize,
+) -> Result<Box<dyn TrackingNetwork>, EngineError> {
+    match kind {
+        EngineKind::Fast => Ok(Box::new(FastNetwork::load(path, threads)?)),
+    }
 }

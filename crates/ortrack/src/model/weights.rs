@@ -312,10 +312,12 @@ impl Weights {
             None => 256,
             Some(t) => match t.shape[..] {
                 [c, d, 3, 3] if d == embed_dim => c,
-                _ => return Err(err(format!(
+                _ => {
+                    return Err(err(format!(
                     "`box_head.conv1_ctr.0.weight` has shape {:?}, expected [C, {embed_dim}, 3, 3]",
                     t.shape
-                ))),
+                )))
+                }
             },
         };
         Ok(ModelConfig {
