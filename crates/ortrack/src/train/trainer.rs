@@ -147,6 +147,61 @@ pub trait TemplateMasker {
     fn mask(&self, template: &Tensor, rng: &mut ChaCha8Rng) -> candle_core::Result<Tensor>;
 }
 
+impl TemplateMasker for crate::train::masking::Masking {
+    /// One mask per sample, a masked block zeroed in every channel.
+    fn mask(&self, template: &Tensor, rng: &mut ChaCha8Rng) -> candle_core::Result<Tensor> {
+        let (b, _, h, w) = template.dims4()?;
+        let (rows, cols) = self.grid();
+        if rows == 0 || cols == 0 || h % rows != 0 || w % cols != 0 {
+            candle_core::bail!("template {h}x{w} does not split into the {rows}x{cols} mask grid");
+        }
+        let (bh, bw) = (h / rows, w / cols);
+        let mut keep = vec![1f32; b * h * w];
+        for i in 0..b {
+            let m = self.sample(rng);
+            for r in 0..rows {
+                for c in 0..cols {
+                    if m.is_masked(r, c) {
+                        for y in r * bh..(r + 1) * bh {
+                            keep[(i * h + y) * w + c * bw..(i * h + y) * w + (c + 1) * bw]
+                                .fill(0.0);
+                        }
+                    }
+                }
+            }
+        }
+        let keep =
+            Tensor::from_vec(keep, (b, 1, h, w), template.device())?.to_dtype(template.dtype())?;
+        template.broadcast_mul(&keep)
+    }
+}
+
+/// The masking operator of `TRAIN.MASKING` for the run's template size (blocks of
+/// one patch), or `None` when ORR is off.
+pub fn masking_from_config(
+    cfg: &RunConfig,
+) -> Result<Option<crate::train::masking::Masking>, TrainError> {
+    use crate::train::masking::{Masking, MaskingKind};
+    if !cfg.train.orr.enabled {
+        return Ok(None);
+    }
+    let kind = match cfg.train.masking.operator.as_str() {
+        "cox" => MaskingKind::Cox,
+        "uniform" => MaskingKind::Uniform,
+        _ => MaskingKind::None,
+    };
+    let size = cfg.data.template.size;
+    Masking::new(
+        kind,
+        size,
+        size,
+        cfg.model.backbone.stride,
+        cfg.train.masking.ratio,
+    )
+    .map(Some)
+    .map_err(|e| TrainError::Setup(format!("TRAIN.MASKING: {e}")))
+}
+
 /// The distillation part of a student run.
 pub struct Distillation<'a> {
     /// The frozen teacher.
@@ -1003,6 +1058,37 @@ pub(crate) mod tests {
         let l = losses_of(d.path());
         assert_eq!(l.len(), 3);
         assert!(l[2].1 < l[0].1, "loss falls: {l:?}");
+    }
+
+    #[test]
+    fn cox_masker_zeroes_whole_blocks_in_every_channel() {
+        let mut cfg = RunConfig::from_yaml("", "t", &[]).unwrap();
+        cfg.data.template.size = 64;
+        let m = masking_from_config(&cfg).unwrap().unwrap();
+        let z = Tensor::ones((8, 3, 64, 64), DType::F32, &Device::Cpu).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let out = m.mask(&z, &mut rng).unwrap();
+        let v: Vec<f32> = out.flatten_all().unwrap().to_vec1().unwrap();
+        let mut masked_blocks = 0;
+        for i in 0..8 {
+            for by in 0..4 {
+                for bx in 0..4 {
+                    let mut zeros = 0;
+                    for c in 0..3 {
+                        for y in by * 16..by * 16 + 16 {
+                            for x in bx * 16..bx * 16 + 16 {
+                                zeros += (v[((i * 3 + c) * 64 + y) * 64 + x] == 0.0) as usize;
+                            }
+                        }
+                    }
+                    assert!(zeros == 0 || zeros == 3 * 256, "partial block");
+                    masked_blocks += (zeros > 0) as usize;
+                }
+            }
+        }
+        assert!(masked_blocks > 0, "some blocks masked over 8 samples");
+        cfg.train.orr.enabled = false;
+        assert!(masking_from_config(&cfg).unwrap().is_none());
     }
 
     #[test]
