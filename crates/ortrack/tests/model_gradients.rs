@@ -73,6 +73,40 @@ fn inputs(cfg: &ModelConfig, b: usize, dtype: DType) -> (Tensor, Tensor) {
     )
 }
 
+/// Overwrites every variable with seeded values (candle's own initialisers draw from an
+/// unseeded RNG), so that each test sees the same network on every run.
+fn seed_varmap(vm: &VarMap, seed: u64) {
+    use rand::Rng;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let data = vm.data().lock().unwrap();
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    for name in names {
+        let v = &data[name];
+        let shape = v.as_tensor().dims().to_vec();
+        let n: usize = shape.iter().product();
+        let mut u = || rng.random_range(-1.0f64..1.0);
+        let vals: Vec<f64> = if name.ends_with("running_var") {
+            (0..n).map(|_| 1.0 + 0.5 * u().abs()).collect()
+        } else if shape.len() == 1 && name.ends_with(".weight") {
+            (0..n).map(|_| 1.0 + 0.1 * u()).collect()
+        } else if shape.len() == 1 {
+            (0..n).map(|_| 0.1 * u()).collect()
+        } else if name.contains("pos_embed") {
+            (0..n).map(|_| 0.02 * u()).collect()
+        } else {
+            // Variance 1 / fan_in: activations keep their scale through the layers.
+            let a = (3.0 / (n / shape[0]) as f64).sqrt();
+            (0..n).map(|_| a * u()).collect()
+        };
+        let t = Tensor::from_vec(vals, shape.as_slice(), &Device::Cpu)
+            .unwrap()
+            .to_dtype(v.dtype())
+            .unwrap();
+        v.set(&t).unwrap();
+    }
+}
+
 fn var(vm: &VarMap, name: &str) -> Var {
     vm.data()
         .lock()
@@ -93,6 +127,7 @@ fn coverage(depth: usize) {
     let dev = Device::Cpu;
     let vm = VarMap::new();
     let mut model = OrTrack::new(VarBuilder::from_varmap(&vm, DType::F32, &dev), &cfg).unwrap();
+    seed_varmap(&vm, 11);
     model.set_drop_path_rate(0.1);
     let specs = parameter_specs(&cfg);
     // Every tensor of the network is in the VarMap under its PyTorch key, and nothing else.
@@ -177,6 +212,7 @@ fn gradients_match_finite_differences() {
     let dev = Device::Cpu;
     let vm = VarMap::new();
     let model = OrTrack::new(VarBuilder::from_varmap(&vm, DType::F64, &dev), &cfg).unwrap();
+    seed_varmap(&vm, 12);
     let (z, x) = inputs(&cfg, 2, DType::F64);
     for train in [true, false] {
         let run = |seed: u64| -> f64 {
