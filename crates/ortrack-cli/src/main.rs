@@ -19,6 +19,8 @@ struct Cli {
 enum Command {
     /// Print the network's parameter count and multiply-accumulates.
     Profile(cmd::profile::Args),
+    /// Generate the synthetic UAV-like occlusion benchmark (UAV123 or GOT-10k layout).
+    Synth(cmd::synth::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -29,5 +31,6 @@ fn main() -> anyhow::Result<()> {
         .init();
     match cli.command {
         Command::Profile(a) => cmd::profile::run(a),
+        Command::Synth(a) => cmd::synth::run(a),
     }
 }

@@ -3,6 +3,7 @@
 
 pub mod frame;
 pub mod frame_dir;
+pub mod synth;
 
 pub use frame::{Frame, FrameBuf, FrameError};
 pub use frame_dir::{FrameDir, FrameDirError};

@@ -1,0 +1,310 @@
+//! Writing sequences to disk in the UAV123 and GOT-10k layouts (every file is
+//! written to a temporary name and renamed into place).
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use super::render::Visibility;
+use super::{
+    AttributeTracker, Attributes, Layout, OcclusionLevel, SequenceRenderer, SynthAssets,
+    SynthConfig, SynthError,
+};
+
+/// What was generated for one sequence.
+#[derive(Clone, Debug, Serialize)]
+pub struct SequenceSummary {
+    /// Sequence name.
+    pub name: String,
+    /// Object class of the target.
+    pub object_class: &'static str,
+    /// Occlusion level.
+    pub occlusion: OcclusionLevel,
+    /// Number of frames.
+    pub frames: usize,
+    /// Frames without ground truth (target fully occluded or out of view).
+    pub absent_frames: usize,
+    /// Frames where an occluder hides part (not all) of the target.
+    pub partially_occluded_frames: usize,
+    /// Planned occluder crossings.
+    pub planned_occlusions: usize,
+    /// Measured UAV123 attributes.
+    pub attributes: Attributes,
+}
+
+/// What [`generate`] wrote.
+#[derive(Clone, Debug, Serialize)]
+pub struct SynthSummary {
+    /// The configuration.
+    pub config: SynthConfig,
+    /// One entry per sequence, in order.
+    pub sequences: Vec<SequenceSummary>,
+}
+
+impl SynthSummary {
+    /// Frames written in all.
+    pub fn total_frames(&self) -> usize {
+        self.sequences.iter().map(|s| s.frames).sum()
+    }
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same directory.
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SynthError> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    std::fs::write(&tmp, bytes).map_err(|source| SynthError::Io {
+        action: "cannot write",
+        path: tmp.clone(),
+        source,
+    })?;
+    std::fs::rename(&tmp, path).map_err(|source| SynthError::Io {
+        action: "cannot rename into",
+        path: path.into(),
+        source,
+    })
+}
+
+fn mkdir(p: &Path) -> Result<(), SynthError> {
+    std::fs::create_dir_all(p).map_err(|source| SynthError::Io {
+        action: "cannot create directory",
+        path: p.into(),
+        source,
+    })
+}
+
+/// Encodes an RGB image as baseline JPEG with the `jpeg-encoder` crate, the
+/// generator's encoder (integer-only: the bytes do not depend on the CPU).
+pub fn encode_jpeg(
+    image: &image::RgbImage,
+    quality: u8,
+) -> Result<Vec<u8>, Box<dyn std::error::Error + Send + Sync>> {
+    let mut out = Vec::with_capacity((image.width() * image.height() / 4) as usize);
+    let enc = jpeg_encoder::Encoder::new(&mut out, quality);
+    let (w, h) = (
+        u16::try_from(image.width())?,
+        u16::try_from(image.height())?,
+    );
+    enc.encode(image.as_raw(), w, h, jpeg_encoder::ColorType::Rgb)?;
+    Ok(out)
+}
+
+/// GOT-10k cover level (0..=8) of a visible ratio: 0 for 0 %, 1..=7 for
+/// (0,15], (15,30], ..., (75,90], (90,100) percent, 8 for fully visible.
+pub fn cover_level(v: &Visibility) -> u8 {
+    if v.visible == 0 {
+        0
+    } else if v.visible == v.footprint {
+        8
+    } else {
+        // ceil(ratio / 0.15) in integers, at most 7.
+        let num = v.visible as u64 * 100;
+        let den = v.footprint as u64 * 15;
+        num.div_ceil(den).clamp(1, 7) as u8
+    }
+}
+
+/// `hidden,outside`: fractions of the whole target hidden by occluders and
+/// outside the image (4 decimals).
+fn occlusion_line(v: &Visibility) -> String {
+    if v.footprint == 0 {
+        return "0.0000,1.0000".into();
+    }
+    let fp = v.footprint as f64;
+    format!(
+        "{:.4},{:.4}",
+        (v.in_view - v.visible) as f64 / fp,
+        (v.footprint - v.in_view) as f64 / fp
+    )
+}
+
+/// Generates `config` under `out` (see [`Layout`]) and returns what was written.
+pub fn generate(config: &SynthConfig, out: &Path) -> Result<SynthSummary, SynthError> {
+    generate_with_progress(config, out, &|_| {})
+}
+
+/// [`generate`], calling `progress(1)` after each frame is written (from worker
+/// threads; sequences are generated in parallel, each from its own stream, so
+/// the files do not depend on the thread count).
+pub fn generate_with_progress(
+    config: &SynthConfig,
+    out: &Path,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<SynthSummary, SynthError> {
+    config.validate()?;
+    let assets = SynthAssets::load(config)?;
+    mkdir(out)?;
+    let sequences: Vec<SequenceSummary> = (0..config.sequences)
+        .into_par_iter()
+        .map(|i| write_sequence(config, &assets, i, out, progress))
+        .collect::<Result<_, _>>()?;
+    match config.layout {
+        Layout::Uav123 => {
+            let list: Vec<serde_json::Value> = sequences
+                .iter()
+                .map(|s| {
+                    serde_json::json!({
+                        "name": s.name,
+                        "path": format!("data_seq/UAV123/{}", s.name),
+                        "startFrame": 1,
+                        "endFrame": s.frames,
+                        "nz": 6,
+                        "ext": "jpg",
+                        "anno_path": format!("anno/UAV123/{}.txt", s.name),
+                        "object_class": s.object_class,
+                    })
+                })
+                .collect();
+            let json = serde_json::to_string_pretty(&list).expect("plain JSON values");
+            write_atomic(&out.join("synth.json"), format!("{json}\n").as_bytes())?;
+        }
+        Layout::Got10k => {
+            let mut list = String::new();
+            for s in &sequences {
+                writeln!(list, "{}", s.name).expect("write to String");
+            }
+            write_atomic(&out.join("train").join("list.txt"), list.as_bytes())?;
+        }
+    }
+    Ok(SynthSummary {
+        config: config.clone(),
+        sequences,
+    })
+}
+
+fn write_sequence(
+    config: &SynthConfig,
+    assets: &SynthAssets,
+    index: usize,
+    out: &Path,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<SequenceSummary, SynthError> {
+    let r = SequenceRenderer::new(config, assets, index)?;
+    let name = r.name().to_string();
+    let (class, level, planned) = (r.class(), r.level(), r.planned_occlusions());
+    let (frame_dir, frame_name): (PathBuf, fn(usize) -> String) = match config.layout {
+        Layout::Uav123 => (out.join("data_seq").join("UAV123").join(&name), |i| {
+            format!("{:06}.jpg", i + 1)
+        }),
+        Layout::Got10k => (out.join("train").join(&name), |i| {
+            format!("{:08}.jpg", i + 1)
+        }),
+    };
+    mkdir(&frame_dir)?;
+    let mut att = AttributeTracker::default();
+    let (mut gt, mut occ, mut absence, mut cover) =
+        (String::new(), String::new(), String::new(), String::new());
+    let (mut absent, mut partial, mut frames) = (0, 0, 0);
+    for f in r {
+        att.observe(&f);
+        let jpg =
+            encode_jpeg(&f.image, config.jpeg_quality).map_err(|source| SynthError::Encode {
+                sequence: name.clone(),
+                frame: f.index + 1,
+                source,
+            })?;
+        write_atomic(&frame_dir.join(frame_name(f.index)), &jpg)?;
+        let v = &f.visibility;
+        match (f.gt, config.layout) {
+            (Some(b), Layout::Uav123) => writeln!(gt, "{},{},{},{}", b.x, b.y, b.w, b.h),
+            (None, Layout::Uav123) => writeln!(gt, "NaN,NaN,NaN,NaN"),
+            (Some(b), Layout::Got10k) => {
+                writeln!(gt, "{}.0000,{}.0000,{}.0000,{}.0000", b.x, b.y, b.w, b.h)
+            }
+            (None, Layout::Got10k) => writeln!(gt, "0.0000,0.0000,0.0000,0.0000"),
+        }
+        .expect("write to String");
+        writeln!(occ, "{}", occlusion_line(v)).expect("write to String");
+        writeln!(absence, "{}", u8::from(f.gt.is_none())).expect("write to String");
+        writeln!(cover, "{}", cover_level(v)).expect("write to String");
+        absent += usize::from(f.gt.is_none());
+        partial += usize::from(v.visible > 0 && v.visible < v.in_view);
+        frames += 1;
+        progress(1);
+    }
+    let attributes = att.finish();
+    let flags: Vec<&str> = attributes
+        .flags()
+        .iter()
+        .map(|&b| if b { "1" } else { "0" })
+        .collect();
+    match config.layout {
+        Layout::Uav123 => {
+            let anno = out.join("anno").join("UAV123");
+            mkdir(&anno.join("att"))?;
+            mkdir(&anno.join("occ"))?;
+            write_atomic(&anno.join(format!("{name}.txt")), gt.as_bytes())?;
+            write_atomic(
+                &anno.join("att").join(format!("{name}.txt")),
+                format!("{}\n", flags.join(",")).as_bytes(),
+            )?;
+            write_atomic(
+                &anno.join("occ").join(format!("{name}.txt")),
+                occ.as_bytes(),
+            )?;
+        }
+        Layout::Got10k => {
+            write_atomic(&frame_dir.join("groundtruth.txt"), gt.as_bytes())?;
+            write_atomic(&frame_dir.join("absence.label"), absence.as_bytes())?;
+            write_atomic(&frame_dir.join("cover.label"), cover.as_bytes())?;
+            write_atomic(&frame_dir.join("occlusion.txt"), occ.as_bytes())?;
+            let meta = format!(
+                "[METAINFO]\nurl: synthetic\nbegin_time: 0\nend_time: {frames}\nanno_fps: 30Hz\nobject_class: {class}\n\
+                 motion_class: moving\nmajor_class: {class}\nroot_class: object\nmotion_adverb: {}\nresolution: ({}, {})\n",
+                level.name(),
+                config.width,
+                config.height
+            );
+            write_atomic(&frame_dir.join("meta_info.ini"), meta.as_bytes())?;
+        }
+    }
+    Ok(SequenceSummary {
+        name,
+        object_class: class,
+        occlusion: level,
+        frames,
+        absent_frames: absent,
+        partially_occluded_frames: partial,
+        planned_occlusions: planned,
+        attributes,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn vis(footprint: u32, in_view: u32, visible: u32) -> Visibility {
+        Visibility {
+            x0: 0,
+            y0: 0,
+            w: 0,
+            h: 0,
+            mask: Vec::new(),
+            footprint,
+            in_view,
+            visible,
+        }
+    }
+
+    #[test]
+    fn cover_levels_follow_got10k_bins() {
+        assert_eq!(cover_level(&vis(100, 100, 0)), 0);
+        assert_eq!(cover_level(&vis(100, 100, 1)), 1);
+        assert_eq!(cover_level(&vis(100, 100, 15)), 1);
+        assert_eq!(cover_level(&vis(100, 100, 16)), 2);
+        assert_eq!(cover_level(&vis(100, 100, 90)), 6);
+        assert_eq!(cover_level(&vis(100, 100, 91)), 7);
+        assert_eq!(cover_level(&vis(100, 100, 99)), 7);
+        assert_eq!(cover_level(&vis(100, 100, 100)), 8);
+        assert_eq!(cover_level(&vis(100, 50, 50)), 4); // truncation counts too
+    }
+
+    #[test]
+    fn occlusion_line_splits_hidden_and_outside() {
+        assert_eq!(occlusion_line(&vis(200, 100, 50)), "0.2500,0.5000");
+        assert_eq!(occlusion_line(&vis(0, 0, 0)), "0.0000,1.0000");
+    }
+}
