@@ -17,6 +17,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Score raw tracking results on a benchmark (tables, JSON, CSV, plots).
+    Analyze(cmd::analyze::Args),
     /// Print the network's parameter count and multiply-accumulates.
     Profile(cmd::profile::Args),
     /// Generate the synthetic UAV-like occlusion benchmark (UAV123 or GOT-10k layout).
@@ -30,6 +32,7 @@ fn main() -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .init();
     match cli.command {
+        Command::Analyze(a) => cmd::analyze::run(a),
         Command::Profile(a) => cmd::profile::run(a),
         Command::Synth(a) => cmd::synth::run(a),
     }

@@ -1,0 +1,592 @@
+//! The on-disk layouts, one reader per benchmark.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use super::{
+    io_err, list_dir, same_sequence, Benchmark, BenchmarkKind, DatasetError, LoadOptions, Sequence,
+};
+use crate::eval::metrics::BBox;
+use crate::eval::results::{read_boxes, read_numbers};
+
+/// UAV123's 12 attribute flags, in the order of `anno/UAV123/att/<seq>.txt`.
+pub const UAV123_ATTRIBUTES: [&str; 12] = [
+    "SV", "ARC", "LR", "FM", "FOC", "POC", "OV", "BC", "IV", "VC", "CM", "SOB",
+];
+
+/// VisDrone2018-SOT's 12 attribute flags, in the order of
+/// `attributes/<seq>_attr.txt` (the VisDrone toolkit's alphabetical order).
+pub const VISDRONE_ATTRIBUTES: [&str; 12] = [
+    "ARC", "BC", "CM", "FM", "FOC", "IV", "LR", "OV", "POC", "SOB", "SV", "VC",
+];
+
+/// DTB70's 11 attribute flags, in the order read from `<seq>/attributes.txt`
+/// (the order of the DTB70 paper's attribute table).
+pub const DTB70_ATTRIBUTES: [&str; 11] = [
+    "SV", "ARV", "OCC", "DEF", "FCM", "IPR", "OPR", "OV", "BC", "SOA", "MB",
+];
+
+const IMAGE_EXTS: [&str; 4] = ["jpg", "jpeg", "png", "bmp"];
+
+#[derive(Deserialize)]
+#[serde(rename_all = "camelCase")]
+struct TableEntry {
+    name: String,
+    path: String,
+    start_frame: usize,
+    end_frame: usize,
+    nz: Option<usize>,
+    ext: Option<String>,
+    #[serde(rename = "anno_path")]
+    anno_path: Option<String>,
+}
+
+static UAV123_TABLE: &str = include_str!("../../../assets/benchmarks/uav123.json");
+static UAV123_10FPS_TABLE: &str = include_str!("../../../assets/benchmarks/uav123_10fps.json");
+
+fn table(kind: BenchmarkKind) -> Vec<TableEntry> {
+    let text = match kind {
+        BenchmarkKind::Uav123 => UAV123_TABLE,
+        _ => UAV123_10FPS_TABLE,
+    };
+    // The tables are compiled in and covered by a test.
+    serde_json::from_str(text).expect("embedded UAV123 sequence table is valid JSON")
+}
+
+/// Reads benchmark `kind` at `root`.
+pub fn load(
+    kind: BenchmarkKind,
+    root: &Path,
+    opts: &LoadOptions,
+) -> Result<Benchmark, DatasetError> {
+    if !root.is_dir() {
+        return Err(DatasetError::Missing {
+            what: "benchmark root",
+            path: root.to_path_buf(),
+        });
+    }
+    let mut sequences = match kind {
+        BenchmarkKind::Uav123 | BenchmarkKind::Uav123_10fps => uav123(kind, root, opts)?,
+        BenchmarkKind::Uav123Layout => uav123_layout(root, opts)?,
+        BenchmarkKind::Dtb70 => otb_like(kind, root, opts)?,
+        BenchmarkKind::Otb => otb_like(kind, root, opts)?,
+        BenchmarkKind::Uavdt => uavdt(root, opts)?,
+        BenchmarkKind::VisDrone2018 => visdrone(root, opts)?,
+        BenchmarkKind::Lasot => lasot(root, opts)?,
+        BenchmarkKind::Got10kVal => got10k_val(root, opts)?,
+    };
+    if opts.check_frames {
+        for s in &sequences {
+            check_frames(s)?;
+        }
+    }
+    if !opts.sequences.is_empty() {
+        let mut picked = Vec::new();
+        for want in &opts.sequences {
+            match sequences.iter().position(|s| same_sequence(&s.name, want)) {
+                Some(i) => picked.push(sequences.swap_remove(i)),
+                None => {
+                    if !picked
+                        .iter()
+                        .any(|s: &Sequence| same_sequence(&s.name, want))
+                    {
+                        return Err(DatasetError::UnknownSequence {
+                            benchmark: kind.display_name().into(),
+                            name: want.clone(),
+                        });
+                    }
+                }
+            }
+        }
+        sequences = picked;
+    }
+    Ok(Benchmark {
+        kind,
+        root: root.to_path_buf(),
+        sequences,
+    })
+}
+
+/// Whether a sequence is wanted, so unwanted ones are not read at all.
+fn wanted(opts: &LoadOptions, name: &str) -> bool {
+    opts.sequences.is_empty() || opts.sequences.iter().any(|w| same_sequence(w, name))
+}
+
+fn check_frames(s: &Sequence) -> Result<(), DatasetError> {
+    for f in &s.frames {
+        if !f.is_file() {
+            return Err(DatasetError::Missing {
+                what: "frame",
+                path: f.clone(),
+            });
+        }
+    }
+    if s.frames.len() != s.ground_truth.len() {
+        return Err(DatasetError::Invalid {
+            path: s
+                .frames
+                .first()
+                .and_then(|f| f.parent())
+                .unwrap_or(Path::new(""))
+                .to_path_buf(),
+            why: format!(
+                "sequence {}: {} frames but {} ground-truth boxes",
+                s.name,
+                s.frames.len(),
+                s.ground_truth.len()
+            ),
+        });
+    }
+    Ok(())
+}
+
+fn numbered(
+    dir: &Path,
+    prefix: &str,
+    digits: usize,
+    ext: &str,
+    range: std::ops::RangeInclusive<usize>,
+) -> Vec<PathBuf> {
+    range
+        .map(|i| dir.join(format!("{prefix}{i:0digits$}.{ext}")))
+        .collect()
+}
+
+/// Sorted image files of a folder.
+fn images_in(dir: &Path) -> Result<Vec<PathBuf>, DatasetError> {
+    Ok(list_dir(dir)?
+        .into_iter()
+        .filter(|(n, p)| {
+            p.is_file()
+                && Path::new(n)
+                    .extension()
+                    .is_some_and(|e| IMAGE_EXTS.iter().any(|x| e.eq_ignore_ascii_case(x)))
+        })
+        .map(|(_, p)| p)
+        .collect())
+}
+
+fn require_file(path: PathBuf, what: &'static str) -> Result<PathBuf, DatasetError> {
+    if path.is_file() {
+        Ok(path)
+    } else {
+        Err(DatasetError::Missing { what, path })
+    }
+}
+
+/// Reads a flag file (one line of 0/1 values, comma or space separated) and
+/// names the set flags.
+fn read_flags(path: &Path, names: &[&str]) -> Result<Vec<String>, DatasetError> {
+    let v = read_numbers_in_line(path)?;
+    if v.len() != names.len() {
+        return Err(DatasetError::Invalid {
+            path: path.to_path_buf(),
+            why: format!(
+                "expected {} attribute flags ({}), found {}",
+                names.len(),
+                names.join(", "),
+                v.len()
+            ),
+        });
+    }
+    Ok(v.iter()
+        .zip(names)
+        .filter(|(f, _)| **f != 0.0)
+        .map(|(_, n)| n.to_string())
+        .collect())
+}
+
+/// All numbers of a file, any separator, any number of lines.
+fn read_numbers_in_line(path: &Path) -> Result<Vec<f64>, DatasetError> {
+    let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+    text.split(|c: char| c == ',' || c.is_whitespace())
+        .filter(|s| !s.is_empty())
+        .map(|s| {
+            s.parse::<f64>().map_err(|_| DatasetError::Invalid {
+                path: path.to_path_buf(),
+                why: format!("'{s}' is not a number"),
+            })
+        })
+        .collect()
+}
+
+fn sequence(
+    name: String,
+    frames: Vec<PathBuf>,
+    ground_truth: Vec<BBox>,
+    attributes: Vec<String>,
+) -> Sequence {
+    Sequence {
+        name,
+        frames,
+        ground_truth,
+        attributes,
+        target_visible: None,
+    }
+}
+
+fn uav123(
+    kind: BenchmarkKind,
+    root: &Path,
+    opts: &LoadOptions,
+) -> Result<Vec<Sequence>, DatasetError> {
+    let anno_folder = if kind == BenchmarkKind::Uav123 {
+        "anno/UAV123"
+    } else {
+        "anno/UAV123_10fps"
+    };
+    let anno_dir = root.join(anno_folder);
+    if !anno_dir.is_dir() {
+        return Err(DatasetError::Missing {
+            what: "annotation folder",
+            path: anno_dir,
+        });
+    }
+    let entries = table(kind);
+    // Annotation files the table does not know are reported, not silently read.
+    for (n, p) in list_dir(&anno_dir)? {
+        if let Some(stem) = n.strip_suffix(".txt") {
+            if !entries.iter().any(|e| same_sequence(&e.name, stem)) {
+                tracing::warn!(file = %p.display(), "annotation not among the 123 {} sequences (use --benchmark uav123-layout to read any sequence)", kind.display_name());
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for e in entries {
+        if !wanted(opts, &e.name) {
+            continue;
+        }
+        let bare = e.name.strip_prefix("uav_").unwrap_or(&e.name).to_string();
+        let anno = match &e.anno_path {
+            Some(a) => root.join(a),
+            None => anno_dir.join(format!("{bare}.txt")),
+        };
+        let gt = read_boxes(&require_file(anno, "annotation")?)?;
+        let frames = numbered(
+            &root.join(&e.path),
+            "",
+            e.nz.unwrap_or(6),
+            e.ext.as_deref().unwrap_or("jpg"),
+            e.start_frame..=e.end_frame,
+        );
+        let att = anno_dir.join("att").join(format!("{bare}.txt"));
+        let attributes = if att.is_file() {
+            read_flags(&att, &UAV123_ATTRIBUTES)?
+        } else {
+            Vec::new()
+        };
+        out.push(sequence(e.name, frames, gt, attributes));
+    }
+    Ok(out)
+}
+
+fn uav123_layout(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetError> {
+    let anno_dir = root.join("anno/UAV123");
+    let mut out = Vec::new();
+    for (n, p) in list_dir(&anno_dir)? {
+        if p.is_dir() {
+            if n == "att" {
+                continue;
+            }
+            return Err(DatasetError::Stray {
+                benchmark: "UAV123-layout".into(),
+                path: p,
+                why: "a folder among annotation files".into(),
+            });
+        }
+        let Some(stem) = n.strip_suffix(".txt") else {
+            continue;
+        };
+        let name = if stem.starts_with("uav_") {
+            stem.to_string()
+        } else {
+            format!("uav_{stem}")
+        };
+        if !wanted(opts, &name) {
+            continue;
+        }
+        let gt = read_boxes(&p)?;
+        let frames = if opts.check_frames {
+            let dir = root.join("data_seq/UAV123").join(stem);
+            if !dir.is_dir() {
+                return Err(DatasetError::Missing {
+                    what: "frame folder",
+                    path: dir,
+                });
+            }
+            images_in(&dir)?
+        } else {
+            Vec::new()
+        };
+        let att = anno_dir.join("att").join(&n);
+        let attributes = if att.is_file() {
+            read_flags(&att, &UAV123_ATTRIBUTES)?
+        } else {
+            Vec::new()
+        };
+        out.push(sequence(name, frames, gt, attributes));
+    }
+    if out.is_empty() && opts.sequences.is_empty() {
+        return Err(DatasetError::Missing {
+            what: "annotation files (*.txt)",
+            path: anno_dir,
+        });
+    }
+    // Stray frame folders (no annotation) are named.
+    if opts.check_frames && opts.sequences.is_empty() {
+        for (n, p) in list_dir(&root.join("data_seq/UAV123"))? {
+            if p.is_dir() && !out.iter().any(|s| same_sequence(&s.name, &n)) {
+                return Err(DatasetError::Stray {
+                    benchmark: "UAV123-layout".into(),
+                    path: p,
+                    why: format!("no annotation anno/UAV123/{n}.txt"),
+                });
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// DTB70 and OTB: one folder per sequence with `img/` and `groundtruth_rect.txt`.
+fn otb_like(
+    kind: BenchmarkKind,
+    root: &Path,
+    opts: &LoadOptions,
+) -> Result<Vec<Sequence>, DatasetError> {
+    let mut out = Vec::new();
+    for (name, dir) in list_dir(root)? {
+        if !dir.is_dir() {
+            continue;
+        }
+        let gt_path = dir.join("groundtruth_rect.txt");
+        if !gt_path.is_file() {
+            return Err(DatasetError::Stray {
+                benchmark: kind.display_name().into(),
+                path: dir,
+                why: "no groundtruth_rect.txt".into(),
+            });
+        }
+        if !wanted(opts, &name) {
+            continue;
+        }
+        let gt = read_boxes(&gt_path)?;
+        let img = dir.join("img");
+        let frames = match kind {
+            BenchmarkKind::Dtb70 => numbered(&img, "", 5, "jpg", 1..=gt.len()),
+            _ if opts.check_frames => images_in(&img)?,
+            _ => Vec::new(),
+        };
+        let attributes = if kind == BenchmarkKind::Dtb70 && dir.join("attributes.txt").is_file() {
+            read_flags(&dir.join("attributes.txt"), &DTB70_ATTRIBUTES)?
+        } else {
+            Vec::new()
+        };
+        out.push(sequence(name, frames, gt, attributes));
+    }
+    if out.is_empty() && opts.sequences.is_empty() {
+        return Err(DatasetError::Missing {
+            what: "sequence folders",
+            path: root.to_path_buf(),
+        });
+    }
+    Ok(out)
+}
+
+/// Sequences of a `sequences/<seq>/` + annotation-file layout.
+fn folder_sequences(
+    kind: BenchmarkKind,
+    root: &Path,
+    anno_of: impl Fn(&str) -> PathBuf,
+) -> Result<Vec<(String, PathBuf, PathBuf)>, DatasetError> {
+    let seq_dir = root.join("sequences");
+    let mut v = Vec::new();
+    for (name, dir) in list_dir(&seq_dir)? {
+        if !dir.is_dir() {
+            continue;
+        }
+        let anno = anno_of(&name);
+        if !anno.is_file() {
+            return Err(DatasetError::Stray {
+                benchmark: kind.display_name().into(),
+                path: dir,
+                why: format!("no annotation {}", anno.display()),
+            });
+        }
+        v.push((name, dir, anno));
+    }
+    if v.is_empty() {
+        return Err(DatasetError::Missing {
+            what: "sequence folders",
+            path: seq_dir,
+        });
+    }
+    Ok(v)
+}
+
+fn uavdt(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetError> {
+    let mut out = Vec::new();
+    for (name, dir, anno) in folder_sequences(BenchmarkKind::Uavdt, root, |n| {
+        root.join("anno").join(format!("{n}_gt.txt"))
+    })? {
+        if !wanted(opts, &name) {
+            continue;
+        }
+        let gt = read_boxes(&anno)?;
+        let frames = numbered(&dir, "img", 6, "jpg", 1..=gt.len());
+        out.push(sequence(name, frames, gt, Vec::new()));
+    }
+    Ok(out)
+}
+
+fn visdrone(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetError> {
+    let mut out = Vec::new();
+    for (name, dir, anno) in folder_sequences(BenchmarkKind::VisDrone2018, root, |n| {
+        root.join("annotations").join(format!("{n}.txt"))
+    })? {
+        if !wanted(opts, &name) {
+            continue;
+        }
+        let gt = read_boxes(&anno)?;
+        let frames = numbered(&dir, "img", 7, "jpg", 1..=gt.len());
+        let att = root.join("attributes").join(format!("{name}_attr.txt"));
+        let attributes = if att.is_file() {
+            read_flags(&att, &VISDRONE_ATTRIBUTES)?
+        } else {
+            Vec::new()
+        };
+        out.push(sequence(name, frames, gt, attributes));
+    }
+    Ok(out)
+}
+
+fn flags_per_frame(path: &Path) -> Result<Vec<bool>, DatasetError> {
+    Ok(read_numbers_in_line(path)?
+        .into_iter()
+        .map(|v| v != 0.0)
+        .collect())
+}
+
+fn lasot(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetError> {
+    let list = root.join("testing_set.txt");
+    let names: Vec<String> = if list.is_file() {
+        std::fs::read_to_string(&list)
+            .map_err(io_err(&list))?
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty())
+            .map(String::from)
+            .collect()
+    } else {
+        let mut v = Vec::new();
+        for (class, cdir) in list_dir(root)? {
+            if !cdir.is_dir() {
+                continue;
+            }
+            for (seq, sdir) in list_dir(&cdir)? {
+                if !sdir.is_dir() {
+                    continue;
+                }
+                if !seq.starts_with(&format!("{class}-")) {
+                    return Err(DatasetError::Stray {
+                        benchmark: "LaSOT".into(),
+                        path: sdir,
+                        why: format!("sequence folders of class {class} are named {class}-<n>"),
+                    });
+                }
+                v.push(seq);
+            }
+        }
+        v
+    };
+    let mut out = Vec::new();
+    for name in names {
+        if !wanted(opts, &name) {
+            continue;
+        }
+        let class = name.rsplit_once('-').map(|(c, _)| c).unwrap_or(&name);
+        let dir = root.join(class).join(&name);
+        let gt = read_boxes(&require_file(dir.join("groundtruth.txt"), "annotation")?)?;
+        let occ = flags_per_frame(&require_file(
+            dir.join("full_occlusion.txt"),
+            "occlusion flags",
+        )?)?;
+        let oov = flags_per_frame(&require_file(
+            dir.join("out_of_view.txt"),
+            "out-of-view flags",
+        )?)?;
+        if occ.len() != gt.len() || oov.len() != gt.len() {
+            return Err(DatasetError::Invalid {
+                path: dir,
+                why: format!(
+                    "{} boxes, {} occlusion flags, {} out-of-view flags",
+                    gt.len(),
+                    occ.len(),
+                    oov.len()
+                ),
+            });
+        }
+        let visible = occ.iter().zip(&oov).map(|(o, v)| !o && !v).collect();
+        let frames = numbered(&dir.join("img"), "", 8, "jpg", 1..=gt.len());
+        let mut s = sequence(name, frames, gt, Vec::new());
+        s.target_visible = Some(visible);
+        out.push(s);
+    }
+    Ok(out)
+}
+
+fn got10k_val(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetError> {
+    let base = if root.join("val").is_dir() {
+        root.join("val")
+    } else {
+        root.to_path_buf()
+    };
+    let list = base.join("list.txt");
+    let names: Vec<String> = if list.is_file() {
+        std::fs::read_to_string(&list)
+            .map_err(io_err(&list))?
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty())
+            .map(String::from)
+            .collect()
+    } else {
+        list_dir(&base)?
+            .into_iter()
+            .filter(|(_, p)| p.is_dir())
+            .map(|(n, _)| n)
+            .collect()
+    };
+    let mut out = Vec::new();
+    for name in names {
+        let dir = base.join(&name);
+        let gt_path = dir.join("groundtruth.txt");
+        if !gt_path.is_file() {
+            return Err(DatasetError::Stray {
+                benchmark: "GOT-10k val".into(),
+                path: dir,
+                why: "no groundtruth.txt".into(),
+            });
+        }
+        if !wanted(opts, &name) {
+            continue;
+        }
+        let gt = read_boxes(&gt_path)?;
+        let absence = dir.join("absence.label");
+        let visible = if absence.is_file() {
+            Some(
+                read_numbers(&absence)?
+                    .into_iter()
+                    .map(|a| a == 0.0)
+                    .collect(),
+            )
+        } else {
+            None
+        };
+        let frames = numbered(&dir, "", 8, "jpg", 1..=gt.len());
+        let mut s = sequence(name, frames, gt, Vec::new());
+        s.target_visible = visible;
+        out.push(s);
+    }
+    Ok(out)
+}
