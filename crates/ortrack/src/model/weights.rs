@@ -132,10 +132,17 @@ impl Weights {
             path: path.to_path_buf(),
             source,
         })?;
+        Self::from_bytes(path, &bytes)
+    }
+
+    /// Reads a checkpoint held in memory (the formats of [`Weights::load`], e.g. a
+    /// model embedded with `include_bytes!`); `path` names it in error messages.
+    pub fn from_bytes(path: impl AsRef<Path>, bytes: &[u8]) -> Result<Weights, WeightsError> {
+        let path = path.as_ref();
         let w = if bytes.starts_with(b"PK\x03\x04") {
-            load_torch_zip(path, &bytes)?
-        } else if looks_like_safetensors(&bytes) {
-            load_safetensors(path, &bytes)?
+            load_torch_zip(path, bytes)?
+        } else if looks_like_safetensors(bytes) {
+            load_safetensors(path, bytes)?
         } else if bytes.first() == Some(&0x80) {
             return Err(not_ckpt(
                 path,

@@ -1,0 +1,67 @@
+# Student of the planned demo model (issue 9), distilled with AFKD from
+# configs/demo_teacher.yaml. Status: not run yet (the teacher is not trained).
+#   ortrack distill --teacher /work/demo-run/teacher/checkpoints/ep0008.safetensors \
+#     --config configs/demo_student.yaml \
+#     --data GOT10K=/work/demo-run/synth-train --output /work/demo-run/student
+# Same crops and width as the teacher, 2 blocks (the teacher has 4), initialised from
+# the teacher's first 2 blocks and its head.
+DATA:
+  MAX_SAMPLE_INTERVAL: 100
+  SEARCH:
+    CENTER_JITTER: 3
+    FACTOR: 4.0
+    SCALE_JITTER: 0.25
+    SIZE: 128
+  TEMPLATE:
+    CENTER_JITTER: 0
+    FACTOR: 2.0
+    SCALE_JITTER: 0
+    SIZE: 64
+  TRAIN:
+    DATASETS_NAME: [GOT10K]
+    DATASETS_RATIO: [1]
+    SAMPLE_PER_EPOCH: 512
+  VAL:
+    ENABLED: False
+    DATASETS_NAME: []
+    SAMPLE_PER_EPOCH: 64
+MODEL:
+  PRETRAIN_FILE: ""
+  IS_DISTILL: True
+  BACKBONE:
+    TYPE: deit_tiny_patch16_224
+    STRIDE: 16
+    EMBED_DIM: 128
+    DEPTH: 2
+    NUM_HEADS: 2
+  HEAD:
+    TYPE: CENTER
+    NUM_CHANNELS: 64
+TRAIN:
+  BACKBONE_MULTIPLIER: 1.0    # the reference's 0.1 protects ImageNet weights; ours start random
+  DROP_PATH_RATE: 0.0         # a short run from scratch under-fits, it does not over-fit
+  BATCH_SIZE: 8
+  EPOCH: 5
+  LR: 0.0002
+  LR_DROP_EPOCH: 4
+  GRAD_CLIP_NORM: 0.1
+  NUM_WORKER: 1
+  PRINT_INTERVAL: 10
+  VAL_EPOCH_INTERVAL: 1
+  WEIGHT_DECAY: 0.0001
+  SEED: 42
+  CHECKPOINT_INTERVAL: 50
+  MASKING:
+    OPERATOR: cox
+    RATIO: 0.3
+  ORR:
+    ENABLED: True
+    GAMMA: 0.0002
+  AFKD:
+    KD: 0.00002
+    TAU0: 10.0
+    RHO: 10.0
+    STUDENT_INIT: teacher     # first DEPTH blocks and the head of the teacher
+TEST:
+  SEARCH_SIZE: 128
+  TEMPLATE_SIZE: 64

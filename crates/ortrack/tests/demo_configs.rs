@@ -1,0 +1,46 @@
+//! The demo model's training configs (`configs/demo_*.yaml`, issue 9) parse and
+//! describe the reduced architecture the tracker can run.
+
+use std::path::Path;
+
+use ortrack::model::ModelConfig;
+use ortrack::train::config::RunConfig;
+
+fn load(name: &str) -> RunConfig {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../configs")
+        .join(name);
+    RunConfig::load(&p, &[]).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+#[test]
+fn demo_configs_describe_the_reduced_teacher_and_student() {
+    let teacher = load("demo_teacher.yaml");
+    let student = load("demo_student.yaml");
+    let expected = ModelConfig {
+        embed_dim: 128,
+        depth: 4,
+        num_heads: 2,
+        mlp_ratio: 4,
+        patch_size: 16,
+        template_size: 64,
+        search_size: 128,
+        head_channels: 64,
+    };
+    assert_eq!(teacher.model_config().unwrap(), expected);
+    assert_eq!(
+        student.model_config().unwrap(),
+        ModelConfig {
+            depth: 2,
+            ..expected
+        }
+    );
+    assert!(teacher.train.orr.enabled && !teacher.model.is_distill);
+    assert!(student.model.is_distill);
+    assert_eq!(student.train.afkd.student_init, "teacher");
+    // The tracker crops with factors 2 / 4 whatever the crop size; training must match.
+    for c in [&teacher, &student] {
+        assert_eq!((c.data.template.factor, c.data.search.factor), (2.0, 4.0));
+        assert_eq!(c.data.train.datasets_name, vec!["GOT10K".to_string()]);
+    }
+}
