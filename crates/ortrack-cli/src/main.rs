@@ -19,6 +19,8 @@ struct Cli {
 enum Command {
     /// Score raw tracking results on a benchmark (tables, JSON, CSV, plots).
     Analyze(cmd::analyze::Args),
+    /// Statistics and example renderings of the ORR masking operators (m_C, m_U).
+    Mask(cmd::mask::Args),
     /// Print the network's parameter count and multiply-accumulates.
     Profile(cmd::profile::Args),
     /// Generate the synthetic UAV-like occlusion benchmark (UAV123 or GOT-10k layout).
@@ -33,6 +35,7 @@ fn main() -> anyhow::Result<()> {
         .init();
     match cli.command {
         Command::Analyze(a) => cmd::analyze::run(a),
+        Command::Mask(a) => cmd::mask::run(a),
         Command::Profile(a) => cmd::profile::run(a),
         Command::Synth(a) => cmd::synth::run(a),
     }

@@ -468,6 +468,32 @@ impl Masking {
         }
     }
 
+    /// Masks a batch of CHW templates in place (`batch x channels x height x width`,
+    /// row-major), one independent draw per template, in batch order.
+    pub fn mask_batch<R: Rng + ?Sized>(
+        &self,
+        templates: &mut [f32],
+        channels: usize,
+        height: usize,
+        width: usize,
+        rng: &mut R,
+    ) -> Result<(), MaskingError> {
+        let per = channels * height * width;
+        if per == 0 || templates.len() % per != 0 {
+            return Err(MaskingError::BadTemplate {
+                got: templates.len(),
+                expected: per,
+                channels,
+                height,
+                width,
+            });
+        }
+        for t in templates.chunks_exact_mut(per) {
+            self.sample(rng).apply(t, channels, height, width)?;
+        }
+        Ok(())
+    }
+
     /// Grid size (rows, cols).
     pub fn grid(&self) -> (usize, usize) {
         match self {
@@ -575,6 +601,73 @@ impl MaskStats {
         let (r, c) = (p.len() - 1, p[0].len() - 1);
         (p[0][0] + p[0][c] + p[r][0] + p[r][c]) / 4.0
     }
+}
+
+/// Renders masked copies of a normalised CHW template (`3 x size x size`) as a PNG-ready
+/// grid: the clean template first, then one tile per mask, `columns` tiles per row,
+/// 4-pixel white gutters. Values are denormalised with `mean`/`std`; a masked block
+/// shows as 0 in normalised space, i.e. the mean colour, with a red outline so
+/// the blocks stand out.
+pub fn render_masked_templates(
+    template: &[f32],
+    size: usize,
+    masks: &[BlockMask],
+    columns: usize,
+    mean: [f32; 3],
+    std: [f32; 3],
+) -> Result<image::RgbImage, MaskingError> {
+    let plane = size * size;
+    if template.len() != 3 * plane {
+        return Err(MaskingError::BadTemplate {
+            got: template.len(),
+            expected: 3 * plane,
+            channels: 3,
+            height: size,
+            width: size,
+        });
+    }
+    let columns = columns.max(1);
+    let tiles = masks.len() + 1;
+    let rows = tiles.div_ceil(columns);
+    let gap = 4usize;
+    let (w, h) = (
+        columns * size + (columns + 1) * gap,
+        rows * size + (rows + 1) * gap,
+    );
+    let mut img = image::RgbImage::from_pixel(w as u32, h as u32, image::Rgb([255, 255, 255]));
+    for t in 0..tiles {
+        let mut z = template.to_vec();
+        let mask = if t == 0 { None } else { Some(&masks[t - 1]) };
+        if let Some(m) = mask {
+            m.apply(&mut z, 3, size, size)?;
+        }
+        let (ox, oy) = (
+            gap + (t % columns) * (size + gap),
+            gap + (t / columns) * (size + gap),
+        );
+        for y in 0..size {
+            for x in 0..size {
+                let mut px = [0u8; 3];
+                for c in 0..3 {
+                    let v = (z[c * plane + y * size + x] * std[c] + mean[c]) * 255.0;
+                    px[c] = v.round().clamp(0.0, 255.0) as u8;
+                }
+                if let Some(m) = mask {
+                    let block = size / m.rows();
+                    let (by, bx) = (y / block, x / block);
+                    let edge = y % block == 0
+                        || x % block == 0
+                        || y % block == block - 1
+                        || x % block == block - 1;
+                    if m.is_masked(by, bx) && edge {
+                        px = [220, 30, 30];
+                    }
+                }
+                img.put_pixel((ox + x) as u32, (oy + y) as u32, image::Rgb(px));
+            }
+        }
+    }
+    Ok(img)
 }
 
 #[cfg(test)]
@@ -721,6 +814,32 @@ mod tests {
         assert!(mask.apply(&mut t[..100], 3, 64, 64).is_err());
         assert!(CoxMasking::new(100, 100, 16, 0.3).is_err());
         assert!(UniformMasking::new(128, 128, 16, 1.5).is_err());
+        let m = Masking::new(MaskingKind::Uniform, 64, 64, 16, 0.3).unwrap();
+        let mut batch = vec![1.0f32; 2 * 3 * 64 * 64];
+        m.mask_batch(&mut batch, 3, 64, 64, &mut ChaCha8Rng::seed_from_u64(0))
+            .unwrap();
+        let per: Vec<usize> = batch
+            .chunks(3 * 4096)
+            .map(|t| t.iter().filter(|&&v| v == 0.0).count())
+            .collect();
+        assert_eq!(per, vec![5 * 3 * 256, 5 * 3 * 256]);
+        assert!(m
+            .mask_batch(
+                &mut batch[..7],
+                3,
+                64,
+                64,
+                &mut ChaCha8Rng::seed_from_u64(0)
+            )
+            .is_err());
+        let masks = vec![mask.clone(), BlockMask::clear(4, 4)];
+        let img = render_masked_templates(&vec![0.0; 3 * 4096], 64, &masks, 2, [0.5; 3], [0.25; 3])
+            .unwrap();
+        // 2 columns x 2 rows of 64 px tiles with 4 px gutters.
+        assert_eq!(img.dimensions(), (2 * 64 + 3 * 4, 2 * 64 + 3 * 4));
+        // Tile 1 (top right), block (1, 2) outline is red; inside it the mean colour.
+        assert_eq!(img.get_pixel(4 + 68 + 32, 4 + 16).0, [220, 30, 30]);
+        assert_eq!(img.get_pixel(4 + 68 + 40, 4 + 24).0, [128, 128, 128]);
         assert_eq!("COX".parse::<MaskingKind>().unwrap(), MaskingKind::Cox);
         assert!("thomas".parse::<MaskingKind>().is_err());
     }

@@ -20,11 +20,15 @@ pub mod folder;
 pub mod got10k;
 pub mod heatmap;
 pub mod lasot;
+pub mod loader;
+pub mod processing;
 pub mod sampler;
 pub mod trackingnet;
 
 use std::path::{Path, PathBuf};
 
+pub use loader::{Batch, BatchStream, Loader, LoaderConfig, PairSource, Sample};
+pub use processing::{Processing, ProcessingConfig, Rejection, TrainingPair};
 pub use sampler::{FramePair, Sampler, SamplerConfig};
 
 /// An axis-aligned box `[x, y, w, h]` in pixels (top-left corner, size).

@@ -1,0 +1,86 @@
+//! End-to-end tests of `ortrack mask`.
+
+use std::process::Command;
+
+fn ortrack() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_ortrack"));
+    c.env("ORTRACK_FIXTURES", ortrack::fixtures::require_fixtures());
+    c
+}
+
+#[test]
+fn stats_json_has_the_documented_keys() {
+    let out = ortrack()
+        .args([
+            "mask",
+            "--operator",
+            "uniform",
+            "--ratio",
+            "0.3",
+            "--samples",
+            "5000",
+            "--stats",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let keys: Vec<&str> = v.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+    for k in [
+        "operator",
+        "ratio",
+        "samples",
+        "mean_masked_blocks",
+        "std_masked_blocks",
+        "p_block_masked",
+    ] {
+        assert!(keys.contains(&k), "missing {k} in {keys:?}");
+    }
+    assert_eq!(v["operator"], "uniform");
+    assert_eq!(v["samples"], 5000);
+    assert_eq!(v["mean_masked_blocks"], 19.0);
+    let rows = v["p_block_masked"].as_array().unwrap();
+    assert_eq!(rows.len(), 8);
+    assert!(rows.iter().all(|r| r.as_array().unwrap().len() == 8));
+}
+
+#[test]
+fn renders_a_grid_on_the_fixture_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("grid.png");
+    let out = ortrack()
+        .args(["mask", "--operator", "cox", "--examples", "3", "--out"])
+        .arg(&png)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let img = image::open(&png).unwrap();
+    // Clean template + 3 examples, 4 per row, 128 px tiles, 4 px gutters.
+    assert_eq!((img.width(), img.height()), (4 * 128 + 5 * 4, 128 + 2 * 4));
+    assert!(!dir.path().join("grid.png.tmp").exists());
+}
+
+#[test]
+fn bad_arguments_are_reported() {
+    let out = ortrack()
+        .args(["mask", "--operator", "thomas"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown masking operator"));
+    let out = ortrack()
+        .args(["mask", "--image", "x.png", "--out", "y.png"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--bbox"));
+}
