@@ -39,7 +39,7 @@ TRAIN:
   BACKBONE_MULTIPLIER: 0.1
   DROP_PATH_RATE: 0.1
   BATCH_SIZE: 8
-  EPOCH: 4
+  EPOCH: 2
   LR: 0.001
   LR_DROP_EPOCH: 3
   GRAD_CLIP_NORM: 0.1
@@ -56,10 +56,11 @@ TRAIN:
     ENABLED: True
     GAMMA: 0.0002
   AFKD:
-    KD: 0.00002
+    KD: 0.05                  # the paper's 2e-5 is for batch-32 full-size runs; at this size the
+                              # term would be ~1e-5 of the loss and the distance could not fall
     TAU0: 10.0
     RHO: 10.0
-    STUDENT_INIT: teacher     # first DEPTH blocks and the head of the teacher
+    STUDENT_INIT: imagenet    # no PRETRAIN_FILE: a fresh student, far from the teacher at first
 TEST:
   SEARCH_SIZE: 128
   TEMPLATE_SIZE: 64

@@ -25,6 +25,10 @@ enum Command {
     Profile(cmd::profile::Args),
     /// Generate the synthetic UAV-like occlusion benchmark (UAV123 or GOT-10k layout).
     Synth(cmd::synth::Args),
+    /// Train a teacher with occlusion-robust representations (ORR).
+    Train(cmd::train::Args),
+    /// Distil a student from a trained teacher with AFKD.
+    Distill(cmd::distill::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -38,5 +42,7 @@ fn main() -> anyhow::Result<()> {
         Command::Mask(a) => cmd::mask::run(a),
         Command::Profile(a) => cmd::profile::run(a),
         Command::Synth(a) => cmd::synth::run(a),
+        Command::Train(a) => cmd::train::run(a),
+        Command::Distill(a) => cmd::distill::run(a),
     }
 }

@@ -10,4 +10,5 @@ pub mod logging;
 pub mod losses;
 pub mod masking;
 pub mod optim;
+pub mod session;
 pub mod trainer;
