@@ -23,6 +23,8 @@ enum Command {
     Profile(cmd::profile::Args),
     /// Generate the synthetic UAV-like occlusion benchmark (UAV123 or GOT-10k layout).
     Synth(cmd::synth::Args),
+    /// Follow one target through a directory of frames; write its boxes.
+    Track(cmd::track::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -35,5 +37,6 @@ fn main() -> anyhow::Result<()> {
         Command::Analyze(a) => cmd::analyze::run(a),
         Command::Profile(a) => cmd::profile::run(a),
         Command::Synth(a) => cmd::synth::run(a),
+        Command::Track(a) => cmd::track::run(a),
     }
 }

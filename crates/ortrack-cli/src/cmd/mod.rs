@@ -3,3 +3,4 @@
 pub mod analyze;
 pub mod profile;
 pub mod synth;
+pub mod track;

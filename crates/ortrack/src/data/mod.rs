@@ -1,6 +1,7 @@
 //! Frames and boxes in: image loading, frame views, sequences on disk and the
 //! synthetic occlusion benchmark.
 
+pub mod draw;
 pub mod frame;
 pub mod frame_dir;
 pub mod synth;

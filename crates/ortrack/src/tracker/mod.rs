@@ -1,5 +1,528 @@
-//! The online tracker (one-pass evaluation protocol).
+//! The online tracker (one-pass evaluation protocol, SPEC section 4).
+//!
+//! [`Tracker::initialize`] cuts the template (factor 2, 128 px) around the
+//! given box once; every [`Tracker::track`] cuts a search region (factor 4,
+//! 256 px) around the previous box, runs the network, multiplies the score map
+//! by a Hann window, decodes the box at the windowed maximum and maps it back
+//! into the frame (`map_box_back`, `clip_box` with a 10 px margin). Every step
+//! follows the reference's arithmetic, float32 and float64 where it uses them,
+//! so a network that computes the reference's maps gives the reference's
+//! trajectory.
+//!
+//! ```no_run
+//! # use ortrack::tracker::{Tracker, TrackerParams, TrackingNetwork};
+//! # use ortrack::data::FrameBuf;
+//! # fn demo(network: Box<dyn TrackingNetwork>, frames: &[FrameBuf]) -> Result<(), Box<dyn std::error::Error>> {
+//! let mut tracker = Tracker::new(network, TrackerParams::default())?;
+//! tracker.initialize(&frames[0].view(), [237.0, 191.0, 46.0, 31.0])?;
+//! for frame in &frames[1..] {
+//!     let p = tracker.track(&frame.view())?;
+//!     println!("{:?} confidence {:.3}", p.bbox, p.score);
+//! }
+//! # Ok(()) }
+//! ```
 
+pub mod decode;
+pub mod hann;
 pub mod network;
 
-pub use network::{HeadMaps, TrackingNetwork};
+use std::time::{Duration, Instant};
+
+pub use network::{HeadMaps, NetworkError, TrackingNetwork};
+
+use crate::data::Frame;
+use crate::preprocess::{CropError, CropGeometry, CropSampler, Normalizer};
+use decode::{box_in_crop_pixels, clip_box, decode_windowed, map_box_back};
+
+/// Tracking parameters (the reference's `lib/test/parameter/ostrack.py`).
+/// Crop sizes come from the network's [`crate::model::ModelConfig`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackerParams {
+    /// Template area factor (2.0): the template crop side is
+    /// `ceil(sqrt(w * h) * template_factor)` frame pixels.
+    pub template_factor: f64,
+    /// Search area factor (4.0).
+    pub search_factor: f64,
+    /// `clip_box` margin in pixels (10).
+    pub clip_margin: f64,
+}
+
+impl Default for TrackerParams {
+    fn default() -> Self {
+        Self {
+            template_factor: 2.0,
+            search_factor: 4.0,
+            clip_margin: 10.0,
+        }
+    }
+}
+
+/// The tracker's output for one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Prediction {
+    /// `[x, y, w, h]` in frame pixels (top-left corner, float64).
+    pub bbox: [f64; 4],
+    /// Confidence: the maximum of the Hann-windowed score map, in `(0, 1)`.
+    /// Low values signal that the target may be lost or occluded.
+    pub score: f32,
+}
+
+/// Intermediate values of the last [`Tracker::track`] call, named as in the
+/// fixtures (`tracking.json`), for parity checks and debugging.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepDetails {
+    /// The box the search region was centred on (the previous state).
+    pub previous_bbox: [f64; 4],
+    /// Where the search crop was cut.
+    pub search_geometry: CropGeometry,
+    /// `search_size / crop_size`.
+    pub search_resize_factor: f64,
+    /// Row-major cell of the windowed score maximum.
+    pub cell: usize,
+    /// Decoded `(cx, cy, w, h)` in search-crop pixels scaled to frame units
+    /// (`pred_box_crop_px_cxcywh`, float32).
+    pub pred_box_crop_px_cxcywh: [f32; 4],
+    /// `map_box_back` result before `clip_box`.
+    pub box_before_clip_xywh: [f64; 4],
+}
+
+/// Wall-clock time of the parts of one [`Tracker::track`] call.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepTiming {
+    /// Crop, resize and normalisation.
+    pub preprocess: Duration,
+    /// The network's forward pass.
+    pub network: Duration,
+    /// Windowing, decode, map back and clip.
+    pub postprocess: Duration,
+}
+
+impl StepTiming {
+    /// The whole step.
+    pub fn total(&self) -> Duration {
+        self.preprocess + self.network + self.postprocess
+    }
+}
+
+/// Why the tracker cannot proceed.
+#[derive(Debug, thiserror::Error)]
+pub enum TrackerError {
+    /// The network configuration cannot drive a tracker.
+    #[error("network configuration: {0}")]
+    Config(String),
+    /// [`Tracker::track`] before [`Tracker::initialize`].
+    #[error("track() called before initialize()")]
+    NotInitialized,
+    /// The initial box does not overlap the frame.
+    #[error("initial box {bbox:?} lies outside the {width}x{height} frame")]
+    InitOutsideFrame {
+        /// The box.
+        bbox: [f64; 4],
+        /// Frame width.
+        width: usize,
+        /// Frame height.
+        height: usize,
+    },
+    /// A crop could not be taken.
+    #[error("{what} crop: {source}")]
+    Crop {
+        /// "template" or "search".
+        what: &'static str,
+        /// Why.
+        source: CropError,
+    },
+    /// A frame's size differs from the first frame's.
+    #[error("frame is {got_w}x{got_h}, but the sequence started with {want_w}x{want_h}")]
+    FrameSize {
+        /// This frame's width.
+        got_w: usize,
+        /// This frame's height.
+        got_h: usize,
+        /// The initial frame's width.
+        want_w: usize,
+        /// The initial frame's height.
+        want_h: usize,
+    },
+    /// The forward pass failed.
+    #[error(transparent)]
+    Network(#[from] NetworkError),
+    /// The network returned maps of the wrong shape or with NaN/infinite values.
+    #[error("network output: {0}")]
+    BadMaps(String),
+}
+
+/// The online ORTrack tracker over any [`TrackingNetwork`] (the candle model,
+/// the fast engine, or a `Box<dyn TrackingNetwork>` of either).
+pub struct Tracker<N: TrackingNetwork> {
+    network: N,
+    params: TrackerParams,
+    template_size: usize,
+    search_size: usize,
+    feat_size: usize,
+    window: Vec<f32>,
+    normalizer: Normalizer,
+    sampler: CropSampler,
+    template: Vec<f32>,
+    search_u8: Vec<u8>,
+    search: Vec<f32>,
+    maps: HeadMaps,
+    response: Vec<f32>,
+    state: Option<[f64; 4]>,
+    frame_size: (usize, usize),
+    last: Option<StepDetails>,
+    timing: StepTiming,
+}
+
+impl<N: TrackingNetwork> std::fmt::Debug for Tracker<N> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Tracker")
+            .field("params", &self.params)
+            .field("state", &self.state)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<N: TrackingNetwork> Tracker<N> {
+    /// A tracker over `network`; crop sizes and the window size come from the
+    /// network's configuration.
+    pub fn new(network: N, params: TrackerParams) -> Result<Self, TrackerError> {
+        let cfg = network.config();
+        let (template_size, search_size) = (cfg.template_size, cfg.search_size);
+        if template_size == 0 || search_size == 0 || cfg.patch_size == 0 {
+            return Err(TrackerError::Config(format!(
+                "template {template_size} px, search {search_size} px, patch {} px",
+                cfg.patch_size
+            )));
+        }
+        let feat_size = cfg.search_feat_size();
+        if feat_size == 0 {
+            return Err(TrackerError::Config(format!(
+                "search crop of {search_size} px is smaller than a {} px patch",
+                cfg.patch_size
+            )));
+        }
+        for (name, v) in [
+            ("template_factor", params.template_factor),
+            ("search_factor", params.search_factor),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(TrackerError::Config(format!(
+                    "{name} = {v} is not a positive number"
+                )));
+            }
+        }
+        if !(params.clip_margin.is_finite() && params.clip_margin >= 0.0) {
+            return Err(TrackerError::Config(format!(
+                "clip_margin = {} is not a non-negative number",
+                params.clip_margin
+            )));
+        }
+        Ok(Self {
+            network,
+            params,
+            template_size,
+            search_size,
+            feat_size,
+            window: hann::hann2d(feat_size),
+            normalizer: Normalizer::imagenet(),
+            sampler: CropSampler::new(),
+            template: vec![0.0; 3 * template_size * template_size],
+            search_u8: vec![0; 3 * search_size * search_size],
+            search: vec![0.0; 3 * search_size * search_size],
+            maps: HeadMaps::zeros(feat_size),
+            response: Vec::with_capacity(feat_size * feat_size),
+            state: None,
+            frame_size: (0, 0),
+            last: None,
+            timing: StepTiming::default(),
+        })
+    }
+
+    /// Starts tracking the target in box `bbox` (`[x, y, w, h]`, frame pixels)
+    /// of `frame`: cuts and stores the template. The frame's size becomes the
+    /// sequence's; later frames must have it. Reported box of this frame: `bbox`.
+    pub fn initialize(&mut self, frame: &Frame<'_>, bbox: [f64; 4]) -> Result<(), TrackerError> {
+        let (w, h) = (frame.width(), frame.height());
+        let [x, y, bw, bh] = bbox;
+        let crop_err = |source| TrackerError::Crop {
+            what: "template",
+            source,
+        };
+        if !bbox.iter().all(|v| v.is_finite()) {
+            return Err(crop_err(CropError::NonFiniteBox(bbox)));
+        }
+        if bw <= 0.0 || bh <= 0.0 {
+            return Err(crop_err(CropError::EmptyBox(bbox)));
+        }
+        if x >= w as f64 || y >= h as f64 || x + bw <= 0.0 || y + bh <= 0.0 {
+            return Err(TrackerError::InitOutsideFrame {
+                bbox,
+                width: w,
+                height: h,
+            });
+        }
+        let mut crop = vec![0u8; 3 * self.template_size * self.template_size];
+        self.sampler
+            .sample_into(
+                frame,
+                bbox,
+                self.params.template_factor,
+                self.template_size,
+                &mut crop,
+            )
+            .map_err(crop_err)?;
+        self.normalizer.normalize_into(&crop, &mut self.template);
+        self.state = Some(bbox);
+        self.frame_size = (w, h);
+        self.last = None;
+        Ok(())
+    }
+
+    /// Tracks the target into `frame` and returns its box and confidence.
+    /// On error the state is left unchanged.
+    pub fn track(&mut self, frame: &Frame<'_>) -> Result<Prediction, TrackerError> {
+        let prev = self.state.ok_or(TrackerError::NotInitialized)?;
+        let (w, h) = (frame.width(), frame.height());
+        if (w, h) != self.frame_size {
+            return Err(TrackerError::FrameSize {
+                got_w: w,
+                got_h: h,
+                want_w: self.frame_size.0,
+                want_h: self.frame_size.1,
+            });
+        }
+        let t0 = Instant::now();
+        let geometry = self
+            .sampler
+            .sample_into(
+                frame,
+                prev,
+                self.params.search_factor,
+                self.search_size,
+                &mut self.search_u8,
+            )
+            .map_err(|source| TrackerError::Crop {
+                what: "search",
+                source,
+            })?;
+        let resize_factor = geometry.resize_factor(self.search_size);
+        self.normalizer
+            .normalize_into(&self.search_u8, &mut self.search);
+        let t1 = Instant::now();
+        self.network
+            .forward(&self.template, &self.search, &mut self.maps)?;
+        let t2 = Instant::now();
+        self.check_maps()?;
+        let d = decode_windowed(&self.maps, &self.window, &mut self.response);
+        let pred = box_in_crop_pixels(d.box_cxcywh, self.search_size, resize_factor);
+        let before_clip = map_box_back(pred.map(f64::from), prev, self.search_size, resize_factor);
+        let bbox = clip_box(before_clip, h, w, self.params.clip_margin);
+        self.state = Some(bbox);
+        self.last = Some(StepDetails {
+            previous_bbox: prev,
+            search_geometry: geometry,
+            search_resize_factor: resize_factor,
+            cell: d.cell,
+            pred_box_crop_px_cxcywh: pred,
+            box_before_clip_xywh: before_clip,
+        });
+        let t3 = Instant::now();
+        self.timing = StepTiming {
+            preprocess: t1 - t0,
+            network: t2 - t1,
+            postprocess: t3 - t2,
+        };
+        Ok(Prediction {
+            bbox,
+            score: d.score,
+        })
+    }
+
+    fn check_maps(&self) -> Result<(), TrackerError> {
+        let m = &self.maps;
+        let n = self.feat_size * self.feat_size;
+        if m.feat_size != self.feat_size
+            || m.score.len() != n
+            || m.size.len() != 2 * n
+            || m.offset.len() != 2 * n
+        {
+            return Err(TrackerError::BadMaps(format!(
+                "maps of side {} with {}/{}/{} score/size/offset values, expected side {} ({n}/{}/{})",
+                m.feat_size,
+                m.score.len(),
+                m.size.len(),
+                m.offset.len(),
+                self.feat_size,
+                2 * n,
+                2 * n
+            )));
+        }
+        let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
+        if !(finite(&m.score) && finite(&m.size) && finite(&m.offset)) {
+            return Err(TrackerError::BadMaps(
+                "NaN or infinite values in the head maps".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The current box (`None` before [`Tracker::initialize`]).
+    pub fn state(&self) -> Option<[f64; 4]> {
+        self.state
+    }
+
+    /// Replaces the current box: the next search region is centred on it
+    /// (re-detection, or replaying a reference trajectory frame by frame).
+    pub fn set_state(&mut self, bbox: [f64; 4]) -> Result<(), TrackerError> {
+        if self.state.is_none() {
+            return Err(TrackerError::NotInitialized);
+        }
+        self.state = Some(bbox);
+        Ok(())
+    }
+
+    /// Intermediate values of the last successful [`Tracker::track`].
+    pub fn last_step(&self) -> Option<&StepDetails> {
+        self.last.as_ref()
+    }
+
+    /// Timing of the last successful [`Tracker::track`].
+    pub fn last_timing(&self) -> StepTiming {
+        self.timing
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &TrackerParams {
+        &self.params
+    }
+
+    /// The Hann window (row-major, `feat_size^2`).
+    pub fn window(&self) -> &[f32] {
+        &self.window
+    }
+
+    /// The network.
+    pub fn network(&self) -> &N {
+        &self.network
+    }
+
+    /// The network, mutably.
+    pub fn network_mut(&mut self) -> &mut N {
+        &mut self.network
+    }
+
+    /// Gives the network back.
+    pub fn into_network(self) -> N {
+        self.network
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::FrameBuf;
+    use crate::model::ModelConfig;
+
+    /// A network whose score peaks at a fixed cell with a fixed box.
+    struct Fixed {
+        cfg: ModelConfig,
+        cell: usize,
+        calls: usize,
+        nan: bool,
+    }
+
+    impl TrackingNetwork for Fixed {
+        fn config(&self) -> &ModelConfig {
+            &self.cfg
+        }
+        fn forward(
+            &mut self,
+            t: &[f32],
+            s: &[f32],
+            out: &mut HeadMaps,
+        ) -> Result<(), NetworkError> {
+            assert_eq!(t.len(), 3 * 128 * 128);
+            assert_eq!(s.len(), 3 * 256 * 256);
+            self.calls += 1;
+            *out = HeadMaps::zeros(16);
+            out.score.iter_mut().for_each(|v| *v = 0.1);
+            out.score[self.cell] = if self.nan { f32::NAN } else { 0.9 };
+            out.size[self.cell] = 0.25;
+            out.size[256 + self.cell] = 0.125;
+            Ok(())
+        }
+    }
+
+    fn net(cell: usize) -> Fixed {
+        Fixed {
+            cfg: ModelConfig::ortrack_deit(),
+            cell,
+            calls: 0,
+            nan: false,
+        }
+    }
+
+    #[test]
+    fn a_centred_peak_keeps_the_target_centre() {
+        let f = FrameBuf::filled(320, 240, [90, 120, 150]).unwrap();
+        // Cell (8, 8) with zero offset is the crop centre (128 px).
+        let mut t = Tracker::new(net(8 * 16 + 8), TrackerParams::default()).unwrap();
+        assert!(matches!(
+            t.track(&f.view()),
+            Err(TrackerError::NotInitialized)
+        ));
+        t.initialize(&f.view(), [140.0, 100.0, 40.0, 40.0]).unwrap();
+        let p = t.track(&f.view()).unwrap();
+        // crop_sz = 160, resize factor 1.6: size 0.25 * 256 / 1.6 = 40 px.
+        let want = [140.0, 110.0, 40.0, 20.0];
+        for (g, w) in p.bbox.iter().zip(want) {
+            // 256 / 1.6 is not exact in float32/float64: a few ulps of 100 px.
+            assert!((g - w).abs() < 1e-9, "{:?}", p.bbox);
+        }
+        assert_eq!(p.score, 0.9 * t.window()[8 * 16 + 8]);
+        assert_eq!(t.network().calls, 1);
+        let d = t.last_step().unwrap();
+        assert_eq!(d.cell, 136);
+        assert_eq!(d.search_geometry.crop_size, 160);
+    }
+
+    #[test]
+    fn bad_input_is_an_error_not_a_panic() {
+        let f = FrameBuf::filled(320, 240, [0, 0, 0]).unwrap();
+        let mut t = Tracker::new(
+            Box::new(net(0)) as Box<dyn TrackingNetwork>,
+            TrackerParams::default(),
+        )
+        .unwrap();
+        for b in [
+            [f64::NAN, 0.0, 10.0, 10.0],
+            [10.0, 10.0, 0.0, 10.0],
+            [400.0, 10.0, 10.0, 10.0],
+            [-20.0, 10.0, 10.0, 10.0],
+        ] {
+            assert!(t.initialize(&f.view(), b).is_err(), "{b:?}");
+        }
+        t.initialize(&f.view(), [10.0, 10.0, 30.0, 30.0]).unwrap();
+        let other = FrameBuf::filled(321, 240, [0, 0, 0]).unwrap();
+        assert!(matches!(
+            t.track(&other.view()),
+            Err(TrackerError::FrameSize { .. })
+        ));
+        // The corner peak pulls the box to the frame corner; clip keeps it inside.
+        let p = t.track(&f.view()).unwrap();
+        assert!(p.bbox[0] >= 0.0 && p.bbox[1] >= 0.0 && p.bbox[2] >= 10.0);
+
+        let mut n = net(3);
+        n.nan = true;
+        let mut t = Tracker::new(n, TrackerParams::default()).unwrap();
+        t.initialize(&f.view(), [10.0, 10.0, 30.0, 30.0]).unwrap();
+        assert!(matches!(t.track(&f.view()), Err(TrackerError::BadMaps(_))));
+        assert_eq!(t.state(), Some([10.0, 10.0, 30.0, 30.0]));
+
+        let bad = TrackerParams {
+            search_factor: 0.0,
+            ..TrackerParams::default()
+        };
+        assert!(Tracker::new(net(0), bad).is_err());
+    }
+}

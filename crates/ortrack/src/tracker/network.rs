@@ -56,6 +56,23 @@ pub trait TrackingNetwork: Send {
     ) -> Result<(), NetworkError>;
 }
 
+/// A boxed network is a network, so `Tracker<Box<dyn TrackingNetwork>>` can
+/// hold whichever implementation the user picked at run time.
+impl<T: TrackingNetwork + ?Sized> TrackingNetwork for Box<T> {
+    fn config(&self) -> &ModelConfig {
+        (**self).config()
+    }
+
+    fn forward(
+        &mut self,
+        template: &[f32],
+        search: &[f32],
+        out: &mut HeadMaps,
+    ) -> Result<(), NetworkError> {
+        (**self).forward(template, search, out)
+    }
+}
+
 /// Failure of a forward pass.
 #[derive(Debug, thiserror::Error)]
 pub enum NetworkError {

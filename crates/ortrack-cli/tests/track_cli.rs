@@ -1,0 +1,200 @@
+//! `ortrack track` end to end on the fixture sequence, and its behaviour on bad
+//! input (clear error, non-zero exit, outputs complete up to the failing frame).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn fixtures() -> PathBuf {
+    ortrack::fixtures::require_fixtures()
+}
+
+fn seq_dir() -> PathBuf {
+    fixtures().join("tracking/data_seq/UAV123/synth_public")
+}
+
+fn ckpt() -> PathBuf {
+    // The 6-block model: the same code path as the 12-block one, half the cost.
+    fixtures().join("checkpoints/ortrack_d_deit.pth.tar")
+}
+
+fn reference_boxes() -> Vec<[f64; 4]> {
+    let j: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(fixtures().join("tracking/tracking.json")).unwrap())
+            .unwrap();
+    j["deit6"]["boxes_xywh"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| {
+            let v: Vec<f64> = b
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap())
+                .collect();
+            [v[0], v[1], v[2], v[3]]
+        })
+        .collect()
+}
+
+fn track(frames: &Path, init: &str, out: &Path, extra: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ortrack"))
+        .arg("track")
+        .arg("--checkpoint")
+        .arg(ckpt())
+        .arg("--frames")
+        .arg(frames)
+        .arg("--init")
+        .arg(init)
+        .arg("--output")
+        .arg(out)
+        .args(["--threads", "1"])
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+fn read_boxes(p: &Path) -> Vec<[f64; 4]> {
+    std::fs::read_to_string(p)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+            [v[0], v[1], v[2], v[3]]
+        })
+        .collect()
+}
+
+/// A copy of the first `n` fixture frames in a temporary directory.
+fn copy_frames(n: usize) -> tempfile::TempDir {
+    let d = tempfile::tempdir().unwrap();
+    for i in 1..=n {
+        let name = format!("{i:06}.png");
+        std::fs::copy(seq_dir().join(&name), d.path().join(&name)).unwrap();
+    }
+    d
+}
+
+const INIT: &str = "237,191,46,31";
+
+#[test]
+fn tracks_the_fixture_sequence_like_the_reference() {
+    let out = tempfile::tempdir().unwrap();
+    let boxes = out.path().join("boxes.txt");
+    let times = out.path().join("times.txt");
+    let scores = out.path().join("scores.txt");
+    let gif = out.path().join("vis.gif");
+    let o = track(
+        &seq_dir(),
+        INIT,
+        &boxes,
+        &[
+            "--times",
+            times.to_str().unwrap(),
+            "--scores",
+            scores.to_str().unwrap(),
+            "--visualize",
+            gif.to_str().unwrap(),
+        ],
+    );
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stderr}");
+    assert!(stdout.contains("tracked 30 frames"), "{stdout}");
+    let got = read_boxes(&boxes);
+    let want = reference_boxes();
+    assert_eq!(got.len(), 30);
+    assert_eq!(got[0], want[0]);
+    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+        for k in 0..4 {
+            // Same tolerance as the library's end-to-end test (float rounding
+            // moves the reference by <= 0.0013 px; an argmax flip by > 1 px).
+            assert!((g[k] - w[k]).abs() <= 1e-2, "frame {i}: {g:?} vs {w:?}");
+        }
+    }
+    let t = std::fs::read_to_string(&times).unwrap();
+    assert_eq!(t.lines().count(), 30);
+    assert!(t.lines().all(|l| l.parse::<f64>().unwrap() > 0.0));
+    let s: Vec<f32> = std::fs::read_to_string(&scores)
+        .unwrap()
+        .lines()
+        .map(|l| l.parse().unwrap())
+        .collect();
+    assert_eq!(s.len(), 30);
+    assert_eq!(s[0], 1.0);
+    assert!(s[1..].iter().all(|&v| v > 0.0 && v < 1.0));
+    let decoded = image::codecs::gif::GifDecoder::new(std::io::BufReader::new(
+        std::fs::File::open(&gif).unwrap(),
+    ))
+    .unwrap();
+    use image::AnimationDecoder;
+    assert_eq!(decoded.into_frames().count(), 30);
+}
+
+#[test]
+fn a_corrupt_frame_stops_with_the_earlier_output_complete() {
+    let d = copy_frames(8);
+    std::fs::write(d.path().join("000006.png"), b"\x89PNG garbage").unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let boxes = out.path().join("b.txt");
+    let vis = out.path().join("vis");
+    let o = track(
+        d.path(),
+        INIT,
+        &boxes,
+        &["--visualize", vis.to_str().unwrap()],
+    );
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(stderr.contains("000006.png"), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    let got = read_boxes(&boxes);
+    assert_eq!(got.len(), 5, "frames 1..5 were tracked before the failure");
+    for (g, w) in got.iter().zip(reference_boxes()) {
+        for k in 0..4 {
+            // Float rounding only (see the sequence test above).
+            assert!((g[k] - w[k]).abs() <= 1e-2, "{g:?} vs {w:?}");
+        }
+    }
+    assert_eq!(std::fs::read_dir(&vis).unwrap().count(), 5);
+}
+
+#[test]
+fn frames_of_another_size_stop_with_a_clear_error() {
+    let d = copy_frames(4);
+    image::RgbImage::new(320, 180)
+        .save(d.path().join("000005.png"))
+        .unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let boxes = out.path().join("b.txt");
+    let o = track(d.path(), INIT, &boxes, &[]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(stderr.contains("320x180"), "{stderr}");
+    assert_eq!(read_boxes(&boxes).len(), 4);
+}
+
+#[test]
+fn bad_boxes_and_missing_frames_are_errors() {
+    let d = copy_frames(2);
+    let out = tempfile::tempdir().unwrap();
+    let boxes = out.path().join("b.txt");
+    for (init, needle) in [
+        ("700,10,20,20", "outside"),
+        ("10,10,0,20", "zero or negative"),
+        ("nan,10,20,20", "non-finite"),
+        ("1,2,3", "4 numbers"),
+    ] {
+        let o = track(d.path(), init, &boxes, &[]);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{init}");
+        assert!(stderr.contains(needle), "{init}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{stderr}");
+    }
+    let o = track(&d.path().join("nope"), INIT, &boxes, &[]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("nope"));
+    let empty = tempfile::tempdir().unwrap();
+    let o = track(empty.path(), INIT, &boxes, &[]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no .png/.jpg/.jpeg frames"));
+}
