@@ -29,6 +29,8 @@ enum Command {
     Train(cmd::train::Args),
     /// Distil a student from a trained teacher with AFKD.
     Distill(cmd::distill::Args),
+    /// Follow one target through a directory of frames; write its boxes.
+    Track(cmd::track::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -44,5 +46,6 @@ fn main() -> anyhow::Result<()> {
         Command::Synth(a) => cmd::synth::run(a),
         Command::Train(a) => cmd::train::run(a),
         Command::Distill(a) => cmd::distill::run(a),
+        Command::Track(a) => cmd::track::run(a),
     }
 }

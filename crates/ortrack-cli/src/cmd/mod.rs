@@ -6,3 +6,4 @@ pub mod mask;
 pub mod profile;
 pub mod synth;
 pub mod train;
+pub mod track;
