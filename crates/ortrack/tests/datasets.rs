@@ -92,6 +92,8 @@ fn uav123_layout_reads_any_sequences_and_names_strays() {
     let d = tempfile::tempdir().unwrap();
     let r = d.path();
     write(&r.join("anno/UAV123/synth_a.txt"), &gt_lines(3));
+    // ortrack synth also writes per-frame occlusion fractions beside the annotations.
+    write(&r.join("anno/UAV123/occ/synth_a.txt"), "0,0\n0.5,0\n1,0\n");
     write(
         &r.join("anno/UAV123/att/synth_a.txt"),
         "0 0 0 0 1 1 0 0 0 0 0 0\n",

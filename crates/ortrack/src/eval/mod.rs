@@ -8,6 +8,7 @@
 //! | [`analysis`] | scoring trackers on a benchmark, attribute subsets, JSON |
 //! | [`report`] | terminal, CSV, markdown and LaTeX tables |
 //! | [`plots`] | success and precision plots (PNG, SVG) |
+//! | [`runner`] | running a tracker over a benchmark, parallel across sequences, resumable |
 
 pub mod analysis;
 pub mod datasets;
@@ -15,3 +16,4 @@ pub mod metrics;
 pub mod plots;
 pub mod report;
 pub mod results;
+pub mod runner;

@@ -286,7 +286,9 @@ fn uav123_layout(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, Datas
     let mut out = Vec::new();
     for (n, p) in list_dir(&anno_dir)? {
         if p.is_dir() {
-            if n == "att" {
+            // `att/` (attribute flags) and `occ/` (ortrack synth's per-frame
+            // occlusion fractions) sit beside the annotations.
+            if n == "att" || n == "occ" {
                 continue;
             }
             return Err(DatasetError::Stray {

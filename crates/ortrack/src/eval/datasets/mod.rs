@@ -114,8 +114,8 @@ pub fn read_anno_dir(dir: &Path) -> Result<Vec<Sequence>, DatasetError> {
     let mut out = Vec::new();
     for (name, path) in list_dir(dir)? {
         if path.is_dir() {
-            // UAV123's `att/` folder sits beside the annotations.
-            if name == "att" {
+            // UAV123's `att/` folder (and ortrack synth's `occ/`) sit beside the annotations.
+            if name == "att" || name == "occ" {
                 continue;
             }
             return Err(DatasetError::Stray {

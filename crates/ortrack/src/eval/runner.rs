@@ -1,0 +1,326 @@
+//! Running a tracker over a benchmark (one-pass evaluation): every sequence,
+//! in parallel across sequences, results in the pytracking layout
+//! (`<seq>.txt` tab-separated boxes, `<seq>_time.txt` seconds per frame),
+//! written atomically; sequences already complete are skipped, so an
+//! interrupted run resumes where it stopped.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::Instant;
+
+use indicatif::ProgressBar;
+use rayon::prelude::*;
+
+use super::datasets::Sequence;
+use super::metrics::BBox;
+use super::results::{
+    format_boxes, format_times, read_boxes, read_numbers, write_atomic, BoxFileError,
+};
+use crate::data::{Frame, FrameBuf};
+
+/// Error type trackers report through [`SequenceTracker`].
+pub type TrackError = Box<dyn std::error::Error + Send + Sync>;
+
+/// What the runner needs from a tracker: start on a frame with a box, then
+/// one box per following frame.
+pub trait SequenceTracker {
+    /// Starts tracking the target `bbox` (`[x, y, w, h]`) in `frame`.
+    fn initialize(&mut self, frame: &Frame<'_>, bbox: BBox) -> Result<(), TrackError>;
+    /// The target's box in the next frame.
+    fn track(&mut self, frame: &Frame<'_>) -> Result<BBox, TrackError>;
+}
+
+/// Failure of an evaluation run.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// A result file could not be written (or an existing one read).
+    #[error(transparent)]
+    File(#[from] BoxFileError),
+    /// A frame could not be loaded.
+    #[error("sequence {sequence}: {source}")]
+    Frame {
+        /// The sequence.
+        sequence: String,
+        /// What went wrong.
+        source: crate::data::FrameError,
+    },
+    /// The tracker failed.
+    #[error("sequence {sequence}, frame {frame} (1-based): {source}")]
+    Tracker {
+        /// The sequence.
+        sequence: String,
+        /// 1-based frame number.
+        frame: usize,
+        /// The tracker's error.
+        source: TrackError,
+    },
+    /// The sequence cannot be tracked (no frames, or frame 1 not annotated).
+    #[error("sequence {sequence}: {why}")]
+    Sequence {
+        /// The sequence.
+        sequence: String,
+        /// Why.
+        why: String,
+    },
+    /// A tracker could not be built.
+    #[error("building a tracker: {0}")]
+    Build(TrackError),
+    /// The worker pool could not be started.
+    #[error("thread pool: {0}")]
+    Pool(String),
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RunSummary {
+    /// Sequences tracked in this run.
+    pub ran: Vec<String>,
+    /// Sequences skipped because their results were already complete.
+    pub skipped: Vec<String>,
+    /// Frames tracked in this run.
+    pub frames: usize,
+    /// Sum of per-frame tracker times in this run, in seconds.
+    pub tracker_seconds: f64,
+}
+
+impl RunSummary {
+    /// Frames per second of the tracker itself (frames / tracker time).
+    pub fn fps(&self) -> Option<f64> {
+        (self.tracker_seconds > 0.0).then(|| self.frames as f64 / self.tracker_seconds)
+    }
+}
+
+/// Result files of sequence `seq` in `dir`: boxes and times.
+pub fn result_paths(dir: &Path, seq: &str) -> (PathBuf, PathBuf) {
+    (
+        dir.join(format!("{seq}.txt")),
+        dir.join(format!("{seq}_time.txt")),
+    )
+}
+
+/// Whether `seq`'s results in `dir` are complete: both files present with
+/// one line per frame. (Files are written atomically, times first, so a
+/// present box file means a finished sequence; the line count guards against
+/// results from another benchmark version.)
+pub fn is_complete(dir: &Path, seq: &Sequence) -> bool {
+    let (b, t) = result_paths(dir, &seq.name);
+    let n = seq.ground_truth.len();
+    matches!(read_boxes(&b), Ok(v) if v.len() == n)
+        && matches!(read_numbers(&t), Ok(v) if v.len() == n)
+}
+
+/// Tracks one sequence: frame 1 initialises with its GT box (written as the
+/// frame's result, as pytracking does), each later frame gets the tracker's box.
+/// Returns the boxes and the seconds each frame took (initialisation for frame 1).
+pub fn track_sequence<T: SequenceTracker>(
+    tracker: &mut T,
+    seq: &Sequence,
+    progress: Option<&ProgressBar>,
+) -> Result<(Vec<BBox>, Vec<f64>), RunError> {
+    let seq_err = |why: String| RunError::Sequence {
+        sequence: seq.name.clone(),
+        why,
+    };
+    if seq.frames.is_empty() {
+        return Err(seq_err("no frames".into()));
+    }
+    let init = seq.ground_truth[0];
+    if !super::metrics::is_valid_gt(&init) {
+        return Err(seq_err(format!(
+            "frame 1 has no valid box to initialise from: {init:?}"
+        )));
+    }
+    let mut boxes = Vec::with_capacity(seq.frames.len());
+    let mut times = Vec::with_capacity(seq.frames.len());
+    for (i, path) in seq.frames.iter().enumerate() {
+        let img = FrameBuf::load(path).map_err(|source| RunError::Frame {
+            sequence: seq.name.clone(),
+            source,
+        })?;
+        let frame = img.view();
+        let t0 = Instant::now();
+        let tracker_err = |source| RunError::Tracker {
+            sequence: seq.name.clone(),
+            frame: i + 1,
+            source,
+        };
+        if i == 0 {
+            tracker.initialize(&frame, init).map_err(tracker_err)?;
+            boxes.push(init);
+        } else {
+            boxes.push(tracker.track(&frame).map_err(tracker_err)?);
+        }
+        times.push(t0.elapsed().as_secs_f64());
+        if let Some(p) = progress {
+            p.inc(1);
+        }
+    }
+    Ok((boxes, times))
+}
+
+/// Runs a tracker over `sequences`, `jobs` sequences at a time, writing
+/// results to `output`; sequences whose results are complete are skipped.
+///
+/// `make_tracker` builds one tracker per worker (trackers are reused across
+/// the sequences a worker runs, re-initialised on each). `progress` counts
+/// frames (its length is set here to the frames still to run).
+pub fn run_benchmark<T, F>(
+    sequences: &[Sequence],
+    output: &Path,
+    jobs: usize,
+    make_tracker: F,
+    progress: Option<&ProgressBar>,
+) -> Result<RunSummary, RunError>
+where
+    T: SequenceTracker + Send,
+    F: Fn() -> Result<T, TrackError> + Sync,
+{
+    std::fs::create_dir_all(output).map_err(|source| BoxFileError::Io {
+        path: output.to_path_buf(),
+        source,
+    })?;
+    let (todo, done): (Vec<&Sequence>, Vec<&Sequence>) =
+        sequences.iter().partition(|s| !is_complete(output, s));
+    for s in &done {
+        tracing::info!(sequence = %s.name, "results complete; skipped");
+    }
+    if let Some(p) = progress {
+        p.set_length(todo.iter().map(|s| s.frames.len() as u64).sum());
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(jobs.max(1))
+        .build()
+        .map_err(|e| RunError::Pool(e.to_string()))?;
+    let idle: Mutex<Vec<T>> = Mutex::new(Vec::new());
+    let ran: Mutex<Vec<(String, usize, f64)>> = Mutex::new(Vec::new());
+    pool.install(|| {
+        todo.par_iter().with_max_len(1).try_for_each(|seq| -> Result<(), RunError> {
+            let taken = idle.lock().map(|mut v| v.pop()).unwrap_or(None);
+            let mut tracker = match taken {
+                Some(t) => t,
+                None => make_tracker().map_err(RunError::Build)?,
+            };
+            let (boxes, times) = track_sequence(&mut tracker, seq, progress)?;
+            let (bp, tp) = result_paths(output, &seq.name);
+            // Times first: the box file's presence marks a finished sequence.
+            write_atomic(&tp, format_times(&times).as_bytes())?;
+            write_atomic(&bp, format_boxes(&boxes).as_bytes())?;
+            let secs: f64 = times.iter().sum();
+            tracing::info!(sequence = %seq.name, frames = boxes.len(), fps = boxes.len() as f64 / secs.max(1e-12), "done");
+            if let Ok(mut v) = ran.lock() {
+                v.push((seq.name.clone(), boxes.len(), secs));
+            }
+            if let Ok(mut v) = idle.lock() {
+                v.push(tracker);
+            }
+            Ok(())
+        })
+    })?;
+    let ran = ran.into_inner().unwrap_or_default();
+    Ok(RunSummary {
+        frames: ran.iter().map(|r| r.1).sum(),
+        tracker_seconds: ran.iter().map(|r| r.2).sum(),
+        ran: ran.into_iter().map(|r| r.0).collect(),
+        skipped: done.iter().map(|s| s.name.clone()).collect(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    /// A tracker that predicts the init box shifted by one pixel per frame,
+    /// and fails on any frame whose top-left pixel is pure red.
+    struct Drift {
+        b: BBox,
+        calls: &'static AtomicUsize,
+    }
+
+    impl SequenceTracker for Drift {
+        fn initialize(&mut self, _f: &Frame<'_>, bbox: BBox) -> Result<(), TrackError> {
+            self.b = bbox;
+            Ok(())
+        }
+        fn track(&mut self, f: &Frame<'_>) -> Result<BBox, TrackError> {
+            self.calls.fetch_add(1, Ordering::SeqCst);
+            if f.row(0)[..3] == [255, 0, 0] {
+                return Err("red frame".into());
+            }
+            self.b[0] += 1.0;
+            Ok(self.b)
+        }
+    }
+
+    fn write_seq(root: &Path, name: &str, n: usize, red_at: Option<usize>) -> Sequence {
+        let dir = root.join(name);
+        std::fs::create_dir_all(&dir).unwrap();
+        let frames: Vec<PathBuf> = (0..n)
+            .map(|i| {
+                let p = dir.join(format!("{:06}.png", i + 1));
+                let c = if Some(i) == red_at {
+                    [255, 0, 0]
+                } else {
+                    [0, 0, 255]
+                };
+                image::RgbImage::from_pixel(16, 12, image::Rgb(c))
+                    .save(&p)
+                    .unwrap();
+                p
+            })
+            .collect();
+        Sequence {
+            name: name.into(),
+            frames,
+            ground_truth: vec![[2.0, 3.0, 5.0, 4.0]; n],
+            attributes: vec![],
+            target_visible: None,
+        }
+    }
+
+    #[test]
+    fn writes_pytracking_layout_and_resumes_after_interruption() {
+        static CALLS: AtomicUsize = AtomicUsize::new(0);
+        let d = tempfile::tempdir().unwrap();
+        let mut seqs = vec![
+            write_seq(d.path(), "a", 4, None),
+            write_seq(d.path(), "b", 3, Some(2)),
+        ];
+        let out = d.path().join("results");
+        let make = || {
+            Ok(Drift {
+                b: [0.0; 4],
+                calls: &CALLS,
+            })
+        };
+        // Sequence b "crashes" on its third frame: a is written, b is not.
+        let e = run_benchmark(&seqs, &out, 1, make, None).unwrap_err();
+        assert!(e.to_string().contains("sequence b, frame 3"), "{e}");
+        let boxes = read_boxes(&out.join("a.txt")).unwrap();
+        assert_eq!(
+            boxes,
+            vec![
+                [2.0, 3.0, 5.0, 4.0],
+                [3.0, 3.0, 5.0, 4.0],
+                [4.0, 3.0, 5.0, 4.0],
+                [5.0, 3.0, 5.0, 4.0]
+            ]
+        );
+        assert_eq!(read_numbers(&out.join("a_time.txt")).unwrap().len(), 4);
+        assert!(!out.join("b.txt").exists());
+        let text = std::fs::read_to_string(out.join("a.txt")).unwrap();
+        assert_eq!(text.lines().next().unwrap(), "2\t3\t5\t4");
+        // Fix b and run again: only b is tracked (2 track calls), a is skipped.
+        seqs[1] = write_seq(d.path(), "b", 3, None);
+        CALLS.store(0, Ordering::SeqCst);
+        let s = run_benchmark(&seqs, &out, 2, make, None).unwrap();
+        assert_eq!(s.skipped, vec!["a".to_string()]);
+        assert_eq!(s.ran, vec!["b".to_string()]);
+        assert_eq!(s.frames, 3);
+        assert_eq!(CALLS.load(Ordering::SeqCst), 2);
+        // A truncated result (e.g. from an older run) is not complete.
+        std::fs::write(out.join("a.txt"), "2\t3\t5\t4\n").unwrap();
+        assert!(!is_complete(&out, &seqs[0]));
+        assert!(is_complete(&out, &seqs[1]));
+    }
+}
