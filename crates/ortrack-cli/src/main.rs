@@ -23,6 +23,10 @@ enum Command {
     Profile(cmd::profile::Args),
     /// Generate the synthetic UAV-like occlusion benchmark (UAV123 or GOT-10k layout).
     Synth(cmd::synth::Args),
+    /// Run one batched forward pass of the network on saved inputs (parity/debugging).
+    Forward(cmd::forward::Args),
+    /// Convert a checkpoint to self-describing safetensors (config in the metadata).
+    Convert(cmd::convert::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -35,5 +39,7 @@ fn main() -> anyhow::Result<()> {
         Command::Analyze(a) => cmd::analyze::run(a),
         Command::Profile(a) => cmd::profile::run(a),
         Command::Synth(a) => cmd::synth::run(a),
+        Command::Forward(a) => cmd::forward::run(a),
+        Command::Convert(a) => cmd::convert::run(a),
     }
 }

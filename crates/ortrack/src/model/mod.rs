@@ -13,6 +13,7 @@ pub mod head;
 pub mod layers;
 pub mod params;
 mod pickle;
+pub mod profile;
 pub mod weights;
 
 use std::collections::{HashMap, HashSet};

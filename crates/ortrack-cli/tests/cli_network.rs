@@ -1,0 +1,97 @@
+//! End-to-end: `ortrack forward`, `convert` and `profile` on the fixture checkpoints.
+
+use std::process::Command;
+
+use ortrack::model::Weights;
+
+fn ortrack() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_ortrack"))
+}
+
+#[test]
+fn forward_on_the_fixture_inputs_matches_the_reference() {
+    let fx = ortrack::fixtures::require_fixtures();
+    let dir = tempfile::tempdir().unwrap();
+    // Convert first, and run forward on the converted file: checks both commands.
+    let st = dir.path().join("d.safetensors");
+    let s = ortrack()
+        .args(["convert"])
+        .arg(fx.join("checkpoints/ortrack_d_deit.pth.tar"))
+        .arg(&st)
+        .status()
+        .unwrap();
+    assert!(s.success());
+    let out = dir.path().join("out.safetensors");
+    let s = ortrack()
+        .args(["forward", "--checkpoint"])
+        .arg(&st)
+        .arg("--inputs")
+        .arg(fx.join("forward/forward.safetensors"))
+        .arg("--output")
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(s.success());
+    let o = Weights::load(&out).unwrap();
+    let r = Weights::load(fx.join("forward/forward.safetensors")).unwrap();
+    for (name, tol) in [
+        // Same tolerances and reasons as crates/ortrack/tests/model_parity.rs.
+        ("backbone_feat", 5e-5f32),
+        ("score_map", 2.5e-5),
+        ("size_map", 2.5e-5),
+        ("offset_map", 1e-4),
+        ("pred_boxes", 1e-5),
+    ] {
+        let ours = o.get(name).unwrap();
+        let reference = r.get(&format!("deit6.b1.{name}")).unwrap();
+        assert_eq!(ours.data.len(), reference.data.len(), "{name}");
+        let d = ours
+            .data
+            .iter()
+            .zip(&reference.data)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(d <= tol, "{name}: {d}");
+    }
+    assert_eq!(o.get("pred_boxes").unwrap().shape, vec![1, 4]);
+    assert_eq!(o.get("backbone_feat").unwrap().shape, vec![1, 320, 192]);
+}
+
+#[test]
+fn profile_json_counts_the_inference_network() {
+    let fx = ortrack::fixtures::require_fixtures();
+    let out = ortrack()
+        .args(["profile", "--json", "--checkpoint"])
+        .arg(fx.join("checkpoints/ortrack_deit.pth.tar"))
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    // Checkpoint floats minus cls_token, ImageNet pos_embed and BatchNorm running stats.
+    assert_eq!(v["params"], 8_081_541 - 192 - 197 * 192 - 2880);
+    let comps = v["components"].as_array().unwrap();
+    let sum: u64 = comps.iter().map(|c| c["params"].as_u64().unwrap()).sum();
+    assert_eq!(v["params"].as_u64().unwrap(), sum);
+    let macs: u64 = comps.iter().map(|c| c["macs"].as_u64().unwrap()).sum();
+    assert_eq!(v["macs"].as_u64().unwrap(), macs);
+    assert_eq!(comps.len(), 18);
+}
+
+#[test]
+fn a_broken_checkpoint_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("junk.pth.tar");
+    std::fs::write(&p, b"PK\x03\x04 definitely not a zip").unwrap();
+    let out = ortrack()
+        .args(["profile", "--checkpoint"])
+        .arg(&p)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("junk.pth.tar") && err.contains("not a checkpoint"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+}
