@@ -31,6 +31,10 @@ enum Command {
     Distill(cmd::distill::Args),
     /// Follow one target through a directory of frames; write its boxes.
     Track(cmd::track::Args),
+    /// Run one batched forward pass of the network on saved inputs (parity/debugging).
+    Forward(cmd::forward::Args),
+    /// Convert a checkpoint to self-describing safetensors (config in the metadata).
+    Convert(cmd::convert::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -47,5 +51,7 @@ fn main() -> anyhow::Result<()> {
         Command::Train(a) => cmd::train::run(a),
         Command::Distill(a) => cmd::distill::run(a),
         Command::Track(a) => cmd::track::run(a),
+        Command::Forward(a) => cmd::forward::run(a),
+        Command::Convert(a) => cmd::convert::run(a),
     }
 }

@@ -3,6 +3,8 @@
 pub mod analyze;
 pub mod distill;
 pub mod mask;
+pub mod convert;
+pub mod forward;
 pub mod profile;
 pub mod synth;
 pub mod train;
