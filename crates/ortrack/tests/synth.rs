@@ -410,3 +410,19 @@ fn user_backgrounds_and_targets_are_used() {
         "target pixel {p:?} at ({x},{y})"
     );
 }
+
+#[test]
+fn every_bench_sequence_starts_with_the_whole_target_in_view() {
+    // A tracker is initialised on frame 1: it must show the whole, unoccluded target.
+    let cfg = SynthConfig::preset(Preset::Bench);
+    let assets = synth::SynthAssets::default();
+    for i in 0..cfg.sequences {
+        let seq = synth::SequenceRenderer::new(&cfg, &assets, i).unwrap();
+        let v = seq.render(0).visibility;
+        assert!(
+            v.footprint > 0 && v.visible == v.footprint,
+            "{}: {v:?}",
+            seq.name()
+        );
+    }
+}

@@ -278,6 +278,7 @@ impl Ground {
     pub(crate) fn sample(
         &self,
         out: &mut [u8],
+        lut: &[u8; 256],
         width: u32,
         height: u32,
         origin: (f64, f64),
@@ -324,9 +325,9 @@ impl Ground {
                 let g_t = (((a >> 8) & 255) * gx + ((b >> 8) & 255) * fx) >> 8;
                 let g_b = (((c >> 8) & 255) * gx + ((d >> 8) & 255) * fx) >> 8;
                 let g = (g_t * gy + g_b * fy) >> 8;
-                o[0] = (rb & 255) as u8;
-                o[1] = g as u8;
-                o[2] = (rb >> 16) as u8;
+                o[0] = lut[(rb & 255) as usize];
+                o[1] = lut[g as usize];
+                o[2] = lut[(rb >> 16) as usize];
                 u += dux;
                 v += dvx;
             }
@@ -470,7 +471,16 @@ mod tests {
         let g = Ground::procedural(&mut SynthRng::new(4, 0), 256, 0.5);
         let mut out = vec![0u8; 16 * 8 * 3];
         // Pixel centre (x + 0.5) lands on texel centre 10 + x + 0.5: no blending.
-        g.sample(&mut out, 16, 8, (10.0, 20.0), (1.0, 0.0), (0.0, 1.0));
+        let identity: [u8; 256] = std::array::from_fn(|i| i as u8);
+        g.sample(
+            &mut out,
+            &identity,
+            16,
+            8,
+            (10.0, 20.0),
+            (1.0, 0.0),
+            (0.0, 1.0),
+        );
         for y in 0..8u32 {
             for x in 0..16u32 {
                 let t = unpack(g.px[((20 + y) * 256 + 10 + x) as usize]);

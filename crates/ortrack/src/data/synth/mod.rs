@@ -436,7 +436,18 @@ impl SequenceRenderer {
             user_sprite,
             ground_mean: &mean,
         };
-        let plan = Plan::new(&mut rng, &inputs);
+        let mut plan = Plan::new(&mut rng, &inputs);
+        // Frame 1 initialises a tracker: it must show the whole target. Drop any
+        // occluder (planned crossing or scenery) that would hide part of it there.
+        for i in render::occluders_hiding(&plan, 0, config.width, config.height)
+            .into_iter()
+            .rev()
+        {
+            plan.occluders.remove(i);
+            if i < plan.events.len() {
+                plan.events.remove(i);
+            }
+        }
         Ok(SequenceRenderer {
             name: config.sequence_name(index),
             level,

@@ -137,8 +137,15 @@ pub(crate) fn render(
         cam.cx as f64 + s * (-c * hw + sn * hh),
         cam.cy as f64 + s * (-sn * hw - c * hh),
     );
+    // Illumination: one gain per frame, applied through a table as pixels are drawn.
+    let gain = plan.gains[t];
+    let mut lut = [0u8; 256];
+    for (v, l) in lut.iter_mut().enumerate() {
+        *l = (v as f32 * gain).round().clamp(0.0, 255.0) as u8;
+    }
     ground.sample(
         &mut buf,
+        &lut,
         width,
         height,
         origin,
@@ -150,6 +157,7 @@ pub(crate) fn render(
         buf: &mut buf,
         w: width,
         h: height,
+        lut,
     };
     // Crown shadows fall on the ground, towards +x +y of the world.
     for occ in &plan.occluders {
@@ -188,14 +196,7 @@ pub(crate) fn render(
         .filter(|&&m| m == Visibility::VISIBLE)
         .count() as u32;
 
-    // Illumination, then camera motion blur.
-    let gain = plan.gains[t];
-    let lut: Vec<u8> = (0..256)
-        .map(|v| (v as f32 * gain).round().clamp(0.0, 255.0) as u8)
-        .collect();
-    for v in buf.iter_mut() {
-        *v = lut[*v as usize];
-    }
+    // Camera motion blur (illumination was applied while drawing).
     if let Some((len, horizontal)) = plan.blur[t] {
         box_blur(&mut buf, width, height, len, horizontal);
     }
@@ -267,6 +268,7 @@ fn ground_truth(vis: &Visibility) -> Option<SynthBox> {
 
 struct Canvas<'a> {
     buf: &'a mut [u8],
+    lut: [u8; 256],
     w: u32,
     h: u32,
 }
@@ -363,7 +365,9 @@ fn draw_actor(
             footprint += 1;
             if inside {
                 let i = ((y as u32 * canvas.w + x as u32) * 3) as usize;
-                canvas.buf[i..i + 3].copy_from_slice(&p[..3]);
+                let lut = &canvas.lut;
+                let px = [lut[p[0] as usize], lut[p[1] as usize], lut[p[2] as usize]];
+                canvas.buf[i..i + 3].copy_from_slice(&px);
                 if counting {
                     mask[((y - ky0) as u32 * rw + (x - kx0) as u32) as usize] = Visibility::VISIBLE;
                 }
@@ -413,6 +417,7 @@ fn clampc(v: i32) -> u8 {
 fn draw_occluder(canvas: &mut Canvas, cam: &Camera, occ: &Occluder, vis: &mut Visibility) {
     let (wf, hf) = (canvas.w as f32, canvas.h as f32);
     let s = cam.scale;
+    let lut = canvas.lut;
     match occ {
         Occluder::Crown {
             discs,
@@ -428,9 +433,9 @@ fn draw_occluder(canvas: &mut Canvas, cam: &Camera, occ: &Occluder, vis: &mut Vi
                     let ry = ((y as f32 + 0.5 - iy) * s + 8192.0) as u32 / 3;
                     let lum = (hash2(rx, ry, *seed) >> 27) as i32 - 16;
                     let sh = 14 - (44.0 * q) as i32;
-                    p[0] = clampc(colour[0] + lum + sh);
-                    p[1] = clampc(colour[1] + lum + sh);
-                    p[2] = clampc(colour[2] + lum / 2 + sh);
+                    p[0] = lut[clampc(colour[0] + lum + sh) as usize];
+                    p[1] = lut[clampc(colour[1] + lum + sh) as usize];
+                    p[2] = lut[clampc(colour[2] + lum / 2 + sh) as usize];
                     hide(vis, x, y);
                     true
                 });
@@ -470,9 +475,9 @@ fn draw_occluder(canvas: &mut Canvas, cam: &Camera, occ: &Occluder, vis: &mut Vi
                     }
                     let c = rect_colour(*kind, a, b, *ha, *hb, unit, x, y);
                     let i = ((y * canvas.w + x) * 3) as usize;
-                    canvas.buf[i] = clampc(c[0]);
-                    canvas.buf[i + 1] = clampc(c[1]);
-                    canvas.buf[i + 2] = clampc(c[2]);
+                    canvas.buf[i] = canvas.lut[clampc(c[0]) as usize];
+                    canvas.buf[i + 1] = canvas.lut[clampc(c[1]) as usize];
+                    canvas.buf[i + 2] = canvas.lut[clampc(c[2]) as usize];
                     hide(vis, x, y);
                 }
             }
@@ -584,4 +589,38 @@ fn box_blur(buf: &mut [u8], w: u32, h: u32, len: u32, horizontal: bool) {
             }
         }
     }
+}
+
+/// Indices of the occluders that hide some of the target in frame `t`.
+pub(crate) fn occluders_hiding(plan: &Plan, t: usize, width: u32, height: u32) -> Vec<usize> {
+    let cam = plan.cameras[t];
+    let mut buf = vec![0u8; (width * height * 3) as usize];
+    let lut: [u8; 256] = std::array::from_fn(|i| i as u8);
+    let mut canvas = Canvas {
+        buf: &mut buf,
+        w: width,
+        h: height,
+        lut,
+    };
+    let mut vis = Visibility {
+        x0: 0,
+        y0: 0,
+        w: 0,
+        h: 0,
+        mask: Vec::new(),
+        footprint: 0,
+        in_view: 0,
+        visible: 0,
+    };
+    draw_actor(&mut canvas, &cam, &plan.target, t, Some(&mut vis));
+    let base = vis.mask.clone();
+    let mut out = Vec::new();
+    for (i, occ) in plan.occluders.iter().enumerate() {
+        vis.mask.copy_from_slice(&base);
+        draw_occluder(&mut canvas, &cam, occ, &mut vis);
+        if vis.mask.contains(&Visibility::HIDDEN) {
+            out.push(i);
+        }
+    }
+    out
 }
