@@ -21,6 +21,8 @@ enum Command {
     Profile(cmd::profile::Args),
     /// Generate the synthetic UAV-like occlusion benchmark (UAV123 or GOT-10k layout).
     Synth(cmd::synth::Args),
+    /// Time the network: forward latency, peak memory, per-stage profile.
+    Bench(cmd::bench::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -32,5 +34,6 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Profile(a) => cmd::profile::run(a),
         Command::Synth(a) => cmd::synth::run(a),
+        Command::Bench(a) => cmd::bench::run(a),
     }
 }

@@ -35,6 +35,48 @@ fn main() {
         ("head conv2", 256, 128, 2304),
         ("patch embed", 320, 192, 768),
     ];
+    {
+        use ortrack::engine::kernels;
+        let v0: Vec<f32> = (0..320 * 768)
+            .map(|i| (i % 101) as f32 * 0.05 - 2.5)
+            .collect();
+        let mut v = v0.clone();
+        let t = Instant::now();
+        for _ in 0..reps {
+            v.copy_from_slice(&v0);
+            kernels::gelu(isa, &mut v);
+        }
+        println!(
+            "gelu 320x768: {:.1} us",
+            t.elapsed().as_secs_f64() * 1e6 / reps as f64
+        );
+        let t = Instant::now();
+        for _ in 0..reps {
+            v.copy_from_slice(&v0);
+            for row in v.chunks_exact_mut(768) {
+                for c in row.chunks_exact_mut(32) {
+                    kernels::gelu(isa, c);
+                }
+            }
+        }
+        println!(
+            "gelu 320x768 in 32-wide tiles: {:.1} us",
+            t.elapsed().as_secs_f64() * 1e6 / reps as f64
+        );
+        let mut s: Vec<f32> = (0..960 * 320)
+            .map(|i| (i % 37) as f32 * 0.1 - 2.0)
+            .collect();
+        let t = Instant::now();
+        for _ in 0..reps {
+            for row in s.chunks_exact_mut(320) {
+                kernels::softmax(isa, row);
+            }
+        }
+        println!(
+            "softmax 960 rows x 320: {:.1} us",
+            t.elapsed().as_secs_f64() * 1e6 / reps as f64
+        );
+    }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(2)
         .build()

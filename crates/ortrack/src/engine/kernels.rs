@@ -45,18 +45,23 @@ macro_rules! multiversion {
 /// degree-5 polynomial; relative error ~2 ulp), branch-free so it vectorises.
 #[inline(always)]
 pub fn exp_approx(x: f32) -> f32 {
+    // 1.5 * 2^23: adding it rounds to an integer held in the low mantissa bits,
+    // so n = round(x log2 e) needs no float -> int conversion (which would stop
+    // LLVM from vectorising).
+    const MAGIC: f32 = 12_582_912.0;
     let x = x.clamp(-87.0, 88.0);
-    let fx = (x * std::f32::consts::LOG2_E + 0.5).floor();
+    let y = x * std::f32::consts::LOG2_E + MAGIC;
+    let fx = y - MAGIC;
+    let n = y.to_bits().wrapping_sub(MAGIC.to_bits());
     let r = x - fx * 0.693_359_4 - fx * -2.121_944_4e-4;
-    let mut y = 1.987_569_1e-4_f32;
-    y = y * r + 1.398_2e-3;
-    y = y * r + 8.333_452e-3;
-    y = y * r + 4.166_579_6e-2;
-    y = y * r + 1.666_666_5e-1;
-    y = y * r + 5.000_000_1e-1;
-    y = y * r * r + r + 1.0;
-    let e = ((fx as i32 + 127) as u32) << 23;
-    y * f32::from_bits(e)
+    let mut p = 1.987_569_1e-4_f32;
+    p = p * r + 1.398_2e-3;
+    p = p * r + 8.333_452e-3;
+    p = p * r + 4.166_579_6e-2;
+    p = p * r + 1.666_666_5e-1;
+    p = p * r + 5.000_000_1e-1;
+    p = p * r * r + r + 1.0;
+    p * f32::from_bits(n.wrapping_add(127) << 23)
 }
 
 /// `erf(x)`: the rational approximation used by Eigen and XLA (odd degree-13 over

@@ -9,6 +9,7 @@
 //! - Kernels are chosen at run time for AVX-512, AVX2 + FMA or plain Rust
 //!   ([`cpu::Isa`]); a rayon pool of `threads` threads runs the GEMMs and attention.
 
+pub mod bench;
 pub mod cpu;
 pub mod gemm;
 pub mod kernels;

@@ -1,0 +1,314 @@
+#!/usr/bin/env python3
+"""Baseline for `ortrack bench`: ONNX Runtime (and PyTorch eager, if installed) on
+the same ORTrack weights and inputs, on this machine, interleaved with the Rust
+engine, printing the ratios.
+
+Run by hand (not in CI), from the repository root, after `cargo build --release`:
+
+    python3 -m venv /work/venv-bench
+    /work/venv-bench/bin/pip install numpy onnx onnxruntime   # torch optional
+    /work/venv-bench/bin/python bench/baseline.py [--rounds 3] [--iters 30]
+
+The network is our own definition written from SPEC section 2: an ONNX graph built
+with the `onnx` helper API (NCHW, exactly the reference's operator sequence:
+Conv patch embedding, LayerNormalization, MatMul attention with Softmax, erf GELU,
+Conv + BatchNormalization + ReLU head, clamped sigmoids), and, when `torch` is
+importable, the same network as a small `torch.nn.Module`. The checkpoint's torch
+zip pickle is read without torch by a restricted unpickler. Both are checked
+against the fixture maps before any timing.
+"""
+
+import argparse
+import collections
+import json
+import math
+import os
+import pickle
+import statistics
+import subprocess
+import sys
+import time
+import zipfile
+
+import numpy as np
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+FIXTURES = os.environ.get("ORTRACK_FIXTURES", os.path.join(REPO, "..", "shared", "fixtures"))
+MODELS = {"deit12": "ortrack_deit.pth.tar", "deit6": "ortrack_d_deit.pth.tar"}
+BRANCHES = ["ctr", "offset", "size"]
+
+
+# ---------------------------------------------------------------- checkpoint
+
+def load_state_dict(path):
+    """The `net` state dict of a torch zip checkpoint, as numpy arrays."""
+    zf = zipfile.ZipFile(path)
+    pkl = [n for n in zf.namelist() if n.endswith("data.pkl")][0]
+    prefix = pkl[: -len("data.pkl")]
+    dtypes = {"FloatStorage": np.float32, "LongStorage": np.int64}
+
+    def rebuild(storage, offset, size, stride, *_):
+        item = storage.itemsize
+        view = np.lib.stride_tricks.as_strided(
+            storage[offset:], shape=tuple(size), strides=tuple(s * item for s in stride))
+        return np.array(view)
+
+    class Unpickler(pickle.Unpickler):
+        def find_class(self, module, name):
+            if (module, name) == ("collections", "OrderedDict"):
+                return collections.OrderedDict
+            if (module, name) == ("torch._utils", "_rebuild_tensor_v2"):
+                return rebuild
+            if module == "torch" and name in dtypes:
+                return name
+            raise pickle.UnpicklingError(f"refused global {module}.{name}")
+
+        def persistent_load(self, pid):
+            _, typ, key, _, _ = pid
+            return np.frombuffer(zf.read(f"{prefix}data/{key}"), dtypes[typ])
+
+    obj = Unpickler(zf.open(pkl)).load()
+    return obj["net"] if "net" in obj else obj
+
+
+def depth_of(sd):
+    return 1 + max(int(k.split(".")[2]) for k in sd if k.startswith("backbone.blocks."))
+
+
+# ---------------------------------------------------------------- ONNX graph
+
+def build_onnx(sd):
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    nodes, inits = [], []
+    counter = [0]
+
+    def name(p):
+        counter[0] += 1
+        return f"{p}_{counter[0]}"
+
+    def const(arr, p="c"):
+        n = name(p)
+        inits.append(numpy_helper.from_array(np.asarray(arr), n))
+        return n
+
+    def op(kind, inputs, **attrs):
+        out = name(kind)
+        nodes.append(helper.make_node(kind, inputs, [out], **attrs))
+        return out
+
+    class Lazy(dict):  # initializers created on first use only
+        def __missing__(self, k):
+            self[k] = const(sd[k].astype(np.float32), k)
+            return self[k]
+
+    w = Lazy()
+    d = sd["backbone.patch_embed.proj.weight"].shape[0]
+    heads, hd = 3, d // 3
+
+    def embed(img, pos):
+        y = op("Conv", [img, w["backbone.patch_embed.proj.weight"], w["backbone.patch_embed.proj.bias"]],
+               strides=[16, 16], kernel_shape=[16, 16])
+        y = op("Reshape", [y, const(np.array([1, d, -1], np.int64))])
+        y = op("Transpose", [y], perm=[0, 2, 1])
+        return op("Add", [y, w[pos]])
+
+    def linear(x, p):
+        return op("Add", [op("MatMul", [x, const(sd[p + ".weight"].T.copy())]), w[p + ".bias"]])
+
+    def ln(x, p):
+        return op("LayerNormalization", [x, w[p + ".weight"], w[p + ".bias"]], axis=-1, epsilon=1e-6)
+
+    t = op("Concat", [embed("template", "backbone.pos_embed_z"), embed("search", "backbone.pos_embed_x")], axis=1)
+    for i in range(depth_of(sd)):
+        b = f"backbone.blocks.{i}"
+        qkv = linear(ln(t, b + ".norm1"), b + ".attn.qkv")
+        qkv = op("Reshape", [qkv, const(np.array([1, -1, 3, heads, hd], np.int64))])
+        qkv = op("Transpose", [qkv], perm=[2, 0, 3, 1, 4])
+        q, k, v = (op("Gather", [qkv, const(np.array(j, np.int64))], axis=0) for j in range(3))
+        s = op("Mul", [op("MatMul", [q, op("Transpose", [k], perm=[0, 1, 3, 2])]), const(np.float32(hd ** -0.5))])
+        o = op("MatMul", [op("Softmax", [s], axis=-1), v])
+        o = op("Reshape", [op("Transpose", [o], perm=[0, 2, 1, 3]), const(np.array([1, -1, d], np.int64))])
+        t = op("Add", [t, linear(o, b + ".attn.proj")])
+        h = linear(ln(t, b + ".norm2"), b + ".mlp.fc1")
+        erf = op("Erf", [op("Mul", [h, const(np.float32(1 / math.sqrt(2)))])])
+        h = op("Mul", [op("Mul", [h, op("Add", [erf, const(np.float32(1))])]), const(np.float32(0.5))])
+        t = op("Add", [t, linear(h, b + ".mlp.fc2")])
+    feat = ln(t, "backbone.norm")
+    x = op("Slice", [feat, const(np.array([64], np.int64)), const(np.array([320], np.int64)), const(np.array([1], np.int64))])
+    x = op("Reshape", [op("Transpose", [x], perm=[0, 2, 1]), const(np.array([1, d, 16, 16], np.int64))])
+    outs = []
+    for br in BRANCHES:
+        y = x
+        for l in range(1, 5):
+            p = f"box_head.conv{l}_{br}"
+            y = op("Conv", [y, w[p + ".0.weight"], w[p + ".0.bias"]], pads=[1, 1, 1, 1], kernel_shape=[3, 3])
+            y = op("BatchNormalization", [y, w[p + ".1.weight"], w[p + ".1.bias"], w[p + ".1.running_mean"],
+                                          w[p + ".1.running_var"]], epsilon=1e-5)
+            y = op("Relu", [y])
+        y = op("Conv", [y, w[f"box_head.conv5_{br}.weight"], w[f"box_head.conv5_{br}.bias"]], kernel_shape=[1, 1])
+        if br != "offset":
+            y = op("Clip", [op("Sigmoid", [y]), const(np.float32(1e-4)), const(np.float32(1 - 1e-4))])
+        outs.append(y)
+    nodes.append(helper.make_node("Identity", [outs[0]], ["score_map"]))
+    nodes.append(helper.make_node("Identity", [outs[2]], ["size_map"]))
+    nodes.append(helper.make_node("Identity", [outs[1]], ["offset_map"]))
+    graph = helper.make_graph(
+        nodes, "ortrack",
+        [helper.make_tensor_value_info("template", TensorProto.FLOAT, [1, 3, 128, 128]),
+         helper.make_tensor_value_info("search", TensorProto.FLOAT, [1, 3, 256, 256])],
+        [helper.make_tensor_value_info(n, TensorProto.FLOAT, [1, c, 16, 16])
+         for n, c in [("score_map", 1), ("size_map", 2), ("offset_map", 2)]],
+        inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    onnx.checker.check_model(model)
+    return model.SerializeToString()
+
+
+def ort_session(model_bytes, threads):
+    import onnxruntime as ort
+    so = ort.SessionOptions()
+    so.log_severity_level = 3
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    return ort.InferenceSession(model_bytes, so, providers=["CPUExecutionProvider"])
+
+
+# ---------------------------------------------------------------- PyTorch (optional)
+
+def torch_model(sd):
+    import torch
+    import torch.nn.functional as F
+
+    class ORTrack(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.p = {k: torch.from_numpy(v) for k, v in sd.items() if v.dtype == np.float32}
+            self.depth = depth_of(sd)
+
+        def forward(self, z, x):
+            p = self.p
+            def emb(img, pos):
+                y = F.conv2d(img, p["backbone.patch_embed.proj.weight"], p["backbone.patch_embed.proj.bias"], stride=16)
+                return y.flatten(2).transpose(1, 2) + p[pos]
+            t = torch.cat([emb(z, "backbone.pos_embed_z"), emb(x, "backbone.pos_embed_x")], 1)
+            d = t.shape[-1]
+            for i in range(self.depth):
+                b = f"backbone.blocks.{i}."
+                h = F.layer_norm(t, (d,), p[b + "norm1.weight"], p[b + "norm1.bias"], 1e-6)
+                qkv = F.linear(h, p[b + "attn.qkv.weight"], p[b + "attn.qkv.bias"]).reshape(1, -1, 3, 3, d // 3).permute(2, 0, 3, 1, 4)
+                a = ((qkv[0] @ qkv[1].transpose(-2, -1)) * (d // 3) ** -0.5).softmax(-1) @ qkv[2]
+                t = t + F.linear(a.transpose(1, 2).reshape(1, -1, d), p[b + "attn.proj.weight"], p[b + "attn.proj.bias"])
+                h = F.layer_norm(t, (d,), p[b + "norm2.weight"], p[b + "norm2.bias"], 1e-6)
+                h = F.gelu(F.linear(h, p[b + "mlp.fc1.weight"], p[b + "mlp.fc1.bias"]))
+                t = t + F.linear(h, p[b + "mlp.fc2.weight"], p[b + "mlp.fc2.bias"])
+            t = F.layer_norm(t, (d,), p["backbone.norm.weight"], p["backbone.norm.bias"], 1e-6)
+            f = t[:, -256:].transpose(1, 2).reshape(1, d, 16, 16)
+            outs = {}
+            for br in BRANCHES:
+                y = f
+                for l in range(1, 5):
+                    q = f"box_head.conv{l}_{br}."
+                    y = F.conv2d(y, p[q + "0.weight"], p[q + "0.bias"], padding=1)
+                    y = F.relu(F.batch_norm(y, p[q + "1.running_mean"], p[q + "1.running_var"], p[q + "1.weight"], p[q + "1.bias"], False, 0.0, 1e-5))
+                y = F.conv2d(y, p[f"box_head.conv5_{br}.weight"], p[f"box_head.conv5_{br}.bias"])
+                outs[br] = y if br == "offset" else y.sigmoid().clamp(1e-4, 1 - 1e-4)
+            return outs["ctr"], outs["size"], outs["offset"]
+
+    return ORTrack().eval()
+
+
+# ---------------------------------------------------------------- timing
+
+def read_safetensors(path):
+    with open(path, "rb") as f:
+        n = int.from_bytes(f.read(8), "little")
+        header = json.loads(f.read(n))
+        base = 8 + n
+        f.seek(0)
+        raw = f.read()
+    dt = {"F32": np.float32, "F64": np.float64, "U8": np.uint8}
+    out = {}
+    for k, v in header.items():
+        if k == "__metadata__":
+            continue
+        a, b = v["data_offsets"]
+        out[k] = np.frombuffer(raw[base + a: base + b], dt[v["dtype"]]).reshape(v["shape"])
+    return out
+
+
+def median_ms(fn, iters, warmup=5):
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(iters):
+        t0 = time.perf_counter()
+        fn()
+        ts.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(ts)
+
+
+def ortrack_bench(ckpt, threads, iters):
+    exe = os.path.join(REPO, "target", "release", "ortrack")
+    out = subprocess.run([exe, "bench", "--checkpoint", ckpt, "--threads", str(threads), "--iters", str(iters),
+                          "--json"], check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])["forward_ms"]["median"]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (median of medians)")
+    ap.add_argument("--iters", type=int, default=30, help="timed passes per measurement")
+    ap.add_argument("--threads", default="1,2")
+    ap.add_argument("--models", default="deit12,deit6")
+    args = ap.parse_args()
+    fx = read_safetensors(os.path.join(FIXTURES, "forward", "forward.safetensors"))
+    z, x = fx["input.template"].copy(), fx["input.search"].copy()
+    try:
+        import torch
+        have_torch = True
+    except ImportError:
+        have_torch = False
+        print("torch is not installed: PyTorch eager is not timed", file=sys.stderr)
+    import onnxruntime
+    cpu = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")), "?")
+    print(f"machine: {cpu}, {os.cpu_count()} logical CPUs; onnxruntime {onnxruntime.__version__}"
+          + (f", torch {torch.__version__}" if have_torch else ""))
+    rows = []
+    for m in args.models.split(","):
+        ckpt = os.path.join(FIXTURES, "checkpoints", MODELS[m])
+        sd = load_state_dict(ckpt)
+        model = build_onnx(sd)
+        tmodel = torch_model(sd) if have_torch else None
+        for threads in [int(t) for t in args.threads.split(",")]:
+            sess = ort_session(model, threads)
+            got = sess.run(None, {"template": z, "search": x})
+            for name, g in zip(["score_map", "size_map", "offset_map"], got):
+                err = float(np.abs(g - fx[f"{m}.b1.{name}"]).max())
+                assert err < 1e-4, f"ONNX graph does not match the fixture: {m} {name} {err}"
+            run_ort = lambda: sess.run(None, {"template": z, "search": x})
+            meas = {"ort": [], "ours": [], "torch": []}
+            for _ in range(args.rounds):
+                meas["ort"].append(median_ms(run_ort, args.iters))
+                meas["ours"].append(ortrack_bench(ckpt, threads, args.iters))
+                if tmodel is not None:
+                    torch.set_num_threads(threads)
+                    tz, tx = torch.from_numpy(z), torch.from_numpy(x)
+                    with torch.inference_mode():
+                        meas["torch"].append(median_ms(lambda: tmodel(tz, tx), args.iters))
+            row = {k: statistics.median(v) if v else None for k, v in meas.items()}
+            row.update(model=m, threads=threads)
+            rows.append(row)
+            print(json.dumps(row), file=sys.stderr)
+    print("\n| model | threads | PyTorch eager ms | ONNX Runtime ms | ortrack fast ms | ortrack / ORT |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for r in rows:
+        tt = f"{r['torch']:.1f}" if r["torch"] else "not timed"
+        print(f"| {r['model']} | {r['threads']} | {tt} | {r['ort']:.1f} | {r['ours']:.1f} | {r['ours'] / r['ort']:.2f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,125 @@
+//! `ortrack bench`: forward latency, peak memory and a per-stage profile of a network.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use ortrack::engine::bench::{peak_rss_mb, time_forward, Latency};
+use ortrack::engine::{load_network, EngineKind, FastNetwork};
+use ortrack::tracker::TrackingNetwork;
+
+/// Arguments of `ortrack bench`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Checkpoint (.pth.tar / .pth / .safetensors).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Inference engine.
+    #[arg(long, default_value = "fast")]
+    pub engine: EngineKind,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Timed forward passes (after the warm-up).
+    #[arg(long, default_value_t = 50)]
+    pub iters: usize,
+    /// Untimed warm-up passes.
+    #[arg(long, default_value_t = 5)]
+    pub warmup: usize,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Also print the mean time of every stage (fast engine only).
+    #[arg(long)]
+    pub profile: bool,
+}
+
+/// Runs `ortrack bench`.
+pub fn run(args: Args) -> Result<()> {
+    anyhow::ensure!(args.iters > 0, "--iters must be at least 1");
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    anyhow::ensure!(threads > 0, "--threads must be at least 1");
+    let load = || format!("loading {}", args.checkpoint.display());
+    let mut stages: Vec<(String, f64)> = Vec::new();
+    let ms = if args.profile {
+        anyhow::ensure!(
+            args.engine == EngineKind::Fast,
+            "--profile needs --engine fast"
+        );
+        let mut net = FastNetwork::load(&args.checkpoint, threads).with_context(load)?;
+        let ms = time_forward(&mut net, args.warmup, 0, |_| {})?;
+        debug_assert!(ms.is_empty());
+        let mut all = Vec::with_capacity(args.iters);
+        for _ in 0..args.iters {
+            all.extend(time_forward(&mut net, 0, 1, |_| {})?);
+            let prof = net.last_profile();
+            if stages.is_empty() {
+                stages = prof.iter().map(|(n, _)| (n.clone(), 0.0)).collect();
+            }
+            for (acc, (_, s)) in stages.iter_mut().zip(&prof) {
+                acc.1 += s * 1e3 / args.iters as f64;
+            }
+        }
+        all
+    } else {
+        let mut net: Box<dyn TrackingNetwork> =
+            load_network(&args.checkpoint, args.engine, threads).with_context(load)?;
+        time_forward(net.as_mut(), args.warmup, args.iters, |_| {})?
+    };
+    let lat = Latency::from_samples(&ms).context("no timed passes")?;
+    let rss = peak_rss_mb();
+    if args.json {
+        let j = serde_json::json!({
+            "engine": args.engine.to_string(),
+            "threads": threads,
+            "forward_ms": lat,
+            // The online tracker is not in this build yet: no end-to-end figure.
+            "track_fps": null,
+            "peak_rss_mb": rss,
+        });
+        println!("{j}");
+    } else {
+        println!(
+            "{} engine, {threads} thread(s), {} timed passes: forward median {:.2} ms (p10 {:.2}, p90 {:.2}), {:.1} FPS forward-only",
+            args.engine,
+            ms.len(),
+            lat.median,
+            lat.p10,
+            lat.p90,
+            1e3 / lat.median
+        );
+        println!(
+            "end-to-end tracking FPS: not measured (the online tracker is not in this build yet)"
+        );
+        if let Some(r) = rss {
+            println!("peak RSS {r:.1} MiB");
+        }
+    }
+    if args.profile {
+        print_profile(&stages);
+    }
+    Ok(())
+}
+
+/// Per-stage means, then the per-block parts summed over blocks.
+fn print_profile(stages: &[(String, f64)]) {
+    let total: f64 = stages.iter().map(|s| s.1).sum();
+    println!("\nper-stage profile (mean ms over the timed passes; sum {total:.2} ms):");
+    for (name, ms) in stages {
+        println!("  {name:<48} {ms:8.3}  {:5.1}%", 100.0 * ms / total);
+    }
+    let mut parts: Vec<(String, f64)> = Vec::new();
+    for (name, ms) in stages.iter().filter(|s| s.0.starts_with("block")) {
+        let rest = name.trim_start_matches("block").trim_start();
+        let part = rest.split_once(' ').map_or(rest, |(_, p)| p).to_string();
+        match parts.iter_mut().find(|p| p.0 == part) {
+            Some(p) => p.1 += ms,
+            None => parts.push((part, *ms)),
+        }
+    }
+    println!("\nsummed over all blocks:");
+    for (part, ms) in &parts {
+        println!("  {part:<48} {ms:8.3}  {:5.1}%", 100.0 * ms / total);
+    }
+}
