@@ -190,6 +190,13 @@ impl std::fmt::Debug for Gemm {
 /// region; see the call sites).
 #[derive(Clone, Copy)]
 pub(crate) struct SendPtr(pub *mut f32);
+impl SendPtr {
+    /// The pointer (a method, so closures capture the whole `Send` wrapper).
+    pub(crate) fn get(self) -> *mut f32 {
+        self.0
+    }
+}
+
 // SAFETY: only used to hand disjoint output regions to parallel tasks.
 unsafe impl Send for SendPtr {}
 // SAFETY: as above.
@@ -295,7 +302,6 @@ impl Gemm {
         let by_panels = panels >= threads && (panels % threads == 0 || panels >= 4 * threads);
         use rayon::prelude::*;
         (0..threads).into_par_iter().for_each(|t| {
-            let cp = cp;
             let (rows, pans) = if by_panels {
                 (0..mm.m, split(panels, threads, t, 1))
             } else {
@@ -306,7 +312,7 @@ impl Gemm {
                 )
             };
             // SAFETY: tasks write disjoint column panels or disjoint row ranges of C.
-            unsafe { self.run_range(mm, cp.0, rows, pans) }
+            unsafe { self.run_range(mm, cp.get(), rows, pans) }
         });
     }
 
@@ -324,18 +330,17 @@ impl Gemm {
         let clen = c.len();
         let ldc = mm.ldc;
         let task = |t: usize| {
-            let cp = cp;
             let r = split(tiles, threads, t, 1);
             let rows = (r.start * self.mr).min(mm.m)..(r.end * self.mr).min(mm.m);
             if rows.is_empty() {
                 return;
             }
             // SAFETY: tasks own disjoint row ranges of C.
-            unsafe { self.run_range(mm, cp.0, rows.clone(), 0..mm.b.panels()) };
+            unsafe { self.run_range(mm, cp.get(), rows.clone(), 0..mm.b.panels()) };
             let lo = rows.start * ldc;
             let hi = (rows.end * ldc).min(clen);
             // SAFETY: the row range is this task's alone.
-            let mine = unsafe { std::slice::from_raw_parts_mut(cp.0.add(lo), hi - lo) };
+            let mine = unsafe { std::slice::from_raw_parts_mut(cp.get().add(lo), hi - lo) };
             after(rows, mine);
         };
         if threads <= 1 {

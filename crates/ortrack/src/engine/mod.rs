@@ -20,7 +20,7 @@ mod reference;
 
 use std::path::Path;
 
-use crate::model::{Weights, WeightsError};
+use crate::model::{ModelError, OrTrack, Weights, WeightsError};
 use crate::tracker::TrackingNetwork;
 
 pub use cpu::Isa;
@@ -55,6 +55,9 @@ pub enum EngineError {
     /// The checkpoint could not be read.
     #[error(transparent)]
     Weights(#[from] WeightsError),
+    /// The candle network could not be built.
+    #[error(transparent)]
+    Model(#[from] ModelError),
 }
 
 impl ParamSource for Weights {
@@ -69,12 +72,16 @@ pub enum EngineKind {
     /// [`FastNetwork`], this module's engine (the default).
     #[default]
     Fast,
+    /// The candle network of [`crate::model`] on the CPU (the reference
+    /// implementation; its thread count is candle's own, not `threads`).
+    Candle,
 }
 
 impl std::fmt::Display for EngineKind {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(match self {
             EngineKind::Fast => "fast",
+            EngineKind::Candle => "candle",
         })
     }
 }
@@ -85,8 +92,27 @@ impl std::str::FromStr for EngineKind {
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "fast" => Ok(EngineKind::Fast),
-            other => Err(format!("unknown engine {other:?} (available: fast)")),
+            "candle" => Ok(EngineKind::Candle),
+            other => Err(format!(
+                "unknown engine {other:?} (available: fast, candle)"
+            )),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn engine_kind_round_trips_through_its_name() {
+        for k in [EngineKind::Fast, EngineKind::Candle] {
+            assert_eq!(k.to_string().parse::<EngineKind>(), Ok(k));
+        }
+        assert!("onnx"
+            .parse::<EngineKind>()
+            .unwrap_err()
+            .contains("fast, candle"));
     }
 }
 
@@ -101,7 +127,8 @@ impl FastNetwork {
 }
 
 /// The network the tracker, `track`, `eval`, `forward` and `bench` run: the
-/// checkpoint at `path` on engine `kind` with `threads` threads.
+/// checkpoint at `path` on engine `kind` with `threads` threads (the fast engine's
+/// pool size; candle sizes its own pool from the machine or `RAYON_NUM_THREADS`).
 pub fn load_network(
     path: impl AsRef<Path>,
     kind: EngineKind,
@@ -109,5 +136,6 @@ pub fn load_network(
 ) -> Result<Box<dyn TrackingNetwork>, EngineError> {
     match kind {
         EngineKind::Fast => Ok(Box::new(FastNetwork::load(path, threads)?)),
+        EngineKind::Candle => Ok(Box::new(OrTrack::load(path, &candle_core::Device::Cpu)?)),
     }
 }

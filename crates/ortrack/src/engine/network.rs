@@ -156,9 +156,8 @@ fn im2col3x3(threads: usize, src: &[f32], ld: usize, c: usize, fs: usize, dst: &
     let dp = SendPtr(dst.as_mut_ptr());
     assert!(dst.len() >= fs * row_len);
     par_tasks(threads, fs, |y, _| {
-        let dp = dp;
         // SAFETY: task y writes only output rows y*fs..(y+1)*fs.
-        let out = unsafe { std::slice::from_raw_parts_mut(dp.0.add(y * row_len), row_len) };
+        let out = unsafe { std::slice::from_raw_parts_mut(dp.get().add(y * row_len), row_len) };
         for x in 0..fs {
             for ky in 0..3 {
                 for kx in 0..3 {
@@ -547,13 +546,15 @@ impl FastNetwork {
                 let sp = SendPtr(scores.as_mut_ptr());
                 let ap = SendPtr(attn.as_mut_ptr());
                 par_tasks(nt, heads * qb, |task, worker| {
-                    let (sp, ap) = (sp, ap);
                     let (hh, q) = (task / qb, task % qb);
                     let r0 = q * QUERY_BLOCK;
                     let m = QUERY_BLOCK.min(t - r0);
                     // SAFETY: one score block per worker thread; a worker runs one task at a time.
                     let s = unsafe {
-                        std::slice::from_raw_parts_mut(sp.0.add(worker * QUERY_BLOCK * t), m * t)
+                        std::slice::from_raw_parts_mut(
+                            sp.get().add(worker * QUERY_BLOCK * t),
+                            m * t,
+                        )
                     };
                     let mm = MatMul {
                         m,
@@ -578,7 +579,7 @@ impl FastNetwork {
                         act: Activation::None,
                     };
                     // SAFETY: task (hh, q) alone writes rows r0..r0+m, columns hh*hd..(hh+1)*hd.
-                    unsafe { g.run_ptr(&mm, ap.0.add(r0 * d + hh * hd)) };
+                    unsafe { g.run_ptr(&mm, ap.get().add(r0 * d + hh * hd)) };
                 });
             }
             lap(times, &mut stage);
@@ -744,10 +745,9 @@ fn ln_rows<'a>(
     dst: SendPtr,
 ) -> impl Fn(std::ops::Range<usize>, &mut [f32]) + Sync + 'a {
     move |rows, src| {
-        let dst = dst;
         for (i, r) in rows.enumerate() {
             // SAFETY: each task writes only its own rows of `dst`, a `[T, d]` buffer.
-            let o = unsafe { std::slice::from_raw_parts_mut(dst.0.add(r * d), d) };
+            let o = unsafe { std::slice::from_raw_parts_mut(dst.get().add(r * d), d) };
             kernels::layer_norm(isa, &src[i * d..(i + 1) * d], gamma, beta, LN_EPS, o);
         }
     }
