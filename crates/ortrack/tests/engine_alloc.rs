@@ -1,6 +1,11 @@
 //! The fast engine does not allocate per frame: a counting global allocator sees
-//! zero allocations over several forward passes after warm-up (2 threads, so the
-//! rayon pool's scheduling is covered too).
+//! zero allocations in the engine over many forward passes after warm-up.
+//!
+//! At 1 thread the count is exactly zero. With a pool, each forward pass hands one
+//! job to rayon from outside the pool (`ThreadPool::install`), and rayon's injector
+//! queue (crossbeam's `Injector`) is a list of 63-slot blocks: it allocates one new
+//! block per 63 injected jobs. So 2 threads allow at most `passes / 63 + 1`
+//! allocations, and none come from the engine itself.
 //!
 //! One test only in this binary, so no other test allocates concurrently.
 
@@ -62,14 +67,17 @@ fn forward_does_not_allocate_after_warm_up() {
         }
         ALLOCS.store(0, Ordering::SeqCst);
         COUNTING.store(true, Ordering::SeqCst);
-        for _ in 0..10 {
+        let passes = 130;
+        for _ in 0..passes {
             net.forward(&z, &x, &mut out).unwrap();
         }
         COUNTING.store(false, Ordering::SeqCst);
         let n = ALLOCS.load(Ordering::SeqCst);
-        assert_eq!(
-            n, 0,
-            "{n} heap allocations in 10 forward passes at {threads} thread(s)"
+        let allowed = if threads == 1 { 0 } else { passes / 63 + 1 };
+        eprintln!("{n} heap allocations in {passes} forward passes at {threads} thread(s)");
+        assert!(
+            n <= allowed,
+            "{n} heap allocations in {passes} passes at {threads} thread(s), allowed {allowed}"
         );
         // The passes did run: the maps are filled with valid probabilities.
         assert!(out.score.iter().all(|&s| (1e-4..=1.0 - 1e-4).contains(&s)));
