@@ -35,6 +35,8 @@ enum Command {
     Forward(cmd::forward::Args),
     /// Convert a checkpoint to self-describing safetensors (config in the metadata).
     Convert(cmd::convert::Args),
+    /// Time the network: forward latency, peak memory, per-stage profile.
+    Bench(cmd::bench::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -53,5 +55,6 @@ fn main() -> anyhow::Result<()> {
         Command::Track(a) => cmd::track::run(a),
         Command::Forward(a) => cmd::forward::run(a),
         Command::Convert(a) => cmd::convert::run(a),
+        Command::Bench(a) => cmd::bench::run(a),
     }
 }
