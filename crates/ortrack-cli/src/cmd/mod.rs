@@ -1,12 +1,12 @@
 //! One module per subcommand.
 
 pub mod analyze;
-pub mod distill;
-pub mod mask;
-pub mod convert;
-pub mod forward;
 pub mod bench;
+pub mod convert;
+pub mod distill;
+pub mod forward;
+pub mod mask;
 pub mod profile;
 pub mod synth;
-pub mod train;
 pub mod track;
+pub mod train;
