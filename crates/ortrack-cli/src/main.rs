@@ -29,6 +29,8 @@ enum Command {
     Train(cmd::train::Args),
     /// Distil a student from a trained teacher with AFKD.
     Distill(cmd::distill::Args),
+    /// Run the tracker over a benchmark; write pytracking-layout results (resumable).
+    Eval(cmd::eval::Args),
     /// Follow one target through a directory of frames; write its boxes.
     Track(cmd::track::Args),
     /// Run one batched forward pass of the network on saved inputs (parity/debugging).
@@ -53,6 +55,7 @@ fn main() -> anyhow::Result<()> {
         Command::Train(a) => cmd::train::run(a),
         Command::Distill(a) => cmd::distill::run(a),
         Command::Track(a) => cmd::track::run(a),
+        Command::Eval(a) => cmd::eval::run(a),
         Command::Forward(a) => cmd::forward::run(a),
         Command::Convert(a) => cmd::convert::run(a),
         Command::Bench(a) => cmd::bench::run(a),

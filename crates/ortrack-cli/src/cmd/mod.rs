@@ -4,6 +4,7 @@ pub mod analyze;
 pub mod bench;
 pub mod convert;
 pub mod distill;
+pub mod eval;
 pub mod forward;
 pub mod mask;
 pub mod profile;

@@ -1,0 +1,124 @@
+//! `ortrack eval`: run the tracker over every sequence of a benchmark and write
+//! pytracking-layout results (resumable; sequences in parallel).
+
+use std::path::PathBuf;
+
+use anyhow::{anyhow, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use ortrack::data::Frame;
+use ortrack::engine::EngineKind;
+use ortrack::eval::datasets::{self, same_sequence, BenchmarkKind, LoadOptions};
+use ortrack::eval::metrics::BBox;
+use ortrack::eval::runner::{run_benchmark, SequenceTracker, TrackError};
+use ortrack::tracker::{Tracker, TrackerParams, TrackingNetwork};
+
+/// Arguments of `ortrack eval`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Benchmark layout: uav123, uav123_10fps, uav123-layout (alias synth), dtb70,
+    /// uavdt, visdrone2018, otb, lasot, got10k-val.
+    #[arg(long)]
+    pub benchmark: String,
+    /// The benchmark's root folder, as distributed.
+    #[arg(long)]
+    pub root: PathBuf,
+    /// Tracker checkpoint: official `.pth.tar` / `.pth`, or ortrack `.safetensors`.
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Results folder (`<seq>.txt`, `<seq>_time.txt`); complete sequences are skipped.
+    #[arg(long)]
+    pub output: PathBuf,
+    /// Sequences tracked at the same time (default: all cores).
+    #[arg(long, default_value_t = 0)]
+    pub jobs: usize,
+    /// Inference threads per sequence.
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// Only these sequences (comma-separated; `uav_bike1` and `bike1` both match).
+    #[arg(long, value_delimiter = ',')]
+    pub sequences: Vec<String>,
+}
+
+/// The online tracker as the runner drives it.
+struct EvalTracker(Tracker<Box<dyn TrackingNetwork>>);
+
+impl SequenceTracker for EvalTracker {
+    fn initialize(&mut self, frame: &Frame<'_>, bbox: BBox) -> Result<(), TrackError> {
+        Ok(self.0.initialize(frame, bbox)?)
+    }
+    fn track(&mut self, frame: &Frame<'_>) -> Result<BBox, TrackError> {
+        Ok(self.0.track(frame)?.bbox)
+    }
+}
+
+/// Runs `ortrack eval`.
+pub fn run(args: Args) -> Result<()> {
+    let kind: BenchmarkKind = args
+        .benchmark
+        .parse()
+        .map_err(|e| anyhow!("--benchmark {}: {e}", args.benchmark))?;
+    let bench =
+        datasets::load(kind, &args.root, &LoadOptions::with_frames()).with_context(|| {
+            format!(
+                "reading benchmark {} at {}",
+                args.benchmark,
+                args.root.display()
+            )
+        })?;
+    let mut sequences = bench.sequences;
+    if !args.sequences.is_empty() {
+        for want in &args.sequences {
+            if !sequences.iter().any(|s| same_sequence(&s.name, want)) {
+                return Err(anyhow!(
+                    "--sequences: no sequence {want} in {}",
+                    args.root.display()
+                ));
+            }
+        }
+        sequences.retain(|s| args.sequences.iter().any(|w| same_sequence(&s.name, w)));
+    }
+    if !args.checkpoint.is_file() {
+        return Err(anyhow!(
+            "--checkpoint {}: no such file",
+            args.checkpoint.display()
+        ));
+    }
+    // Load once up front so a bad checkpoint fails before any work starts.
+    ortrack::engine::load_network(&args.checkpoint, EngineKind::default(), args.threads)
+        .with_context(|| format!("loading {}", args.checkpoint.display()))?;
+    let jobs = if args.jobs == 0 {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    } else {
+        args.jobs
+    };
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} frames  {per_sec}  ETA {eta}  {msg}")
+            .expect("static progress template"),
+    );
+    let ckpt = args.checkpoint.clone();
+    let threads = args.threads;
+    let summary = run_benchmark(
+        &sequences,
+        &args.output,
+        jobs,
+        || -> Result<EvalTracker, TrackError> {
+            let net = ortrack::engine::load_network(&ckpt, EngineKind::default(), threads)?;
+            Ok(EvalTracker(Tracker::new(net, TrackerParams::default())?))
+        },
+        Some(&bar),
+    )?;
+    bar.finish_and_clear();
+    println!(
+        "{}: {} sequences tracked, {} already complete, {} frames, {} FPS per tracker; results in {}",
+        kind.display_name(),
+        summary.ran.len(),
+        summary.skipped.len(),
+        summary.frames,
+        summary.fps().map_or("-".to_string(), |f| format!("{f:.1}")),
+        args.output.display()
+    );
+    Ok(())
+}
