@@ -21,6 +21,7 @@
 pub mod data;
 pub mod engine;
 pub mod eval;
+pub mod files;
 pub mod fixtures;
 pub mod model;
 pub mod preprocess;

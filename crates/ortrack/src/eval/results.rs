@@ -5,7 +5,6 @@
 //! float, `NaN` for absent targets, blank lines skipped); output is what
 //! pytracking writes: tab separated, written to a temporary file then renamed.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use super::metrics::BBox;
@@ -115,24 +114,7 @@ pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<(), BoxFileError> {
         .filter(|p| !p.as_os_str().is_empty())
         .unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-    let write = || -> std::io::Result<()> {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(contents)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    };
-    write().map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        BoxFileError::Io {
-            path: path.to_path_buf(),
-            source: e,
-        }
-    })
+    crate::files::write_atomic(path, contents).map_err(io_err(path))
 }
 
 /// Formats boxes as pytracking writes them: tab-separated, one box per line.
