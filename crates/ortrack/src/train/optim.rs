@@ -192,7 +192,12 @@ impl AdamW {
                         .and_then(|g| g.sqr()?.sum_all()?.to_scalar::<f64>())
                         .ctx(|| format!("gradient norm of {name}"))?;
                     sq += n;
-                    present.push((gi, pi, g.clone()));
+                    // candle leaves a leaf variable's gradient attached to the
+                    // graph that computed it (backprop detaches only interior
+                    // nodes' gradients). Moments derived from it would chain every
+                    // step's forward graph to the next: memory grew ~100 MB per
+                    // step on the demo config until the OOM killer stopped it.
+                    present.push((gi, pi, g.detach()));
                 }
             }
         }
@@ -373,6 +378,28 @@ impl StepDecay {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn moments_hold_no_autograd_graph() {
+        // y = sum(w * w): w's gradient (grad * w) is computed from w, so candle
+        // returns it attached to the forward graph.
+        let w = var(&[1.0, -2.0, 0.5]);
+        let y = (w.as_tensor() * w.as_tensor()).unwrap().sum_all().unwrap();
+        let grads = y.backward().unwrap();
+        assert!(grads.get(w.as_tensor()).unwrap().track_op());
+        let mut opt = AdamW::new(
+            vec![ParamGroup {
+                name: "all".into(),
+                lr_multiplier: 1.0,
+                params: vec![("w".into(), w.clone())],
+            }],
+            1e-3,
+            AdamWConfig::default(),
+        );
+        opt.step(&grads, Some(0.1)).unwrap();
+        let m = &opt.state["w"];
+        assert!(!m.m.track_op() && !m.v.track_op());
+    }
 
     fn var(v: &[f32]) -> Var {
         Var::new(v, &Device::Cpu).unwrap()
