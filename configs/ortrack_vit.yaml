@@ -27,7 +27,7 @@ DATA:
     DATASETS_RATIO: [1]
     SAMPLE_PER_EPOCH: 10000
 MODEL:
-  PRETRAIN_FILE: ""           # ViT-tiny AugReg .npz (big_vision layout): NOT YET LOADED by ortrack, see README
+  PRETRAIN_FILE: ""           # ViT-tiny AugReg .npz (vit_jax / big_vision layout), given with --set as above
   IS_DISTILL: False
   EXTRA_MERGER: False
   RETURN_INTER: False

@@ -11,6 +11,7 @@ pub mod backbone;
 pub mod config;
 pub mod head;
 pub mod layers;
+pub mod npz;
 pub mod params;
 mod pickle;
 pub mod profile;

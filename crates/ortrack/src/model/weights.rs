@@ -124,7 +124,8 @@ impl Weights {
     }
 
     /// Loads a checkpoint: a PyTorch zip pickle (`.pth.tar` / `.pth`: `{'net': sd}`,
-    /// `{'model': sd}` or a bare state dict) or a safetensors file. The format is
+    /// `{'model': sd}` or a bare state dict), a safetensors file, or a ViT `.npz` in
+    /// the AugReg / big_vision layout (read under timm's names, see [`super::npz`]). The format is
     /// recognised from the content, not the file name.
     pub fn load(path: impl AsRef<Path>) -> Result<Weights, WeightsError> {
         let path = path.as_ref();
@@ -140,7 +141,11 @@ impl Weights {
     pub fn from_bytes(path: impl AsRef<Path>, bytes: &[u8]) -> Result<Weights, WeightsError> {
         let path = path.as_ref();
         let w = if bytes.starts_with(b"PK\x03\x04") {
-            load_torch_zip(path, bytes)?
+            if zip_is_npz(bytes) {
+                super::npz::load_npz(path, bytes)?
+            } else {
+                load_torch_zip(path, bytes)?
+            }
         } else if looks_like_safetensors(bytes) {
             load_safetensors(path, bytes)?
         } else if bytes.first() == Some(&0x80) {
@@ -470,6 +475,17 @@ fn load_safetensors(path: &Path, bytes: &[u8]) -> Result<Weights, WeightsError> 
         tensors,
         config,
         source: path.display().to_string(),
+    })
+}
+
+/// Whether a zip archive holds `.npy` arrays and no PyTorch pickle.
+fn zip_is_npz(bytes: &[u8]) -> bool {
+    zip::ZipArchive::new(std::io::Cursor::new(bytes)).is_ok_and(|z| {
+        let names: Vec<String> = z
+            .file_names()
+            .filter_map(|n| n.ok().map(|n| n.into_owned()))
+            .collect();
+        super::npz::is_npz(names.iter().map(String::as_str))
     })
 }
 

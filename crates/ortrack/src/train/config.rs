@@ -185,7 +185,7 @@ section!(
 section!(
     /// `MODEL`.
     ModelSection {
-        /// ImageNet backbone (`.pth` DeiT, `.npz` AugReg); empty: random init.
+        /// ImageNet backbone (`.pth` DeiT, `.npz` ViT AugReg); empty: random init.
         pretrain_file: String = String::new(),
         /// ORTrack key: a student config.
         is_distill: bool = false,

@@ -242,11 +242,6 @@ pub fn build_network(
     init::init_fresh(&vars, cfg.train.seed).map_err(|e| TrainError::Setup(e.to_string()))?;
     let file = cfg.model.pretrain_file.trim();
     if !file.is_empty() {
-        if file.ends_with(".npz") {
-            return Err(TrainError::Setup(format!(
-                "MODEL.PRETRAIN_FILE {file}: ViT AugReg .npz initialisation is not implemented yet (DeiT .pth is)"
-            )));
-        }
         let w = Weights::load(file)
             .map_err(|e| TrainError::Setup(format!("MODEL.PRETRAIN_FILE: {e}")))?;
         let pos = if cfg.model.backbone.pos_embed_init == "imagenet" {
