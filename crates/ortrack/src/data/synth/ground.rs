@@ -297,41 +297,186 @@ impl Ground {
         // Texel centres sit at half-integers: subtract 0.5 before bilinear weights.
         let u0 = ((ox - 0.5) * ONE).round() as i64 + (dux + duy) / 2;
         let v0 = ((oy - 0.5) * ONE).round() as i64 + (dvx + dvy) / 2;
-        let tex = &self.px;
         let tw = self.w as i64;
+        let avx2 = cpu_has_avx2();
         for y in 0..height as i64 {
-            let mut u = u0 + y * duy + (1 << 40) * tw; // keep positive: shifts floor
-            let mut v = v0 + y * dvy + (1 << 40) * self.h as i64;
+            // Keep u, v positive so that the shifts floor.
+            let u = u0 + y * duy + (1 << 40) * tw;
+            let v = v0 + y * dvy + (1 << 40) * self.h as i64;
             let row =
                 &mut out[(y as usize) * width as usize * 3..(y as usize + 1) * width as usize * 3];
-            for o in row.chunks_exact_mut(3) {
-                let ix = (u >> 16) & mx;
-                let iy = (v >> 16) & my;
-                let ix1 = (ix + 1) & mx;
-                let iy1 = (iy + 1) & my;
-                let fx = ((u >> 8) & 255) as u32;
-                let fy = ((v >> 8) & 255) as u32;
-                let r0 = (iy * tw) as usize;
-                let r1 = (iy1 * tw) as usize;
-                let a = tex[r0 + ix as usize];
-                let b = tex[r0 + ix1 as usize];
-                let c = tex[r1 + ix as usize];
-                let d = tex[r1 + ix1 as usize];
-                let (gx, gy) = (256 - fx, 256 - fy);
-                // Red and blue together (fields never overflow into each other).
-                let rb_t = (((a & 0xFF00FF) * gx + (b & 0xFF00FF) * fx) >> 8) & 0xFF00FF;
-                let rb_b = (((c & 0xFF00FF) * gx + (d & 0xFF00FF) * fx) >> 8) & 0xFF00FF;
-                let rb = ((rb_t * gy + rb_b * fy) >> 8) & 0xFF00FF;
-                let g_t = (((a >> 8) & 255) * gx + ((b >> 8) & 255) * fx) >> 8;
-                let g_b = (((c >> 8) & 255) * gx + ((d >> 8) & 255) * fx) >> 8;
-                let g = (g_t * gy + g_b * fy) >> 8;
-                o[0] = lut[(rb & 255) as usize];
-                o[1] = lut[g as usize];
-                o[2] = lut[(rb >> 16) as usize];
-                u += dux;
-                v += dvx;
-            }
+            let row_pixels = if avx2 {
+                self.sample_row_simd(row, lut, (u, v), (dux, dvx))
+            } else {
+                0
+            };
+            let (u, v) = (u + row_pixels as i64 * dux, v + row_pixels as i64 * dvx);
+            self.sample_row(
+                &mut row[3 * row_pixels..],
+                lut,
+                (u, v),
+                (dux, dvx),
+                (mx, my),
+            );
         }
+    }
+
+    /// The scalar sampler of [`Ground::sample`] over one run of pixels starting
+    /// at fixed-point texture position `(u, v)` and stepping by `du`.
+    #[inline]
+    fn sample_row(
+        &self,
+        row: &mut [u8],
+        lut: &[u8; 256],
+        (mut u, mut v): (i64, i64),
+        (dux, dvx): (i64, i64),
+        (mx, my): (i64, i64),
+    ) {
+        let tex = &self.px;
+        let tw = self.w as i64;
+        for o in row.chunks_exact_mut(3) {
+            let ix = (u >> 16) & mx;
+            let iy = (v >> 16) & my;
+            let ix1 = (ix + 1) & mx;
+            let iy1 = (iy + 1) & my;
+            let fx = ((u >> 8) & 255) as u32;
+            let fy = ((v >> 8) & 255) as u32;
+            let r0 = (iy * tw) as usize;
+            let r1 = (iy1 * tw) as usize;
+            let a = tex[r0 + ix as usize];
+            let b = tex[r0 + ix1 as usize];
+            let c = tex[r1 + ix as usize];
+            let d = tex[r1 + ix1 as usize];
+            let (gx, gy) = (256 - fx, 256 - fy);
+            // Red and blue together (fields never overflow into each other).
+            let rb_t = (((a & 0xFF00FF) * gx + (b & 0xFF00FF) * fx) >> 8) & 0xFF00FF;
+            let rb_b = (((c & 0xFF00FF) * gx + (d & 0xFF00FF) * fx) >> 8) & 0xFF00FF;
+            let rb = ((rb_t * gy + rb_b * fy) >> 8) & 0xFF00FF;
+            let g_t = (((a >> 8) & 255) * gx + ((b >> 8) & 255) * fx) >> 8;
+            let g_b = (((c >> 8) & 255) * gx + ((d >> 8) & 255) * fx) >> 8;
+            let g = (g_t * gy + g_b * fy) >> 8;
+            o[0] = lut[(rb & 255) as usize];
+            o[1] = lut[g as usize];
+            o[2] = lut[(rb >> 16) as usize];
+            u += dux;
+            v += dvx;
+        }
+    }
+
+    /// The AVX2 sampler where the CPU has it (the caller checked), else nothing
+    /// done; returns the pixels done.
+    fn sample_row_simd(
+        &self,
+        row: &mut [u8],
+        lut: &[u8; 256],
+        uv: (i64, i64),
+        duv: (i64, i64),
+    ) -> usize {
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: only called when `cpu_has_avx2()` returned true.
+            unsafe { self.sample_row_avx2(row, lut, uv, duv) }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = (row, lut, uv, duv);
+            0
+        }
+    }
+
+    /// [`Ground::sample_row`] eight pixels at a time with AVX2 gathers, on as
+    /// many whole groups of eight as `row` holds; returns the pixels done. The
+    /// same integer arithmetic on the low 32 bits of `u` and `v` (all the
+    /// texture index and weight bits lie below bit 32, and wrapping addition keeps
+    /// them exact), so the output is bit-identical to the scalar path's.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn sample_row_avx2(
+        &self,
+        row: &mut [u8],
+        lut: &[u8; 256],
+        (u, v): (i64, i64),
+        (dux, dvx): (i64, i64),
+    ) -> usize {
+        use std::arch::x86_64::*;
+        let groups = row.len() / 24;
+        if groups == 0
+            || !self.w.is_power_of_two()
+            || !self.h.is_power_of_two()
+            || self.w > 1 << 15
+            || self.h > 1 << 15
+        {
+            return 0;
+        }
+        let tex = self.px.as_ptr() as *const i32;
+        let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let splat = |x: i64| _mm256_set1_epi32(x as i32);
+        let mut uu = _mm256_add_epi32(splat(u), _mm256_mullo_epi32(lane, splat(dux)));
+        let mut vv = _mm256_add_epi32(splat(v), _mm256_mullo_epi32(lane, splat(dvx)));
+        let (su, sv) = (splat(dux.wrapping_mul(8)), splat(dvx.wrapping_mul(8)));
+        let (mx, my) = (splat(self.w as i64 - 1), splat(self.h as i64 - 1));
+        let shift = _mm_cvtsi32_si128(self.w.trailing_zeros() as i32);
+        let (m8, mrb, one, full) = (splat(255), splat(0xFF00FF), splat(1), splat(256));
+        let mut rb_out = [0u32; 8];
+        let mut g_out = [0u32; 8];
+        for gi in 0..groups {
+            let ix = _mm256_and_si256(_mm256_srli_epi32(uu, 16), mx);
+            let iy = _mm256_and_si256(_mm256_srli_epi32(vv, 16), my);
+            let ix1 = _mm256_and_si256(_mm256_add_epi32(ix, one), mx);
+            let iy1 = _mm256_and_si256(_mm256_add_epi32(iy, one), my);
+            let fx = _mm256_and_si256(_mm256_srli_epi32(uu, 8), m8);
+            let fy = _mm256_and_si256(_mm256_srli_epi32(vv, 8), m8);
+            let gx = _mm256_sub_epi32(full, fx);
+            let gy = _mm256_sub_epi32(full, fy);
+            let r0 = _mm256_sll_epi32(iy, shift);
+            let r1 = _mm256_sll_epi32(iy1, shift);
+            let a = _mm256_i32gather_epi32::<4>(tex, _mm256_add_epi32(r0, ix));
+            let b = _mm256_i32gather_epi32::<4>(tex, _mm256_add_epi32(r0, ix1));
+            let c = _mm256_i32gather_epi32::<4>(tex, _mm256_add_epi32(r1, ix));
+            let d = _mm256_i32gather_epi32::<4>(tex, _mm256_add_epi32(r1, ix1));
+            let mul = _mm256_mullo_epi32;
+            let lerp_rb = |p: __m256i, q: __m256i, wp: __m256i, wq: __m256i| {
+                let s = _mm256_add_epi32(
+                    mul(_mm256_and_si256(p, mrb), wp),
+                    mul(_mm256_and_si256(q, mrb), wq),
+                );
+                _mm256_and_si256(_mm256_srli_epi32(s, 8), mrb)
+            };
+            let rb_t = lerp_rb(a, b, gx, fx);
+            let rb_b = lerp_rb(c, d, gx, fx);
+            let rb = lerp_rb(rb_t, rb_b, gy, fy);
+            let green = |p: __m256i| _mm256_and_si256(_mm256_srli_epi32(p, 8), m8);
+            let lerp_g = |p: __m256i, q: __m256i, wp: __m256i, wq: __m256i| {
+                _mm256_srli_epi32(_mm256_add_epi32(mul(p, wp), mul(q, wq)), 8)
+            };
+            let g_t = lerp_g(green(a), green(b), gx, fx);
+            let g_b = lerp_g(green(c), green(d), gx, fx);
+            let g = lerp_g(g_t, g_b, gy, fy);
+            _mm256_storeu_si256(rb_out.as_mut_ptr() as *mut __m256i, rb);
+            _mm256_storeu_si256(g_out.as_mut_ptr() as *mut __m256i, g);
+            let o = &mut row[24 * gi..24 * gi + 24];
+            for k in 0..8 {
+                o[3 * k] = lut[(rb_out[k] & 255) as usize];
+                o[3 * k + 1] = lut[g_out[k] as usize];
+                o[3 * k + 2] = lut[(rb_out[k] >> 16) as usize];
+            }
+            uu = _mm256_add_epi32(uu, su);
+            vv = _mm256_add_epi32(vv, sv);
+        }
+        8 * groups
+    }
+}
+
+/// Whether the AVX2 sampler can run on this CPU (checked once).
+fn cpu_has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *AVX2.get_or_init(|| std::arch::is_x86_feature_detected!("avx2"))
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }
 
@@ -464,6 +609,42 @@ mod tests {
         v.sort_unstable();
         v.dedup();
         assert!(v.len() > 500, "{} distinct colours", v.len());
+    }
+
+    #[test]
+    fn simd_sampler_is_bit_identical_to_the_scalar_one() {
+        if !cpu_has_avx2() {
+            eprintln!("no AVX2 on this CPU: only the scalar sampler runs, nothing to compare");
+            return;
+        }
+        let g = Ground::procedural(&mut SynthRng::new(9, 0), 256, 0.5);
+        let lut: [u8; 256] = std::array::from_fn(|i| (255 - i) as u8);
+        let mx = (g.w as i64 - 1, g.h as i64 - 1);
+        // Rotations, scales, negative steps, sub-pixel starts; 37 pixels = 4
+        // groups of 8 and a scalar tail of 5.
+        for (k, (du, dv)) in [
+            (65536i64, 0i64),
+            (48213, -30011),
+            (-70001, 12345),
+            (-3, 91234),
+            (123457, 65536),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let start = (
+                (1i64 << 40) * 256 + 7919 * k as i64,
+                (1i64 << 40) * 256 - 104729,
+            );
+            let mut a = vec![0u8; 37 * 3];
+            let mut b = vec![0u8; 37 * 3];
+            g.sample_row(&mut a, &lut, start, (du, dv), mx);
+            let done = g.sample_row_simd(&mut b, &lut, start, (du, dv));
+            assert_eq!(done, 32);
+            let rest = (start.0 + 32 * du, start.1 + 32 * dv);
+            g.sample_row(&mut b[96..], &lut, rest, (du, dv), mx);
+            assert_eq!(a, b, "steps ({du}, {dv})");
+        }
     }
 
     #[test]

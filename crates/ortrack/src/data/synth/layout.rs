@@ -76,13 +76,18 @@ fn mkdir(p: &Path) -> Result<(), SynthError> {
 }
 
 /// Encodes an RGB image as baseline JPEG with the `jpeg-encoder` crate, the
-/// generator's encoder (integer-only: the bytes do not depend on the CPU).
+/// generator's encoder (integer-only: the bytes do not depend on the CPU), with
+/// 4:2:0 chroma subsampling at every quality, as libjpeg's defaults (and so
+/// OpenCV's `imwrite` and most camera pipelines) give; it also halves the chroma
+/// blocks to transform and code (the encoder's own default keeps full-resolution
+/// chroma from quality 90 up).
 pub fn encode_jpeg(
     image: &image::RgbImage,
     quality: u8,
 ) -> Result<Vec<u8>, Box<dyn std::error::Error + Send + Sync>> {
     let mut out = Vec::with_capacity((image.width() * image.height() / 4) as usize);
-    let enc = jpeg_encoder::Encoder::new(&mut out, quality);
+    let mut enc = jpeg_encoder::Encoder::new(&mut out, quality);
+    enc.set_sampling_factor(jpeg_encoder::SamplingFactor::R_4_2_0);
     let (w, h) = (
         u16::try_from(image.width())?,
         u16::try_from(image.height())?,
