@@ -254,7 +254,7 @@ def median_ms(fn, iters, warmup=5):
 def ortrack_bench(ckpt, threads, iters):
     exe = os.path.join(REPO, "target", "release", "ortrack")
     out = subprocess.run([exe, "bench", "--checkpoint", ckpt, "--threads", str(threads), "--iters", str(iters),
-                          "--json"], check=True, capture_output=True, text=True).stdout
+                          "--track-frames", "0", "--json"], check=True, capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])["forward_ms"]["median"]
 
 

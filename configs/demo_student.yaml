@@ -1,10 +1,9 @@
-# Student of the planned demo model (issue 9), distilled with AFKD from
-# configs/demo_teacher.yaml. Status: not run yet (the teacher is not trained).
-#   ortrack distill --teacher /work/demo-run/teacher/checkpoints/ep0008.safetensors \
-#     --config configs/demo_student.yaml \
-#     --data GOT10K=/work/demo-run/synth-train --output /work/demo-run/student
+# Student of the bundled demo model (models/demo/ortrack_demo.safetensors, issue 9),
+# distilled with AFKD from the teacher of configs/demo_teacher.yaml. Exact command:
+#   ortrack distill --teacher teacher/checkpoints/ep0038.safetensors \
+#     --config configs/demo_student.yaml --data GOT10K=synth-train --output student
 # Same crops and width as the teacher, 2 blocks (the teacher has 4), initialised from
-# the teacher's first 2 blocks and its head.
+# the teacher's first 2 blocks and its head; ORR stays on for the student.
 DATA:
   MAX_SAMPLE_INTERVAL: 100
   SEARCH:
@@ -20,7 +19,7 @@ DATA:
   TRAIN:
     DATASETS_NAME: [GOT10K]
     DATASETS_RATIO: [1]
-    SAMPLE_PER_EPOCH: 512
+    SAMPLE_PER_EPOCH: 4096
   VAL:
     ENABLED: False
     DATASETS_NAME: []
@@ -40,17 +39,17 @@ MODEL:
 TRAIN:
   BACKBONE_MULTIPLIER: 1.0    # the reference's 0.1 protects ImageNet weights; ours start random
   DROP_PATH_RATE: 0.0         # a short run from scratch under-fits, it does not over-fit
-  BATCH_SIZE: 8
-  EPOCH: 5
-  LR: 0.0002
-  LR_DROP_EPOCH: 4
+  BATCH_SIZE: 16
+  EPOCH: 6
+  LR: 0.0004
+  LR_DROP_EPOCH: 5
   GRAD_CLIP_NORM: 0.1
   NUM_WORKER: 1
-  PRINT_INTERVAL: 10
+  PRINT_INTERVAL: 20
   VAL_EPOCH_INTERVAL: 1
   WEIGHT_DECAY: 0.0001
   SEED: 42
-  CHECKPOINT_INTERVAL: 50
+  CHECKPOINT_INTERVAL: 200
   MASKING:
     OPERATOR: cox
     RATIO: 0.3
@@ -58,7 +57,7 @@ TRAIN:
     ENABLED: True
     GAMMA: 0.0002
   AFKD:
-    KD: 0.00002
+    KD: 0.05                  # the paper's 2e-5 would make the term ~1e-5 of the loss at this size (see smoke_distill.yaml)
     TAU0: 10.0
     RHO: 10.0
     STUDENT_INIT: teacher     # first DEPTH blocks and the head of the teacher

@@ -1,5 +1,6 @@
 //! `ortrack`: the command-line interface.
 
+mod bundled;
 mod cmd;
 
 use clap::{Parser, Subcommand};
@@ -19,6 +20,8 @@ struct Cli {
 enum Command {
     /// Score raw tracking results on a benchmark (tables, JSON, CSV, plots).
     Analyze(cmd::analyze::Args),
+    /// Track a held-out synthetic sequence with the bundled demo model: GIF, boxes, AUC vs a baseline.
+    Demo(cmd::demo::Args),
     /// Statistics and example renderings of the ORR masking operators (m_C, m_U).
     Mask(cmd::mask::Args),
     /// Print the network's parameter count and multiply-accumulates.
@@ -49,6 +52,7 @@ fn main() -> anyhow::Result<()> {
         .init();
     match cli.command {
         Command::Analyze(a) => cmd::analyze::run(a),
+        Command::Demo(a) => cmd::demo::run(a),
         Command::Mask(a) => cmd::mask::run(a),
         Command::Profile(a) => cmd::profile::run(a),
         Command::Synth(a) => cmd::synth::run(a),

@@ -21,40 +21,43 @@ fn forward_on_the_fixture_inputs_matches_the_reference() {
         .status()
         .unwrap();
     assert!(s.success());
-    let out = dir.path().join("out.safetensors");
-    let s = ortrack()
-        .args(["forward", "--checkpoint"])
-        .arg(&st)
-        .arg("--inputs")
-        .arg(fx.join("forward/forward.safetensors"))
-        .arg("--output")
-        .arg(&out)
-        .status()
-        .unwrap();
-    assert!(s.success());
-    let o = Weights::load(&out).unwrap();
-    let r = Weights::load(fx.join("forward/forward.safetensors")).unwrap();
-    for (name, tol) in [
-        // Same tolerances and reasons as crates/ortrack/tests/model_parity.rs.
-        ("backbone_feat", 5e-5f32),
-        ("score_map", 2.5e-5),
-        ("size_map", 2.5e-5),
-        ("offset_map", 1e-4),
-        ("pred_boxes", 1e-5),
-    ] {
-        let ours = o.get(name).unwrap();
-        let reference = r.get(&format!("deit6.b1.{name}")).unwrap();
-        assert_eq!(ours.data.len(), reference.data.len(), "{name}");
-        let d = ours
-            .data
-            .iter()
-            .zip(&reference.data)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0f32, f32::max);
-        assert!(d <= tol, "{name}: {d}");
+    // Both engines answer to the same tolerances.
+    for engine in ["fast", "candle"] {
+        let out = dir.path().join(format!("out-{engine}.safetensors"));
+        let s = ortrack()
+            .args(["forward", "--engine", engine, "--checkpoint"])
+            .arg(&st)
+            .arg("--inputs")
+            .arg(fx.join("forward/forward.safetensors"))
+            .arg("--output")
+            .arg(&out)
+            .status()
+            .unwrap();
+        assert!(s.success());
+        let o = Weights::load(&out).unwrap();
+        let r = Weights::load(fx.join("forward/forward.safetensors")).unwrap();
+        for (name, tol) in [
+            // Same tolerances and reasons as crates/ortrack/tests/model_parity.rs.
+            ("backbone_feat", 5e-5f32),
+            ("score_map", 2.5e-5),
+            ("size_map", 2.5e-5),
+            ("offset_map", 1e-4),
+            ("pred_boxes", 1e-5),
+        ] {
+            let ours = o.get(name).unwrap();
+            let reference = r.get(&format!("deit6.b1.{name}")).unwrap();
+            assert_eq!(ours.data.len(), reference.data.len(), "{engine} {name}");
+            let d = ours
+                .data
+                .iter()
+                .zip(&reference.data)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(d <= tol, "{engine} engine, {name}: {d}");
+        }
+        assert_eq!(o.get("pred_boxes").unwrap().shape, vec![1, 4]);
+        assert_eq!(o.get("backbone_feat").unwrap().shape, vec![1, 320, 192]);
     }
-    assert_eq!(o.get("pred_boxes").unwrap().shape, vec![1, 4]);
-    assert_eq!(o.get("backbone_feat").unwrap().shape, vec![1, 320, 192]);
 }
 
 #[test]

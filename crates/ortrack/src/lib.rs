@@ -19,6 +19,7 @@
 //! | [`train`] | sampling, augmentation, masking, losses, training loops |
 
 pub mod data;
+pub mod demo;
 pub mod engine;
 pub mod eval;
 pub mod files;

@@ -44,3 +44,19 @@ fn demo_configs_describe_the_reduced_teacher_and_student() {
         assert_eq!(c.data.train.datasets_name, vec!["GOT10K".to_string()]);
     }
 }
+
+/// The bundled model (`models/demo/ortrack_demo.safetensors`, embedded in the
+/// CLI) is the student of `configs/demo_student.yaml`: the architecture in its
+/// metadata is that config's, every tensor the network needs is there, and it
+/// stays under the 10 MB the repository allows it.
+#[test]
+fn bundled_model_is_the_demo_student() {
+    let path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/demo/ortrack_demo.safetensors");
+    let size = std::fs::metadata(&path).unwrap().len();
+    assert!(size <= 10_000_000, "{} is {size} bytes", path.display());
+    let w = ortrack::model::Weights::load(&path).unwrap();
+    let student = load("demo_student.yaml");
+    assert_eq!(w.config().unwrap(), student.model_config().unwrap());
+    ortrack::model::OrTrack::from_weights(&w, &candle_core::Device::Cpu).unwrap();
+}

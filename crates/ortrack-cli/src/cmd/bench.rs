@@ -4,15 +4,15 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use ortrack::engine::bench::{peak_rss_mb, time_forward, Latency};
-use ortrack::engine::{load_network, EngineKind, FastNetwork};
+use ortrack::engine::{network_from_weights, EngineKind, FastNetwork};
 use ortrack::tracker::TrackingNetwork;
 
 /// Arguments of `ortrack bench`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Checkpoint (.pth.tar / .pth / .safetensors).
+    /// Checkpoint (.pth.tar / .pth / .safetensors) [default: the bundled demo model].
     #[arg(long)]
-    pub checkpoint: PathBuf,
+    pub checkpoint: Option<PathBuf>,
     /// Inference engine.
     #[arg(long, default_value = "fast")]
     pub engine: EngineKind,
@@ -31,6 +31,25 @@ pub struct Args {
     /// Also print the mean time of every stage (fast engine only).
     #[arg(long)]
     pub profile: bool,
+    /// Frames of the synthetic demo sequence tracked for the end-to-end FPS
+    /// (0: skip that measurement).
+    #[arg(long, default_value_t = 150)]
+    pub track_frames: usize,
+}
+
+/// End-to-end tracking speed: the first `frames` frames of the demo's synthetic
+/// sequence (each rendered in memory before its step; rendering is not timed), tracked
+/// from the ground truth of frame 0; frames / seconds spent in the tracker
+/// (cropping, normalisation, network, decoding), initialisation excluded.
+fn track_fps(net: Box<dyn TrackingNetwork>, frames: usize) -> Result<f64> {
+    let cfg = ortrack::demo::demo_synth_config();
+    let assets = ortrack::data::synth::SynthAssets::load(&cfg)?;
+    let r = ortrack::data::synth::SequenceRenderer::new(&cfg, &assets, 0)?;
+    let name = r.name().to_string();
+    let s =
+        ortrack::demo::track_frames(&name, net, r.take(frames.clamp(2, cfg.frames)), |_, _| {})?;
+    let t: f64 = s.times[1..].iter().sum();
+    Ok((s.times.len() - 1) as f64 / t.max(1e-12))
 }
 
 /// Runs `ortrack bench`.
@@ -40,14 +59,16 @@ pub fn run(args: Args) -> Result<()> {
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     anyhow::ensure!(threads > 0, "--threads must be at least 1");
-    let load = || format!("loading {}", args.checkpoint.display());
+    let weights = crate::bundled::weights_or_bundled(args.checkpoint.as_deref())?;
+    let load = || format!("building the network from {}", weights.source());
     let mut stages: Vec<(String, f64)> = Vec::new();
     let ms = if args.profile {
         anyhow::ensure!(
             args.engine == EngineKind::Fast,
             "--profile needs --engine fast"
         );
-        let mut net = FastNetwork::load(&args.checkpoint, threads).with_context(load)?;
+        let cfg = weights.config().with_context(load)?;
+        let mut net = FastNetwork::new(&cfg, &weights, threads).with_context(load)?;
         let ms = time_forward(&mut net, args.warmup, 0, |_| {})?;
         debug_assert!(ms.is_empty());
         let mut all = Vec::with_capacity(args.iters);
@@ -64,18 +85,23 @@ pub fn run(args: Args) -> Result<()> {
         all
     } else {
         let mut net: Box<dyn TrackingNetwork> =
-            load_network(&args.checkpoint, args.engine, threads).with_context(load)?;
+            network_from_weights(&weights, args.engine, threads).with_context(load)?;
         time_forward(net.as_mut(), args.warmup, args.iters, |_| {})?
     };
     let lat = Latency::from_samples(&ms).context("no timed passes")?;
     let rss = peak_rss_mb();
+    let fps = if args.track_frames > 0 {
+        let net = network_from_weights(&weights, args.engine, threads).with_context(load)?;
+        Some(track_fps(net, args.track_frames).context("end-to-end tracking")?)
+    } else {
+        None
+    };
     if args.json {
         let j = serde_json::json!({
             "engine": args.engine.to_string(),
             "threads": threads,
             "forward_ms": lat,
-            // The online tracker is not in this build yet: no end-to-end figure.
-            "track_fps": null,
+            "track_fps": fps,
             "peak_rss_mb": rss,
         });
         println!("{j}");
@@ -89,9 +115,13 @@ pub fn run(args: Args) -> Result<()> {
             lat.p90,
             1e3 / lat.median
         );
-        println!(
-            "end-to-end tracking FPS: not measured (the online tracker is not in this build yet)"
-        );
+        match fps {
+            Some(f) => println!(
+                "end-to-end tracking: {f:.1} FPS over {} frames of the synthetic demo sequence (crop, normalise, forward, decode)",
+                args.track_frames.clamp(2, 300) - 1
+            ),
+            None => println!("end-to-end tracking: not measured (--track-frames 0)"),
+        }
         if let Some(r) = rss {
             println!("peak RSS {r:.1} MiB");
         }

@@ -22,9 +22,14 @@ pub struct Args {
     /// The benchmark's root folder, as distributed.
     #[arg(long)]
     pub root: PathBuf,
-    /// Tracker checkpoint: official `.pth.tar` / `.pth`, or ortrack `.safetensors`.
+    /// Tracker checkpoint: official `.pth.tar` / `.pth`, or ortrack `.safetensors`
+    /// [default: the bundled demo model, trained on synthetic scenes only].
     #[arg(long)]
-    pub checkpoint: PathBuf,
+    pub checkpoint: Option<PathBuf>,
+    /// Inference engine: `fast` (this crate's CPU engine) or `candle` (the
+    /// reference implementation).
+    #[arg(long, default_value = "fast")]
+    pub engine: EngineKind,
     /// Results folder (`<seq>.txt`, `<seq>_time.txt`); complete sequences are skipped.
     #[arg(long)]
     pub output: PathBuf,
@@ -77,15 +82,15 @@ pub fn run(args: Args) -> Result<()> {
         }
         sequences.retain(|s| args.sequences.iter().any(|w| same_sequence(&s.name, w)));
     }
-    if !args.checkpoint.is_file() {
-        return Err(anyhow!(
-            "--checkpoint {}: no such file",
-            args.checkpoint.display()
-        ));
+    if let Some(c) = &args.checkpoint {
+        if !c.is_file() {
+            return Err(anyhow!("--checkpoint {}: no such file", c.display()));
+        }
     }
-    // Load once up front so a bad checkpoint fails before any work starts.
-    ortrack::engine::load_network(&args.checkpoint, EngineKind::default(), args.threads)
-        .with_context(|| format!("loading {}", args.checkpoint.display()))?;
+    // Read the weights once; build one network up front so that a bad checkpoint
+    // fails before any work starts.
+    let weights = crate::bundled::weights_or_bundled(args.checkpoint.as_deref())?;
+    crate::bundled::network(&weights, args.engine, args.threads)?;
     let jobs = if args.jobs == 0 {
         std::thread::available_parallelism()
             .map(|n| n.get())
@@ -98,14 +103,13 @@ pub fn run(args: Args) -> Result<()> {
         ProgressStyle::with_template("{bar:40} {pos}/{len} frames  {per_sec}  ETA {eta}  {msg}")
             .expect("static progress template"),
     );
-    let ckpt = args.checkpoint.clone();
-    let threads = args.threads;
+    let (engine, threads) = (args.engine, args.threads);
     let summary = run_benchmark(
         &sequences,
         &args.output,
         jobs,
         || -> Result<EvalTracker, TrackError> {
-            let net = ortrack::engine::load_network(&ckpt, EngineKind::default(), threads)?;
+            let net = ortrack::engine::network_from_weights(&weights, engine, threads)?;
             Ok(EvalTracker(Tracker::new(net, TrackerParams::default())?))
         },
         Some(&bar),

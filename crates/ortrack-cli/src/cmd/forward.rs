@@ -1,9 +1,13 @@
-//! `ortrack forward`: one batched forward pass of the candle network, for debugging and
-//! parity checks against the PyTorch reference.
+//! `ortrack forward`: one batched forward pass of the network (the fast CPU engine,
+//! sample by sample, or the candle model), for debugging and parity checks against
+//! the PyTorch reference.
 
 use anyhow::{bail, Context, Result};
 use candle_core::{Device, Tensor};
-use ortrack::model::{OrTrack, WeightTensor, Weights};
+use ortrack::engine::{EngineKind, FastNetwork};
+use ortrack::model::{ModelConfig, OrTrack, WeightTensor, Weights};
+use ortrack::tracker::decode::decode_windowed;
+use ortrack::tracker::HeadMaps;
 
 /// Arguments of `ortrack forward`.
 #[derive(clap::Args)]
@@ -19,6 +23,13 @@ pub struct Args {
     /// [B,2,F,F], `offset_map` [B,2,F,F], `pred_boxes` [B,4] (cx, cy, w, h normalised, no Hann window).
     #[arg(long)]
     pub output: std::path::PathBuf,
+    /// Inference engine: `fast` (this crate's CPU engine) or `candle` (the
+    /// reference implementation; on GPU 0 with the `cuda` feature).
+    #[arg(long, default_value = "fast")]
+    pub engine: EngineKind,
+    /// Threads of the fast engine (0: all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
 }
 
 fn input<'a>(w: &'a Weights, name: &str) -> Result<&'a WeightTensor> {
@@ -34,52 +45,122 @@ fn to_weight(t: &Tensor) -> Result<WeightTensor> {
     })
 }
 
-/// Runs `ortrack forward`.
-pub fn run(args: Args) -> Result<()> {
-    // With the `cuda` feature the network runs on GPU 0 when one is present.
-    let dev = if cfg!(feature = "cuda") {
-        Device::cuda_if_available(0)?
-    } else {
-        Device::Cpu
-    };
-    let model = OrTrack::load(&args.checkpoint, &dev)?;
-    let cfg = model.config().clone();
-    let inputs = Weights::load(&args.inputs)?;
-    let mut tensors = Vec::new();
+/// The inputs of `path`, checked against the architecture: `(template, search)`
+/// as `(shape, values)`.
+fn read_inputs(path: &std::path::Path, cfg: &ModelConfig) -> Result<[WeightTensor; 2]> {
+    let inputs = Weights::load(path)?;
+    let mut out = Vec::new();
     for (name, side) in [("template", cfg.template_size), ("search", cfg.search_size)] {
         let t = input(&inputs, name)?;
         match t.shape[..] {
             [_, 3, h, w] if h == side && w == side => {}
             _ => bail!(
                 "{}: `{name}` has shape {:?}, expected [B, 3, {side}, {side}]",
-                args.inputs.display(),
+                path.display(),
                 t.shape
             ),
         }
-        tensors.push(Tensor::from_slice(&t.data, t.shape.as_slice(), &dev)?);
+        out.push(t.clone());
     }
-    if tensors[0].dim(0)? != tensors[1].dim(0)? {
-        bail!("template and search have different batch sizes");
+    if out[0].shape[0] != out[1].shape[0] {
+        bail!(
+            "{}: template and search have different batch sizes ({} and {})",
+            path.display(),
+            out[0].shape[0],
+            out[1].shape[0]
+        );
     }
+    Ok([out[0].clone(), out[1].clone()])
+}
+
+/// Runs `ortrack forward`.
+pub fn run(args: Args) -> Result<()> {
+    let weights = Weights::load(&args.checkpoint)
+        .with_context(|| format!("loading checkpoint {}", args.checkpoint.display()))?;
+    let cfg = weights.config()?;
+    let [z, x] = read_inputs(&args.inputs, &cfg)?;
     let start = std::time::Instant::now();
-    let o = model.forward(&tensors[0], &tensors[1])?;
+    let outputs = match args.engine {
+        EngineKind::Fast => forward_fast(&weights, &cfg, &z, &x, args.threads)?,
+        EngineKind::Candle => forward_candle(&weights, &z, &x)?,
+    };
     tracing::info!(
-        "forward of batch {} in {:.1} ms",
-        tensors[0].dim(0)?,
+        "{} forward of batch {} in {:.1} ms",
+        args.engine,
+        z.shape[0],
         start.elapsed().as_secs_f64() * 1e3
     );
-    let out = Weights::from_tensors(
-        "forward output",
-        [
-            ("backbone_feat".to_string(), to_weight(o.backbone_feat())?),
-            ("score_map".to_string(), to_weight(&o.score_map)?),
-            ("size_map".to_string(), to_weight(&o.size_map)?),
-            ("offset_map".to_string(), to_weight(&o.offset_map)?),
-            ("pred_boxes".to_string(), to_weight(&o.pred_boxes)?),
-        ],
-        None,
-    );
+    let out = Weights::from_tensors("forward output", outputs, None);
     out.save_safetensors(&args.output, None)?;
     eprintln!("wrote {}", args.output.display());
     Ok(())
+}
+
+/// The candle model on the whole batch.
+fn forward_candle(
+    weights: &Weights,
+    z: &WeightTensor,
+    x: &WeightTensor,
+) -> Result<Vec<(String, WeightTensor)>> {
+    // With the `cuda` feature the network runs on GPU 0 when one is present.
+    let dev = if cfg!(feature = "cuda") {
+        Device::cuda_if_available(0)?
+    } else {
+        Device::Cpu
+    };
+    let model = OrTrack::from_weights(weights, &dev)?;
+    let z = Tensor::from_slice(&z.data, z.shape.as_slice(), &dev)?;
+    let x = Tensor::from_slice(&x.data, x.shape.as_slice(), &dev)?;
+    let o = model.forward(&z, &x)?;
+    Ok(vec![
+        ("backbone_feat".to_string(), to_weight(o.backbone_feat())?),
+        ("score_map".to_string(), to_weight(&o.score_map)?),
+        ("size_map".to_string(), to_weight(&o.size_map)?),
+        ("offset_map".to_string(), to_weight(&o.offset_map)?),
+        ("pred_boxes".to_string(), to_weight(&o.pred_boxes)?),
+    ])
+}
+
+/// The fast engine, one sample at a time (it is built for batch 1); the box is
+/// the plain score maximum's, as the network's own `cal_bbox` decodes it.
+fn forward_fast(
+    weights: &Weights,
+    cfg: &ModelConfig,
+    z: &WeightTensor,
+    x: &WeightTensor,
+    threads: usize,
+) -> Result<Vec<(String, WeightTensor)>> {
+    let mut net = FastNetwork::new(cfg, weights, crate::bundled::resolve_threads(threads))?;
+    let b = z.shape[0];
+    let (nz, nx) = (z.data.len() / b.max(1), x.data.len() / b.max(1));
+    let fs = cfg.search_feat_size();
+    let ones = vec![1.0f32; fs * fs];
+    let mut maps = HeadMaps::zeros(fs);
+    let mut scratch = Vec::new();
+    let (mut feat, mut score, mut size, mut offset, mut boxes) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for i in 0..b {
+        let trace = net.forward_traced(
+            &z.data[i * nz..(i + 1) * nz],
+            &x.data[i * nx..(i + 1) * nx],
+            &mut maps,
+        )?;
+        feat.extend_from_slice(&trace.backbone_feat);
+        score.extend_from_slice(&maps.score);
+        size.extend_from_slice(&maps.size);
+        offset.extend_from_slice(&maps.offset);
+        boxes.extend_from_slice(&decode_windowed(&maps, &ones, &mut scratch).box_cxcywh);
+    }
+    let tokens = feat.len() / (b.max(1) * cfg.embed_dim);
+    let t = |data: Vec<f32>, shape: Vec<usize>| WeightTensor { shape, data };
+    Ok(vec![
+        (
+            "backbone_feat".to_string(),
+            t(feat, vec![b, tokens, cfg.embed_dim]),
+        ),
+        ("score_map".to_string(), t(score, vec![b, 1, fs, fs])),
+        ("size_map".to_string(), t(size, vec![b, 2, fs, fs])),
+        ("offset_map".to_string(), t(offset, vec![b, 2, fs, fs])),
+        ("pred_boxes".to_string(), t(boxes, vec![b, 4])),
+    ])
 }

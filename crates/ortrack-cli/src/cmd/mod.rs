@@ -3,6 +3,7 @@
 pub mod analyze;
 pub mod bench;
 pub mod convert;
+pub mod demo;
 pub mod distill;
 pub mod eval;
 pub mod forward;

@@ -9,7 +9,7 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::{Context, Result};
 use ortrack::data::draw::{draw_box, draw_label};
 use ortrack::data::{FrameBuf, FrameDir};
 use ortrack::engine::EngineKind;
@@ -18,9 +18,14 @@ use ortrack::tracker::{Tracker, TrackerParams, TrackingNetwork};
 /// Arguments of `ortrack track`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Tracker checkpoint: official `.pth.tar` / `.pth`, or ortrack `.safetensors`.
+    /// Tracker checkpoint: official `.pth.tar` / `.pth`, or ortrack `.safetensors`
+    /// [default: the bundled demo model, trained on synthetic scenes only].
     #[arg(long)]
     pub checkpoint: Option<PathBuf>,
+    /// Inference engine: `fast` (this crate's CPU engine) or `candle` (the
+    /// reference implementation).
+    #[arg(long, default_value = "fast")]
+    pub engine: EngineKind,
     /// Directory of PNG/JPEG frames, ordered by the number in their file names.
     #[arg(long)]
     pub frames: PathBuf,
@@ -69,20 +74,15 @@ fn parse_box(s: &str) -> Result<[f64; 4], String> {
     Ok(b)
 }
 
-/// The network that runs the forward passes. `--checkpoint` is required while
-/// no model is bundled with the binary.
+/// The network that runs the forward passes: `--checkpoint`, or the bundled
+/// demo model.
 fn load_network(args: &Args) -> Result<Box<dyn TrackingNetwork>> {
-    let ckpt = args
-        .checkpoint
-        .as_ref()
-        .ok_or_else(|| anyhow!("--checkpoint is required (this build bundles no model)"))?;
-    let threads = if args.threads == 0 {
-        std::thread::available_parallelism().map_or(1, |n| n.get())
-    } else {
-        args.threads
-    };
-    ortrack::engine::load_network(ckpt, EngineKind::default(), threads)
-        .with_context(|| format!("loading checkpoint {}", ckpt.display()))
+    let weights = crate::bundled::weights_or_bundled(args.checkpoint.as_deref())?;
+    crate::bundled::network(
+        &weights,
+        args.engine,
+        crate::bundled::resolve_threads(args.threads),
+    )
 }
 
 /// A text file written line by line into a temporary file, renamed into place

@@ -134,8 +134,24 @@ pub fn load_network(
     kind: EngineKind,
     threads: usize,
 ) -> Result<Box<dyn TrackingNetwork>, EngineError> {
+    network_from_weights(&Weights::load(path)?, kind, threads)
+}
+
+/// [`load_network`] for weights already in memory (a bundled model, a checkpoint
+/// read once and shared by several trackers).
+pub fn network_from_weights(
+    weights: &Weights,
+    kind: EngineKind,
+    threads: usize,
+) -> Result<Box<dyn TrackingNetwork>, EngineError> {
     match kind {
-        EngineKind::Fast => Ok(Box::new(FastNetwork::load(path, threads)?)),
-        EngineKind::Candle => Ok(Box::new(OrTrack::load(path, &candle_core::Device::Cpu)?)),
+        EngineKind::Fast => {
+            let cfg = weights.config()?;
+            Ok(Box::new(FastNetwork::new(&cfg, weights, threads)?))
+        }
+        EngineKind::Candle => Ok(Box::new(OrTrack::from_weights(
+            weights,
+            &candle_core::Device::Cpu,
+        )?)),
     }
 }

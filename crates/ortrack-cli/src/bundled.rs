@@ -1,0 +1,59 @@
+//! The bundled demo model (`models/demo/ortrack_demo.safetensors`, see its
+//! `MODEL_CARD.md`), embedded in the binary so that `demo`, `track` and `eval`
+//! work without a download or a path.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use ortrack::engine::EngineKind;
+use ortrack::model::Weights;
+use ortrack::tracker::TrackingNetwork;
+
+/// Where the bundled model lives in the repository.
+pub const MODEL_PATH: &str = "models/demo/ortrack_demo.safetensors";
+
+/// The bundled model's safetensors bytes (config in the metadata).
+const MODEL_BYTES: &[u8] = include_bytes!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../models/demo/ortrack_demo.safetensors"
+));
+
+/// The bundled model's weights.
+pub fn weights() -> Result<Weights> {
+    Weights::from_bytes(MODEL_PATH, MODEL_BYTES)
+        .context("the bundled demo model is not a valid checkpoint")
+}
+
+/// The weights of `checkpoint`, or the bundled model's when it is `None` (and
+/// then says so in the log).
+pub fn weights_or_bundled(checkpoint: Option<&Path>) -> Result<Weights> {
+    match checkpoint {
+        Some(p) => Weights::load(p).with_context(|| format!("loading checkpoint {}", p.display())),
+        None => {
+            tracing::info!(
+                "no --checkpoint given: using the bundled demo model ({MODEL_PATH}; trained on \
+                 synthetic scenes only, see models/demo/MODEL_CARD.md)"
+            );
+            weights()
+        }
+    }
+}
+
+/// The network on `weights`, run by engine `kind` with `threads` threads.
+pub fn network(
+    weights: &Weights,
+    kind: EngineKind,
+    threads: usize,
+) -> Result<Box<dyn TrackingNetwork>> {
+    ortrack::engine::network_from_weights(weights, kind, threads)
+        .with_context(|| format!("building the {kind} network from {}", weights.source()))
+}
+
+/// `threads`, or every core the machine offers when it is 0.
+pub fn resolve_threads(threads: usize) -> usize {
+    if threads == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        threads
+    }
+}

@@ -1,0 +1,166 @@
+//! `ortrack demo` and the bundled model: the demo's outputs and JSON, its
+//! scores on the held-out sequence, and `track` / `eval` falling back to the
+//! bundled model when no `--checkpoint` is given. Needs no fixtures.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn ortrack() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_ortrack"))
+}
+
+fn ok(o: &Output) -> String {
+    assert!(
+        o.status.success(),
+        "exit {:?}\nstdout:\n{}\nstderr:\n{}",
+        o.status,
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn read_boxes(p: &Path) -> Vec<[f64; 4]> {
+    std::fs::read_to_string(p)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let v: Vec<f64> = l
+                .split(|c| c == '\t' || c == ',')
+                .map(|x| x.trim().parse().unwrap())
+                .collect();
+            [v[0], v[1], v[2], v[3]]
+        })
+        .collect()
+}
+
+#[test]
+fn demo_writes_its_outputs_and_prints_the_json_it_promises() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let o = ortrack()
+        .args(["demo", "--frames", "40", "--json", "--threads", "1"])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = ok(&o);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("bundled demo model"), "{stderr}");
+    let j: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    let keys: Vec<&str> = j.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+    let mut sorted = keys.clone();
+    sorted.sort();
+    assert_eq!(
+        sorted,
+        ["auc", "baseline_auc", "fps", "frames", "precision"]
+    );
+    assert_eq!(j["frames"], 40);
+    for k in ["auc", "precision", "baseline_auc"] {
+        let v = j[k].as_f64().unwrap();
+        assert!((0.0..=100.0).contains(&v), "{k} = {v} is not a percentage");
+    }
+    assert!(j["fps"].as_f64().unwrap() > 0.0);
+    let boxes = read_boxes(&out.join("boxes.txt"));
+    let gt_text = std::fs::read_to_string(out.join("groundtruth.txt")).unwrap();
+    assert_eq!(boxes.len(), 40);
+    assert_eq!(gt_text.lines().count(), 40);
+    // Frame 0 is the initial box, the ground truth's.
+    assert_eq!(
+        gt_text.lines().next().unwrap(),
+        std::fs::read_to_string(out.join("boxes.txt"))
+            .unwrap()
+            .lines()
+            .next()
+            .unwrap()
+    );
+    let gif = std::fs::read(out.join("demo.gif")).unwrap();
+    assert_eq!(&gif[..6], b"GIF89a");
+    let scores: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("scores.json")).unwrap()).unwrap();
+    assert_eq!(scores["auc"], j["auc"]);
+}
+
+/// The bundled model tracks the held-out demo sequence (300 frames, moderate
+/// occlusion, seed 77, never seen in training) far better than keeping the
+/// initial box. Recorded in `models/demo/MODEL_CARD.md`: AUC 20.7 % against the
+/// baseline's 3.4 %, the same on the fast engine's AVX-512, AVX2 and scalar
+/// kernels and on the candle engine; the bound leaves 0.7 points for CPUs whose
+/// last float bits differ again.
+#[test]
+fn bundled_model_beats_the_keep_initial_box_baseline_on_the_demo_sequence() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = ortrack()
+        .args(["demo", "--json"])
+        .arg("--out")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    let j: serde_json::Value = serde_json::from_str(ok(&o).trim()).unwrap();
+    let auc = j["auc"].as_f64().unwrap();
+    let base = j["baseline_auc"].as_f64().unwrap();
+    assert_eq!(j["frames"], 300);
+    assert!(auc >= DEMO_MIN_AUC, "AUC {auc} < {DEMO_MIN_AUC}");
+    assert!(auc >= base + 10.0, "AUC {auc} vs baseline {base}");
+}
+
+/// Lower bound on the demo sequence's AUC (percent); see the model card.
+const DEMO_MIN_AUC: f64 = 20.0;
+
+#[test]
+fn track_and_eval_fall_back_to_the_bundled_model_and_say_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("synth");
+    ok(&ortrack()
+        .args([
+            "synth",
+            "--sequences",
+            "1",
+            "--frames",
+            "8",
+            "--size",
+            "256x144",
+        ])
+        .args(["--seed", "3", "--occlusion", "none", "--no-out-of-view"])
+        .arg("--out")
+        .arg(&root)
+        .output()
+        .unwrap());
+    let seq = std::fs::read_dir(root.join("data_seq/UAV123"))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let name = seq.file_name().unwrap().to_string_lossy().into_owned();
+    let gt = read_boxes(&root.join(format!("anno/UAV123/{name}.txt")));
+    let init = gt[0].map(|v| v.to_string()).join(",");
+    let boxes = dir.path().join("boxes.txt");
+    let o = ortrack()
+        .args(["track", "--threads", "1", "--init", &init])
+        .arg("--frames")
+        .arg(&seq)
+        .arg("--output")
+        .arg(&boxes)
+        .output()
+        .unwrap();
+    ok(&o);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("bundled demo model"));
+    assert_eq!(read_boxes(&boxes).len(), 8);
+
+    let results = dir.path().join("results");
+    let o = ortrack()
+        .args(["eval", "--benchmark", "synth", "--jobs", "1"])
+        .arg("--root")
+        .arg(&root)
+        .arg("--output")
+        .arg(&results)
+        .output()
+        .unwrap();
+    ok(&o);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("bundled demo model"));
+    assert_eq!(
+        read_boxes(&results.join(format!("uav_{name}.txt"))).len(),
+        8
+    );
+}

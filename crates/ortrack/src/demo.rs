@@ -1,0 +1,415 @@
+//! The demo (`ortrack demo`): a held-out synthetic sequence with occlusion, tracked
+//! by a network and scored against its ground truth and against the trivial
+//! tracker that keeps the initial box; an annotated GIF of the run.
+//!
+//! The sequences come from [`crate::data::synth`], rendered in memory (no JPEG
+//! round trip, no files). The demo sequence and the benchmark preset use seeds
+//! that the bundled demo model never saw in training (its training scenes are
+//! drawn with seed [`TRAINING_SEED`]; see `models/demo/MODEL_CARD.md`).
+//!
+//! Scores follow the ORTrack analysis protocol ([`Protocol::Ortrack`]): frames
+//! where the target is not seen at all have no ground truth and count as failures
+//! for every tracker, so neither tracker reaches 100 % on an occluded sequence.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use image::codecs::gif::{GifEncoder, Repeat};
+use image::{Delay, Frame as GifFrame, RgbImage, RgbaImage};
+use serde::Serialize;
+
+use crate::data::draw::{draw_box, draw_label};
+use crate::data::synth::{self, OcclusionLevel, SynthConfig, SynthError, SynthFrame};
+use crate::data::{Frame, FrameBuf};
+use crate::engine::EngineError;
+use crate::eval::metrics::{self, BBox, MetricsError, Protocol, Scores};
+use crate::tracker::{Tracker, TrackerError, TrackerParams, TrackingNetwork};
+
+/// Seed of the demo sequence (disjoint from the bundled model's training seed
+/// and from the benchmark preset's 20250611).
+pub const DEMO_SEED: u64 = 77;
+
+/// Seed of the synthetic scenes the bundled demo model was trained on
+/// (`ortrack synth --layout got10k --seed 1000 ...`, see `models/demo/MODEL_CARD.md`).
+pub const TRAINING_SEED: u64 = 1000;
+
+/// Errors of the demo; each says which step failed.
+#[derive(Debug, thiserror::Error)]
+pub enum DemoError {
+    /// The synthetic sequence could not be generated.
+    #[error("generating the synthetic sequence: {0}")]
+    Synth(#[from] SynthError),
+    /// The tracker failed on a frame.
+    #[error("sequence {sequence}, frame {frame}: {source}")]
+    Track {
+        /// Sequence name.
+        sequence: String,
+        /// 0-based frame index.
+        frame: usize,
+        /// What the tracker reported.
+        #[source]
+        source: TrackerError,
+    },
+    /// The network could not be built.
+    #[error("building the network: {0}")]
+    Network(#[from] EngineError),
+    /// The first frame has no ground truth (the target is not seen).
+    #[error(
+        "sequence {0}: the target is not visible in the first frame, nothing to initialise on"
+    )]
+    NoInitialBox(String),
+    /// The scores could not be computed.
+    #[error("scoring sequence {sequence}: {source}")]
+    Metrics {
+        /// Sequence name.
+        sequence: String,
+        /// What the metrics reported.
+        #[source]
+        source: MetricsError,
+    },
+    /// Writing an output file failed.
+    #[error("writing {path}: {reason}")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// The held-out demo sequence: 300 frames at 640x360, moderate occlusion (about
+/// one occluder per 100 frames, tree crowns, buildings, poles or bridges covering
+/// 30-80 % of the target, some of them all of it), camera motion blur. The
+/// benchmark figure of the model card is the harder `synth --preset bench`
+/// (`ortrack demo --bench`).
+pub fn demo_synth_config() -> SynthConfig {
+    SynthConfig {
+        sequences: 1,
+        frames: 300,
+        seed: DEMO_SEED,
+        occlusion: OcclusionLevel::Moderate,
+        motion_blur: true,
+        ..SynthConfig::default()
+    }
+}
+
+/// A ground-truth box of the generator as an `[x, y, w, h]` box, `NaN` where the
+/// target is not seen (the UAV123 files' convention).
+pub fn gt_box(f: &SynthFrame) -> BBox {
+    match f.gt {
+        Some(b) => [b.x as f64, b.y as f64, b.w as f64, b.h as f64],
+        None => [f64::NAN; 4],
+    }
+}
+
+/// One sequence as tracked.
+#[derive(Debug, Clone)]
+pub struct TrackedSequence {
+    /// Sequence name.
+    pub name: String,
+    /// Ground truth per frame (`NaN` where the target is not seen).
+    pub gt: Vec<BBox>,
+    /// The tracker's box per frame (frame 0: the initial box).
+    pub boxes: Vec<BBox>,
+    /// Seconds per frame spent in the tracker (frame 0: initialisation).
+    pub times: Vec<f64>,
+}
+
+impl TrackedSequence {
+    /// Tracking speed: mean of `1 / t` over the tracked frames (initialisation
+    /// excluded), as the toolkits compute it.
+    pub fn fps(&self) -> Option<f64> {
+        metrics::sequence_fps(self.times.get(1..).unwrap_or(&[]))
+    }
+}
+
+/// Tracks `frames` with `network`, initialised on frame 0's ground truth.
+pub fn track_frames(
+    name: &str,
+    network: Box<dyn TrackingNetwork>,
+    frames: impl IntoIterator<Item = SynthFrame>,
+    mut on_frame: impl FnMut(&SynthFrame, &BBox),
+) -> Result<TrackedSequence, DemoError> {
+    let mut tracker =
+        Tracker::new(network, TrackerParams::default()).map_err(|source| DemoError::Track {
+            sequence: name.to_string(),
+            frame: 0,
+            source,
+        })?;
+    let mut seq = TrackedSequence {
+        name: name.to_string(),
+        gt: Vec::new(),
+        boxes: Vec::new(),
+        times: Vec::new(),
+    };
+    for f in frames {
+        let gt = gt_box(&f);
+        let img = &f.image;
+        let view = Frame::packed(img.as_raw(), img.width() as usize, img.height() as usize)
+            .expect("an RgbImage is a packed RGB buffer");
+        let err = |source| DemoError::Track {
+            sequence: name.to_string(),
+            frame: f.index,
+            source,
+        };
+        let t0 = Instant::now();
+        let b = if f.index == 0 {
+            if !metrics::is_valid_gt(&gt) {
+                return Err(DemoError::NoInitialBox(name.to_string()));
+            }
+            tracker.initialize(&view, gt).map_err(err)?;
+            gt
+        } else {
+            tracker.track(&view).map_err(err)?.bbox
+        };
+        seq.times.push(t0.elapsed().as_secs_f64());
+        on_frame(&f, &b);
+        seq.gt.push(gt);
+        seq.boxes.push(b);
+    }
+    Ok(seq)
+}
+
+/// The trivial tracker: the initial box on every frame.
+pub fn keep_initial_box(gt: &[BBox]) -> Vec<BBox> {
+    gt.first().map(|b| vec![*b; gt.len()]).unwrap_or_default()
+}
+
+/// Success and precision curves of one sequence's boxes under the ORTrack protocol.
+pub fn sequence_curves(
+    name: &str,
+    gt: &[BBox],
+    boxes: &[BBox],
+) -> Result<metrics::SequenceCurves, DemoError> {
+    let e = metrics::frame_errors(gt, boxes, Protocol::Ortrack).map_err(|source| {
+        DemoError::Metrics {
+            sequence: name.to_string(),
+            source,
+        }
+    })?;
+    Ok(metrics::sequence_curves(&e, Protocol::Ortrack))
+}
+
+/// What [`evaluate`] measured on a set of sequences.
+#[derive(Debug, Clone, Serialize)]
+pub struct DemoScores {
+    /// Success AUC of the network, percent.
+    pub auc: f64,
+    /// Precision at 20 px of the network, percent.
+    pub precision: f64,
+    /// Success AUC of the keep-the-initial-box baseline, percent.
+    pub baseline_auc: f64,
+    /// Precision at 20 px of the baseline, percent.
+    pub baseline_precision: f64,
+    /// Frames tracked in total.
+    pub frames: usize,
+    /// Tracking speed (frames per second, mean over sequences).
+    pub fps: f64,
+}
+
+/// Scores of tracked sequences (per-sequence curves averaged, as the toolkits do)
+/// and of the keep-the-initial-box baseline on the same sequences.
+pub fn score(seqs: &[TrackedSequence]) -> Result<DemoScores, DemoError> {
+    let mut ours = Vec::new();
+    let mut base = Vec::new();
+    for s in seqs {
+        ours.push(sequence_curves(&s.name, &s.gt, &s.boxes)?);
+        base.push(sequence_curves(&s.name, &s.gt, &keep_initial_box(&s.gt))?);
+    }
+    let fps: Vec<Option<f64>> = seqs.iter().map(|s| s.fps()).collect();
+    let o: Scores = metrics::scores(&ours.iter().collect::<Vec<_>>(), &fps, Protocol::Ortrack);
+    let b: Scores = metrics::scores(&base.iter().collect::<Vec<_>>(), &[], Protocol::Ortrack);
+    Ok(DemoScores {
+        auc: o.auc,
+        precision: o.precision,
+        baseline_auc: b.auc,
+        baseline_precision: b.precision,
+        frames: seqs.iter().map(|s| s.boxes.len()).sum(),
+        fps: o.fps.unwrap_or(0.0),
+    })
+}
+
+/// Tracks every sequence of `config` in memory, each with a fresh network from
+/// `make_network`.
+pub fn track_synth(
+    config: &SynthConfig,
+    mut make_network: impl FnMut() -> Result<Box<dyn TrackingNetwork>, EngineError>,
+    mut on_sequence: impl FnMut(&TrackedSequence),
+) -> Result<Vec<TrackedSequence>, DemoError> {
+    let assets = synth::SynthAssets::load(config)?;
+    let mut out = Vec::with_capacity(config.sequences);
+    for i in 0..config.sequences {
+        let r = synth::SequenceRenderer::new(config, &assets, i)?;
+        let name = r.name().to_string();
+        let s = track_frames(&name, make_network()?, r, |_, _| {})?;
+        on_sequence(&s);
+        out.push(s);
+    }
+    Ok(out)
+}
+
+/// Colour of the ground-truth box in the GIF.
+pub const GT_COLOUR: [u8; 3] = [40, 230, 60];
+/// Colour of the tracker's box in the GIF.
+pub const TRACKER_COLOUR: [u8; 3] = [255, 40, 40];
+
+/// Halves an image (2x2 box filter, rounded; an odd last row or column is
+/// dropped).
+pub fn half_size(img: &RgbImage) -> FrameBuf {
+    let (w, h) = ((img.width() / 2).max(1), (img.height() / 2).max(1));
+    let mut out = Vec::with_capacity(3 * (w * h) as usize);
+    for y in 0..h {
+        for x in 0..w {
+            let mut s = [0u32; 3];
+            for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                let p = img.get_pixel(
+                    (2 * x + dx).min(img.width() - 1),
+                    (2 * y + dy).min(img.height() - 1),
+                );
+                for c in 0..3 {
+                    s[c] += p[c] as u32;
+                }
+            }
+            out.extend(s.map(|v| ((v + 2) / 4) as u8));
+        }
+    }
+    FrameBuf::from_raw(out, w as usize, h as usize).expect("the buffer has w * h * 3 bytes")
+}
+
+/// A `Write` into a shared in-memory buffer, so the bytes can be taken back after
+/// the GIF encoder (which does not give its writer back) is dropped.
+#[derive(Clone, Default)]
+struct SharedBuf(std::sync::Arc<std::sync::Mutex<Vec<u8>>>);
+
+impl Write for SharedBuf {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.lock().expect("not poisoned").extend_from_slice(buf);
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+/// An animated GIF of a run: every `stride`-th frame at half size with the
+/// ground truth (green) and the tracker's box (red), encoded in memory and
+/// written by [`AnnotatedGif::finish`] (temporary file, then rename).
+pub struct AnnotatedGif {
+    path: PathBuf,
+    buf: SharedBuf,
+    encoder: GifEncoder<SharedBuf>,
+    stride: usize,
+    delay_ms: u32,
+}
+
+impl AnnotatedGif {
+    /// Starts a GIF for `path` keeping every `stride`-th frame, played at the
+    /// sequence's 30 frames per second.
+    pub fn create(path: &Path, stride: usize) -> Result<Self, DemoError> {
+        let buf = SharedBuf::default();
+        // Speed 30: the fastest NeuQuant setting; the scenes have few colours.
+        let mut encoder = GifEncoder::new_with_speed(buf.clone(), 30);
+        encoder
+            .set_repeat(Repeat::Infinite)
+            .map_err(|e| DemoError::Write {
+                path: path.to_path_buf(),
+                reason: e.to_string(),
+            })?;
+        let stride = stride.max(1);
+        Ok(Self {
+            path: path.to_path_buf(),
+            buf,
+            encoder,
+            stride,
+            delay_ms: (1000 * stride as u32) / 30,
+        })
+    }
+
+    /// Adds frame `f` with the tracker's box `b` (if it is a kept frame).
+    pub fn add(&mut self, f: &SynthFrame, b: &BBox) -> Result<(), DemoError> {
+        if f.index % self.stride != 0 {
+            return Ok(());
+        }
+        let mut img = half_size(&f.image);
+        let half = |b: &BBox| [b[0] / 2.0, b[1] / 2.0, b[2] / 2.0, b[3] / 2.0];
+        draw_box(&mut img, half(&gt_box(f)), GT_COLOUR, 1);
+        draw_box(&mut img, half(b), TRACKER_COLOUR, 2);
+        draw_label(&mut img, 4, 4, &format!("#{}", f.index), [255, 255, 255], 2);
+        let rgba: RgbaImage = image::DynamicImage::ImageRgb8(img.into_rgb_image()).into_rgba8();
+        let frame = GifFrame::from_parts(rgba, 0, 0, Delay::from_numer_denom_ms(self.delay_ms, 1));
+        self.encoder
+            .encode_frame(frame)
+            .map_err(|e| DemoError::Write {
+                path: self.path.clone(),
+                reason: e.to_string(),
+            })
+    }
+
+    /// Ends the GIF and writes it.
+    pub fn finish(self) -> Result<PathBuf, DemoError> {
+        let Self {
+            path, buf, encoder, ..
+        } = self;
+        // Dropping the encoder writes the GIF trailer.
+        drop(encoder);
+        let bytes = std::mem::take(&mut *buf.0.lock().expect("not poisoned"));
+        crate::files::write_atomic(&path, &bytes).map_err(|e| DemoError::Write {
+            path: path.clone(),
+            reason: e.to_string(),
+        })?;
+        Ok(path)
+    }
+}
+
+/// Boxes in the pytracking result layout: one tab-separated `x y w h` line per
+/// frame (`NaN` kept as `nan`, as numpy writes it).
+pub fn boxes_text(boxes: &[BBox]) -> String {
+    let mut s = String::new();
+    for b in boxes {
+        let f = |v: f64| {
+            if v.is_nan() {
+                "nan".to_string()
+            } else {
+                format!("{v:.2}")
+            }
+        };
+        s.push_str(&format!(
+            "{}\t{}\t{}\t{}\n",
+            f(b[0]),
+            f(b[1]),
+            f(b[2]),
+            f(b[3])
+        ));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_baseline_repeats_the_first_box() {
+        let gt = vec![[1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0, 8.0], [f64::NAN; 4]];
+        assert_eq!(keep_initial_box(&gt), vec![[1.0, 2.0, 3.0, 4.0]; 3]);
+        assert!(keep_initial_box(&[]).is_empty());
+    }
+
+    #[test]
+    fn half_size_averages_two_by_two_blocks() {
+        let img = RgbImage::from_fn(4, 2, |x, _| image::Rgb([(x * 10) as u8, 0, 255]));
+        let h = half_size(&img);
+        assert_eq!((h.width(), h.height()), (2, 1));
+        assert_eq!(h.view().pixel(0, 0), [5, 0, 255]);
+        assert_eq!(h.view().pixel(1, 0), [25, 0, 255]);
+    }
+
+    #[test]
+    fn box_files_use_tabs_and_nan() {
+        assert_eq!(
+            boxes_text(&[[1.0, 2.5, 3.0, 4.0], [f64::NAN; 4]]),
+            "1.00\t2.50\t3.00\t4.00\nnan\tnan\tnan\tnan\n"
+        );
+    }
+}
