@@ -48,12 +48,3 @@ pub fn network(
     ortrack::engine::network_from_weights(weights, kind, threads)
         .with_context(|| format!("building the {kind} network from {}", weights.source()))
 }
-
-/// `threads`, or every core the machine offers when it is 0.
-pub fn resolve_threads(threads: usize) -> usize {
-    if threads == 0 {
-        std::thread::available_parallelism().map_or(1, |n| n.get())
-    } else {
-        threads
-    }
-}

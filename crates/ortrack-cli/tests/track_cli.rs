@@ -18,23 +18,7 @@ fn ckpt() -> PathBuf {
 }
 
 fn reference_boxes() -> Vec<[f64; 4]> {
-    let j: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(fixtures().join("tracking/tracking.json")).unwrap())
-            .unwrap();
-    j["deit6"]["boxes_xywh"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|b| {
-            let v: Vec<f64> = b
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|x| x.as_f64().unwrap())
-                .collect();
-            [v[0], v[1], v[2], v[3]]
-        })
-        .collect()
+    ortrack::fixtures::reference_track("deit6").boxes
 }
 
 fn track(frames: &Path, init: &str, out: &Path, extra: &[&str]) -> Output {

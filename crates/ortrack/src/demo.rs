@@ -362,29 +362,6 @@ impl AnnotatedGif {
     }
 }
 
-/// Boxes in the pytracking result layout: one tab-separated `x y w h` line per
-/// frame (`NaN` kept as `nan`, as numpy writes it).
-pub fn boxes_text(boxes: &[BBox]) -> String {
-    let mut s = String::new();
-    for b in boxes {
-        let f = |v: f64| {
-            if v.is_nan() {
-                "nan".to_string()
-            } else {
-                format!("{v:.2}")
-            }
-        };
-        s.push_str(&format!(
-            "{}\t{}\t{}\t{}\n",
-            f(b[0]),
-            f(b[1]),
-            f(b[2]),
-            f(b[3])
-        ));
-    }
-    s
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -403,13 +380,5 @@ mod tests {
         assert_eq!((h.width(), h.height()), (2, 1));
         assert_eq!(h.view().pixel(0, 0), [5, 0, 255]);
         assert_eq!(h.view().pixel(1, 0), [25, 0, 255]);
-    }
-
-    #[test]
-    fn box_files_use_tabs_and_nan() {
-        assert_eq!(
-            boxes_text(&[[1.0, 2.5, 3.0, 4.0], [f64::NAN; 4]]),
-            "1.00\t2.50\t3.00\t4.00\nnan\tnan\tnan\tnan\n"
-        );
     }
 }

@@ -35,3 +35,50 @@ pub fn require_fixtures() -> PathBuf {
         ),
     }
 }
+
+/// The reference tracker's run on the fixture sequence, as recorded in
+/// `tracking/tracking.json` for one model.
+#[derive(Debug, Clone)]
+pub struct ReferenceTrack {
+    /// `boxes_xywh`: the box of every frame (frame 0: the initial box).
+    pub boxes: Vec<[f64; 4]>,
+    /// `hann_response_rel_margin`: per frame, how far the windowed score maximum
+    /// stands above the runner-up, relative (`NaN` where the file has `null`).
+    pub hann_response_rel_margin: Vec<f64>,
+}
+
+/// [`ReferenceTrack`] of `model` (`deit12` or `deit6`). For tests only: a
+/// missing file or key is a panic naming it.
+pub fn reference_track(model: &str) -> ReferenceTrack {
+    let path = require_fixtures().join("tracking/tracking.json");
+    let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let j: serde_json::Value =
+        serde_json::from_slice(&bytes).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let array = |key: &str| {
+        j[model][key]
+            .as_array()
+            .unwrap_or_else(|| panic!("{}: no array {model}.{key}", path.display()))
+            .clone()
+    };
+    let boxes = array("boxes_xywh")
+        .iter()
+        .map(|b| {
+            let v: Vec<f64> = b
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(|x| x.as_f64())
+                .collect();
+            v.try_into()
+                .unwrap_or_else(|v| panic!("{}: box {v:?} is not 4 numbers", path.display()))
+        })
+        .collect();
+    let hann_response_rel_margin = array("hann_response_rel_margin")
+        .iter()
+        .map(|m| m.as_f64().unwrap_or(f64::NAN))
+        .collect();
+    ReferenceTrack {
+        boxes,
+        hann_response_rel_margin,
+    }
+}

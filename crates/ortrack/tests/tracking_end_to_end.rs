@@ -26,30 +26,8 @@ fn frames() -> Vec<FrameBuf> {
 }
 
 fn reference(model: &str) -> (Vec<[f64; 4]>, Vec<f64>) {
-    let j: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(fixtures().join("tracking/tracking.json")).unwrap())
-            .unwrap();
-    let boxes = j[model]["boxes_xywh"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|b| {
-            let v: Vec<f64> = b
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|x| x.as_f64().unwrap())
-                .collect();
-            [v[0], v[1], v[2], v[3]]
-        })
-        .collect();
-    let margins = j[model]["hann_response_rel_margin"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|m| m.as_f64().unwrap_or(f64::NAN))
-        .collect();
-    (boxes, margins)
+    let r = ortrack::fixtures::reference_track(model);
+    (r.boxes, r.hann_response_rel_margin)
 }
 
 fn checkpoint(model: &str) -> PathBuf {

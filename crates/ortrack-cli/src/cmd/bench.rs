@@ -57,7 +57,7 @@ pub fn run(args: Args) -> Result<()> {
     anyhow::ensure!(args.iters > 0, "--iters must be at least 1");
     let threads = args
         .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+        .unwrap_or_else(|| crate::cmd::resolve_threads(0));
     anyhow::ensure!(threads > 0, "--threads must be at least 1");
     let weights = crate::bundled::weights_or_bundled(args.checkpoint.as_deref())?;
     let load = || format!("building the network from {}", weights.source());

@@ -8,6 +8,7 @@ use anyhow::{Context, Result};
 use ortrack::data::synth::{self, Preset, SynthConfig};
 use ortrack::demo::{self, AnnotatedGif};
 use ortrack::engine::EngineKind;
+use ortrack::eval::results::{format_boxes, write_atomic};
 
 /// Arguments of `ortrack demo`.
 #[derive(clap::Args)]
@@ -45,7 +46,7 @@ pub struct Args {
 pub fn run(a: Args) -> Result<()> {
     let start = Instant::now();
     let weights = crate::bundled::weights_or_bundled(a.checkpoint.as_deref())?;
-    let threads = crate::bundled::resolve_threads(a.threads);
+    let threads = crate::cmd::resolve_threads(a.threads);
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let (mut cfg, what) = if a.bench {
         (SynthConfig::preset(Preset::Bench), "synth --preset bench")
@@ -100,8 +101,8 @@ pub fn run(a: Args) -> Result<()> {
             return Err(e.into());
         }
         gif.finish()?;
-        write(&a.out.join("boxes.txt"), &demo::boxes_text(&s.boxes))?;
-        write(&a.out.join("groundtruth.txt"), &demo::boxes_text(&s.gt))?;
+        write(&a.out.join("boxes.txt"), &format_boxes(&s.boxes))?;
+        write(&a.out.join("groundtruth.txt"), &format_boxes(&s.gt))?;
         vec![s]
     };
     bar.finish_and_clear();
@@ -149,6 +150,5 @@ pub fn run(a: Args) -> Result<()> {
 
 /// Writes `text` to `path` through a temporary file and a rename.
 fn write(path: &std::path::Path, text: &str) -> Result<()> {
-    ortrack::files::write_atomic(path, text.as_bytes())
-        .with_context(|| format!("writing {}", path.display()))
+    Ok(write_atomic(path, text.as_bytes())?)
 }

@@ -91,13 +91,7 @@ pub fn run(args: Args) -> Result<()> {
     // fails before any work starts.
     let weights = crate::bundled::weights_or_bundled(args.checkpoint.as_deref())?;
     crate::bundled::network(&weights, args.engine, args.threads)?;
-    let jobs = if args.jobs == 0 {
-        std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1)
-    } else {
-        args.jobs
-    };
+    let jobs = crate::cmd::resolve_threads(args.jobs);
     let bar = ProgressBar::new(0);
     bar.set_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} frames  {per_sec}  ETA {eta}  {msg}")

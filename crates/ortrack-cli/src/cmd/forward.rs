@@ -49,28 +49,28 @@ fn to_weight(t: &Tensor) -> Result<WeightTensor> {
 /// as `(shape, values)`.
 fn read_inputs(path: &std::path::Path, cfg: &ModelConfig) -> Result<[WeightTensor; 2]> {
     let inputs = Weights::load(path)?;
-    let mut out = Vec::new();
-    for (name, side) in [("template", cfg.template_size), ("search", cfg.search_size)] {
+    let read = |name: &str, side: usize| -> Result<WeightTensor> {
         let t = input(&inputs, name)?;
         match t.shape[..] {
-            [_, 3, h, w] if h == side && w == side => {}
+            [_, 3, h, w] if h == side && w == side => Ok(t.clone()),
             _ => bail!(
                 "{}: `{name}` has shape {:?}, expected [B, 3, {side}, {side}]",
                 path.display(),
                 t.shape
             ),
         }
-        out.push(t.clone());
-    }
-    if out[0].shape[0] != out[1].shape[0] {
+    };
+    let z = read("template", cfg.template_size)?;
+    let x = read("search", cfg.search_size)?;
+    if z.shape[0] != x.shape[0] {
         bail!(
             "{}: template and search have different batch sizes ({} and {})",
             path.display(),
-            out[0].shape[0],
-            out[1].shape[0]
+            z.shape[0],
+            x.shape[0]
         );
     }
-    Ok([out[0].clone(), out[1].clone()])
+    Ok([z, x])
 }
 
 /// Runs `ortrack forward`.
@@ -130,7 +130,7 @@ fn forward_fast(
     x: &WeightTensor,
     threads: usize,
 ) -> Result<Vec<(String, WeightTensor)>> {
-    let mut net = FastNetwork::new(cfg, weights, crate::bundled::resolve_threads(threads))?;
+    let mut net = FastNetwork::new(cfg, weights, crate::cmd::resolve_threads(threads))?;
     let b = z.shape[0];
     let (nz, nx) = (z.data.len() / b.max(1), x.data.len() / b.max(1));
     let fs = cfg.search_feat_size();

@@ -81,7 +81,7 @@ fn load_network(args: &Args) -> Result<Box<dyn TrackingNetwork>> {
     crate::bundled::network(
         &weights,
         args.engine,
-        crate::bundled::resolve_threads(args.threads),
+        crate::cmd::resolve_threads(args.threads),
     )
 }
 
