@@ -33,14 +33,6 @@ pub fn run(args: Args) -> Result<()> {
         _ => StudentInit::ImageNet,
     };
     let summary = session::distill(&cfg, &opts, &args.teacher, init)?;
-    println!(
-        "distilled {} steps (epoch {}); last checkpoint: {}",
-        summary.global_step,
-        summary.epoch,
-        summary
-            .last_checkpoint
-            .map(|p| p.display().to_string())
-            .unwrap_or_else(|| "none".into())
-    );
+    super::train::print_summary("distilled", &summary);
     Ok(())
 }

@@ -76,14 +76,19 @@ impl RunArgs {
 pub fn run(args: Args) -> Result<()> {
     let (cfg, opts) = args.run.resolve()?;
     let summary = session::train(&cfg, &opts)?;
+    print_summary("trained", &summary);
+    Ok(())
+}
+
+/// The closing line of `train` and `distill`: steps, epoch, last checkpoint.
+pub fn print_summary(verb: &str, summary: &ortrack::train::trainer::RunSummary) {
     println!(
-        "trained {} steps (epoch {}); last checkpoint: {}",
+        "{verb} {} steps (epoch {}); last checkpoint: {}",
         summary.global_step,
         summary.epoch,
         summary
             .last_checkpoint
-            .map(|p| p.display().to_string())
-            .unwrap_or_else(|| "none".into())
+            .as_ref()
+            .map_or_else(|| "none".into(), |p| p.display().to_string())
     );
-    Ok(())
 }
