@@ -17,6 +17,7 @@ mod network;
 pub mod params;
 #[cfg(test)]
 mod reference;
+pub mod winograd;
 
 use std::path::Path;
 

@@ -4,7 +4,8 @@
 //! Data layout: the token sequence is row-major `[T, D]` (T = 64 + 256 tokens for
 //! the paper's models), so the backbone is a chain of `[T, K] x [K, N]` products.
 //! The head works channels-last (`[H*W, C]`), which is exactly the layout of the
-//! search tokens, so its 3x3 convolutions are im2col + GEMM with no transpose.
+//! search tokens, so its 3x3 convolutions (Winograd, or im2col + GEMM on odd map
+//! sides) need no transpose.
 //!
 //! Fusions (each saves a pass over a `[T, D]` or larger buffer):
 //! - patch embedding: the position embedding and the conv bias are the GEMM's
@@ -17,7 +18,8 @@
 //!   LayerNorm (norm2, the next block's norm1, or the final norm) on the same rows;
 //! - fc1: bias + exact GELU on each output tile while it is in L1;
 //! - head: BatchNorm folded into the 3x3 convolutions (f64 arithmetic at load),
-//!   ReLU in the GEMM epilogue, and the three branches' first convolutions (which
+//!   Winograd F(2x2, 3x3) for them when the map side is even ([`super::winograd`]),
+//!   ReLU after the output transform, and the three branches' first convolutions (which
 //!   share their input) as one GEMM with N = 3 x 256.
 
 use std::time::Instant;
@@ -26,6 +28,7 @@ use super::cpu::Isa;
 use super::gemm::{Activation, Gemm, MatMul, PackedB, SendPtr};
 use super::kernels;
 use super::params::{ParamSource, BRANCHES};
+use super::winograd::{WinogradConv3x3, WinogradScratch};
 use super::EngineError;
 use crate::model::ModelConfig;
 use crate::tracker::network::NetworkError;
@@ -66,9 +69,9 @@ struct Params {
     norm_g: Vec<f32>,
     norm_b: Vec<f32>,
     /// The three branches' first 3x3 convolutions side by side (N = 3 x widths[0]).
-    conv1: PackedB,
+    conv1: Conv3x3,
     /// Per branch: convolutions 2, 3, 4.
-    convs: Vec<Vec<PackedB>>,
+    convs: Vec<Vec<Conv3x3>>,
     out: Vec<OutConv>,
 }
 
@@ -92,6 +95,8 @@ struct Buffers {
     scores: Vec<f32>,
     /// Final LayerNorm output `[T, D]` (`backbone_feat`).
     feat: Vec<f32>,
+    /// Winograd transforms of the head's convolutions.
+    winograd: WinogradScratch,
     /// Head activations: after conv1 `[S, 3 w0]`, then per-branch ping-pong `[S, w]`.
     head1: Vec<f32>,
     head_a: Vec<f32>,
@@ -146,6 +151,63 @@ fn par_tasks(threads: usize, n: usize, f: impl Fn(usize, usize) + Sync + Send) {
             .into_par_iter()
             .with_max_len(1)
             .for_each(|i| f(i, rayon::current_thread_index().unwrap_or(0) % threads));
+    }
+}
+
+/// One of the head's 3x3 / pad 1 convolutions with its folded BatchNorm and ReLU:
+/// Winograd F(2x2, 3x3) when the map side is even (the paper's 16, the demo's 8),
+/// else im2col + GEMM.
+enum Conv3x3 {
+    Im2col { w: PackedB, cin: usize },
+    Winograd(WinogradConv3x3),
+}
+
+impl Conv3x3 {
+    /// From the folded `[cout, 9 cin]` filters (im2col column order) and bias.
+    fn new(isa: Isa, fs: usize, w: &[f32], b: &[f32], cin: usize, cout: usize) -> Self {
+        if fs % 2 == 0 {
+            Conv3x3::Winograd(WinogradConv3x3::new(isa, w, b, cin, cout))
+        } else {
+            Conv3x3::Im2col {
+                w: PackedB::from_linear(isa, w, cout, 9 * cin, Some(b)),
+                cin,
+            }
+        }
+    }
+
+    /// `dst = relu(conv(src) + b)`: `src` is `[fs*fs, cin]` at row stride `ld`, `dst`
+    /// `[fs*fs, cout]` packed (row stride `cout`).
+    #[allow(clippy::too_many_arguments)]
+    fn run(
+        &self,
+        g: Gemm,
+        nt: usize,
+        fs: usize,
+        src: &[f32],
+        ld: usize,
+        dst: &mut [f32],
+        cols: &mut [f32],
+        scratch: &mut WinogradScratch,
+    ) {
+        match self {
+            Conv3x3::Winograd(c) => {
+                c.run(&g, nt, fs, src, ld, dst, c.cout(), true, scratch);
+            }
+            Conv3x3::Im2col { w, cin } => {
+                let s = fs * fs;
+                im2col3x3(nt, src, ld, *cin, fs, cols);
+                let mm = MatMul {
+                    m: s,
+                    a: &cols[..s * 9 * cin],
+                    lda: 9 * cin,
+                    b: w,
+                    ldc: w.n(),
+                    accumulate: false,
+                    act: Activation::Relu,
+                };
+                g.run_par(&mm, dst, nt);
+            }
+        }
     }
 }
 
@@ -298,7 +360,7 @@ impl FastNetwork {
                     conv1_w.extend_from_slice(&w);
                     conv1_b.extend_from_slice(&b);
                 } else {
-                    rest.push(PackedB::from_linear(isa, &w, cout, 9 * cin, Some(&b)));
+                    rest.push(Conv3x3::new(isa, fs, &w, &b, cin, cout));
                 }
                 cin = cout;
             }
@@ -310,7 +372,7 @@ impl FastNetwork {
                 c,
             });
         }
-        let conv1 = PackedB::from_linear(isa, &conv1_w, 3 * widths[0], 9 * d, Some(&conv1_b));
+        let conv1 = Conv3x3::new(isa, fs, &conv1_w, &conv1_b, d, 3 * widths[0]);
 
         let cols = (t * 3 * p * p).max(s * 9 * d).max(s * 9 * widths[0]);
         let b = Buffers {
@@ -328,6 +390,11 @@ impl FastNetwork {
                 .collect(),
             scores: vec![0.0; threads * QUERY_BLOCK * t],
             feat: vec![0.0; t * d],
+            winograd: WinogradScratch::new(
+                if fs % 2 == 0 { fs } else { 0 },
+                d.max(widths[0]),
+                3 * widths[0],
+            ),
             head1: vec![0.0; s * 3 * widths[0]],
             head_a: vec![0.0; s * widths[1].max(widths[3])],
             head_b: vec![0.0; s * widths[2]],
@@ -463,6 +530,7 @@ impl FastNetwork {
             v,
             scores,
             feat,
+            winograd,
             head1,
             head_a,
             head_b,
@@ -658,17 +726,7 @@ impl FastNetwork {
         let fs = cfg.search_feat_size();
         let s = fs * fs;
         let w = cfg.head_widths();
-        im2col3x3(nt, &feat[tz * d..], d, d, fs, cols);
-        let mm = MatMul {
-            m: s,
-            a: &cols[..s * 9 * d],
-            lda: 9 * d,
-            b: conv1,
-            ldc: 3 * w[0],
-            accumulate: false,
-            act: Activation::Relu,
-        };
-        g.run_par(&mm, head1, nt);
+        conv1.run(g, nt, fs, &feat[tz * d..], d, head1, cols, winograd);
         lap(times, &mut stage);
 
         out.feat_size = fs;
@@ -676,40 +734,37 @@ impl FastNetwork {
         out.size.resize(2 * s, 0.0);
         out.offset.resize(2 * s, 0.0);
         for (bi, (rest, oc)) in convs.iter().zip(outc).enumerate() {
-            // conv2: input is this branch's slice of head1.
-            im2col3x3(nt, &head1[bi * w[0]..], 3 * w[0], w[0], fs, cols);
-            let mm = MatMul {
-                m: s,
-                a: &cols[..s * 9 * w[0]],
-                lda: 9 * w[0],
-                b: &rest[0],
-                ldc: w[1],
-                accumulate: false,
-                act: Activation::Relu,
-            };
-            g.run_par(&mm, &mut head_a[..s * w[1]], nt);
-            im2col3x3(nt, head_a, w[1], w[1], fs, cols);
-            let mm = MatMul {
-                m: s,
-                a: &cols[..s * 9 * w[1]],
-                lda: 9 * w[1],
-                b: &rest[1],
-                ldc: w[2],
-                accumulate: false,
-                act: Activation::Relu,
-            };
-            g.run_par(&mm, &mut head_b[..s * w[2]], nt);
-            im2col3x3(nt, head_b, w[2], w[2], fs, cols);
-            let mm = MatMul {
-                m: s,
-                a: &cols[..s * 9 * w[2]],
-                lda: 9 * w[2],
-                b: &rest[2],
-                ldc: w[3],
-                accumulate: false,
-                act: Activation::Relu,
-            };
-            g.run_par(&mm, &mut head_a[..s * w[3]], nt);
+            // conv2 reads this branch's slice of head1.
+            rest[0].run(
+                g,
+                nt,
+                fs,
+                &head1[bi * w[0]..],
+                3 * w[0],
+                &mut head_a[..s * w[1]],
+                cols,
+                winograd,
+            );
+            rest[1].run(
+                g,
+                nt,
+                fs,
+                head_a,
+                w[1],
+                &mut head_b[..s * w[2]],
+                cols,
+                winograd,
+            );
+            rest[2].run(
+                g,
+                nt,
+                fs,
+                head_b,
+                w[2],
+                &mut head_a[..s * w[3]],
+                cols,
+                winograd,
+            );
             // conv5 (1x1) and the output non-linearity, channel-major maps.
             let dst: &mut [f32] = match bi {
                 0 => &mut out.score,

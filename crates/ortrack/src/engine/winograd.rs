@@ -1,0 +1,485 @@
+//! The head's 3x3 convolutions (stride 1, pad 1) by Winograd's minimal filtering
+//! F(2x2, 3x3) (Lavin & Gray, "Fast Algorithms for Convolutional Neural Networks",
+//! CVPR 2016).
+//!
+//! Each 2x2 block of output pixels is computed from the 4x4 input window around it:
+//! `Y = A^T [ (G g G^T) (.) (B^T d B) ] A`, summed over input channels. The sum over
+//! channels of the 16 element-wise products is 16 independent GEMMs
+//! `[tiles x cin] x [cin x cout]`, so the multiply count is 16/36 = 0.44 of im2col's
+//! (the head is a quarter of an ORTrack-DeiT frame and 40% of an ORTrack-D one).
+//! The filter transform `G g G^T` is done once, at load time, in f64; the input and
+//! output transforms are additions only (and halvings, exact in binary), so the
+//! result differs from the direct convolution by summation order alone: measured
+//! below 1e-6 relative on the head's activations (the parity tests hold the whole
+//! network to the fixtures at 1e-4).
+//!
+//! Layout: channels-last like the rest of the head. The input `[fs*fs, cin]` (any
+//! row stride) is transformed into `U = [16][tiles][cin]`; the GEMMs write
+//! `M = [16][tiles][cout]`; the output transform adds the bias, applies ReLU and
+//! writes `[fs*fs, cout]` at any row stride. The feature side `fs` must be even.
+
+use super::cpu::Isa;
+use super::gemm::{Activation, Gemm, MatMul, PackedB, SendPtr};
+
+/// A 3x3 / pad 1 convolution with its filters in the Winograd domain.
+#[derive(Debug, Clone)]
+pub struct WinogradConv3x3 {
+    cin: usize,
+    cout: usize,
+    /// Filter element `e = 4 i + j` of every (cin, cout) pair, as a `cin x cout` operand.
+    filters: Vec<PackedB>,
+    bias: Vec<f32>,
+}
+
+/// Scratch space of [`WinogradConv3x3::run`], allocated once for the largest
+/// convolution it will serve.
+#[derive(Debug, Clone)]
+pub struct WinogradScratch {
+    u: Vec<f32>,
+    m: Vec<f32>,
+    zeros: Vec<f32>,
+}
+
+impl WinogradScratch {
+    /// Scratch for convolutions on an `fs x fs` map with at most `cin` input and
+    /// `cout` output channels.
+    pub fn new(fs: usize, cin: usize, cout: usize) -> Self {
+        let tiles = (fs / 2) * (fs / 2);
+        Self {
+            u: vec![0.0; 16 * tiles * cin],
+            m: vec![0.0; 16 * tiles * cout],
+            zeros: vec![0.0; cin],
+        }
+    }
+}
+
+impl WinogradConv3x3 {
+    /// Transforms the filters `w` (`[cout, 9 cin]`, column `(ky*3 + kx)*cin + c`, the
+    /// im2col order of `network::folded_conv3x3`) and keeps the bias (`cout`).
+    pub fn new(isa: Isa, w: &[f32], bias: &[f32], cin: usize, cout: usize) -> Self {
+        assert_eq!(w.len(), cout * 9 * cin, "3x3 filter size");
+        assert_eq!(bias.len(), cout, "bias length");
+        // G = [[1, 0, 0], [1/2, 1/2, 1/2], [1/2, -1/2, 1/2], [0, 0, 1]].
+        const G: [[f64; 3]; 4] = [
+            [1.0, 0.0, 0.0],
+            [0.5, 0.5, 0.5],
+            [0.5, -0.5, 0.5],
+            [0.0, 0.0, 1.0],
+        ];
+        let mut planes = vec![vec![0f32; cin * cout]; 16];
+        for o in 0..cout {
+            for c in 0..cin {
+                let g = |ky: usize, kx: usize| w[o * 9 * cin + (ky * 3 + kx) * cin + c] as f64;
+                // t = G g (4 x 3), then u = t G^T (4 x 4).
+                let mut t = [[0f64; 3]; 4];
+                for (i, row) in t.iter_mut().enumerate() {
+                    for (kx, v) in row.iter_mut().enumerate() {
+                        *v = (0..3).map(|ky| G[i][ky] * g(ky, kx)).sum();
+                    }
+                }
+                for i in 0..4 {
+                    for j in 0..4 {
+                        let u: f64 = (0..3).map(|kx| t[i][kx] * G[j][kx]).sum();
+                        planes[i * 4 + j][c * cout + o] = u as f32;
+                    }
+                }
+            }
+        }
+        let filters = planes
+            .iter()
+            .map(|p| PackedB::from_strided(isa, p, cin, cout, cout, 1))
+            .collect();
+        Self {
+            cin,
+            cout,
+            filters,
+            bias: bias.to_vec(),
+        }
+    }
+
+    /// Output channels.
+    pub fn cout(&self) -> usize {
+        self.cout
+    }
+
+    /// `dst = relu?(conv3x3(src) + bias)` on an `fs x fs` map: `src` is `[fs*fs, cin]`
+    /// at row stride `ld`, `dst` `[fs*fs, cout]` at row stride `ldc`. Runs on the
+    /// current rayon pool with `threads` tasks per phase. `fs` must be even.
+    #[allow(clippy::too_many_arguments)]
+    pub fn run(
+        &self,
+        gemm: &Gemm,
+        threads: usize,
+        fs: usize,
+        src: &[f32],
+        ld: usize,
+        dst: &mut [f32],
+        ldc: usize,
+        relu: bool,
+        scratch: &mut WinogradScratch,
+    ) {
+        let (cin, cout) = (self.cin, self.cout);
+        assert!(
+            fs >= 2 && fs % 2 == 0,
+            "Winograd F(2x2, 3x3) needs an even map side, got {fs}"
+        );
+        let side = fs / 2;
+        let tiles = side * side;
+        assert!(
+            ld >= cin && src.len() >= (fs * fs - 1) * ld + cin,
+            "input too short"
+        );
+        assert!(
+            ldc >= cout && dst.len() >= (fs * fs - 1) * ldc + cout,
+            "output too short"
+        );
+        assert!(
+            scratch.u.len() >= 16 * tiles * cin
+                && scratch.m.len() >= 16 * tiles * cout
+                && scratch.zeros.len() >= cin,
+            "Winograd scratch too small"
+        );
+        let isa = gemm.isa();
+        let WinogradScratch { u, m, zeros } = scratch;
+
+        // Input transform, one task per row of tiles.
+        let up = SendPtr(u.as_mut_ptr());
+        let zeros: &[f32] = zeros;
+        par(threads, side, |ty| {
+            for tx in 0..side {
+                let tile = ty * side + tx;
+                let mut d = [zeros.as_ptr(); 16];
+                for i in 0..4 {
+                    let y = (2 * ty + i) as isize - 1;
+                    for j in 0..4 {
+                        let x = (2 * tx + j) as isize - 1;
+                        if y >= 0 && x >= 0 && (y as usize) < fs && (x as usize) < fs {
+                            d[i * 4 + j] = src[(y as usize * fs + x as usize) * ld..].as_ptr();
+                        }
+                    }
+                }
+                // SAFETY: every d[e] has cin readable values (a row of src, or zeros);
+                // task ty alone writes the rows `tile` of the 16 planes of U.
+                unsafe {
+                    let o: [*mut f32; 16] =
+                        std::array::from_fn(|e| up.get().add((e * tiles + tile) * cin));
+                    input_transform(isa, &d, &o, cin);
+                }
+            }
+        });
+
+        // The 16 GEMMs, one task each.
+        let mp = SendPtr(m.as_mut_ptr());
+        let u: &[f32] = u;
+        par(threads, 16, |e| {
+            let mm = MatMul {
+                m: tiles,
+                a: &u[e * tiles * cin..(e + 1) * tiles * cin],
+                lda: cin,
+                b: &self.filters[e],
+                ldc: cout,
+                accumulate: false,
+                act: Activation::None,
+            };
+            // SAFETY: task e alone writes plane e of M (tiles x cout).
+            unsafe { gemm.run_ptr(&mm, mp.get().add(e * tiles * cout)) };
+        });
+
+        // Output transform + bias + ReLU, one task per row of tiles.
+        let m: &[f32] = m;
+        let dp = SendPtr(dst.as_mut_ptr());
+        let bias = &self.bias;
+        par(threads, side, |ty| {
+            for tx in 0..side {
+                let tile = ty * side + tx;
+                let planes: [*const f32; 16] =
+                    std::array::from_fn(|e| m[(e * tiles + tile) * cout..].as_ptr());
+                let (y, x) = (2 * ty, 2 * tx);
+                // SAFETY: the four output pixels of this tile are rows of dst that no
+                // other task writes; each has cout writable values (checked above).
+                unsafe {
+                    let o = [
+                        dp.get().add((y * fs + x) * ldc),
+                        dp.get().add((y * fs + x + 1) * ldc),
+                        dp.get().add(((y + 1) * fs + x) * ldc),
+                        dp.get().add(((y + 1) * fs + x + 1) * ldc),
+                    ];
+                    output_transform(isa, &planes, &o, bias, relu);
+                }
+            }
+        });
+    }
+}
+
+/// Runs `f(i)` for `i in 0..n` on the current rayon pool if `threads > 1`.
+fn par(threads: usize, n: usize, f: impl Fn(usize) + Sync + Send) {
+    if threads <= 1 {
+        (0..n).for_each(f);
+    } else {
+        use rayon::prelude::*;
+        (0..n).into_par_iter().with_max_len(1).for_each(f);
+    }
+}
+
+/// Channels per step of the transforms: the loads go to local arrays first, so
+/// the arithmetic is on fixed-length arrays LLVM turns into vector registers
+/// (with the 16 + 16 raw pointers it would otherwise need aliasing checks).
+const LANES: usize = 16;
+
+/// `n <= LANES` values from `p`, zero-padded (one vector load when `n == LANES`).
+///
+/// # Safety
+/// `p` is valid for `n` reads.
+#[inline(always)]
+unsafe fn load(p: *const f32, n: usize) -> [f32; LANES] {
+    if n == LANES {
+        std::ptr::read_unaligned(p as *const [f32; LANES])
+    } else {
+        let mut v = [0f32; LANES];
+        std::ptr::copy_nonoverlapping(p, v.as_mut_ptr(), n);
+        v
+    }
+}
+
+/// The first `n <= LANES` values of `v` to `p`.
+///
+/// # Safety
+/// `p` is valid for `n` writes.
+#[inline(always)]
+unsafe fn store(p: *mut f32, v: &[f32; LANES], n: usize) {
+    if n == LANES {
+        std::ptr::write_unaligned(p as *mut [f32; LANES], *v);
+    } else {
+        std::ptr::copy_nonoverlapping(v.as_ptr(), p, n);
+    }
+}
+
+/// `B^T d B` for every channel: `d[4 i + j]` points at the input pixel (i, j) of
+/// the 4x4 window, `u[e]` at the output of element e.
+///
+/// # Safety
+/// Every pointer is valid for `c` values; the `u` rows do not overlap the inputs.
+#[inline(always)]
+unsafe fn input_body(d: &[*const f32; 16], u: &[*mut f32; 16], c: usize) {
+    let mut ch = 0;
+    while ch < c {
+        let n = LANES.min(c - ch);
+        // t = B^T d, column by column (B^T = [[1,0,-1,0],[0,1,1,0],[0,-1,1,0],[0,1,0,-1]]),
+        // so at most 16 + 4 vectors are live; then each row of t B is stored.
+        let mut t = [[[0f32; LANES]; 4]; 4];
+        for j in 0..4 {
+            let (d0, d1, d2, d3) = (
+                load(d[j].add(ch), n),
+                load(d[4 + j].add(ch), n),
+                load(d[8 + j].add(ch), n),
+                load(d[12 + j].add(ch), n),
+            );
+            for l in 0..LANES {
+                t[0][j][l] = d0[l] - d2[l];
+                t[1][j][l] = d1[l] + d2[l];
+                t[2][j][l] = d2[l] - d1[l];
+                t[3][j][l] = d1[l] - d3[l];
+            }
+        }
+        for (i, r) in t.iter().enumerate() {
+            let mut v = [[0f32; LANES]; 4];
+            for l in 0..LANES {
+                v[0][l] = r[0][l] - r[2][l];
+                v[1][l] = r[1][l] + r[2][l];
+                v[2][l] = r[2][l] - r[1][l];
+                v[3][l] = r[1][l] - r[3][l];
+            }
+            for (jj, row) in v.iter().enumerate() {
+                store(u[4 * i + jj].add(ch), row, n);
+            }
+        }
+        ch += n;
+    }
+}
+
+/// `A^T m A` + bias (+ ReLU) for every output channel: `m[e]` points at element e
+/// of the tile's products, `y` at the four output pixels (0,0), (0,1), (1,0), (1,1).
+///
+/// # Safety
+/// Every `m` pointer is valid for `bias.len()` reads, every `y` pointer for as many
+/// writes, and they do not overlap.
+#[inline(always)]
+unsafe fn output_body(m: &[*const f32; 16], y: &[*mut f32; 4], bias: &[f32], relu: bool) {
+    let c = bias.len();
+    let mut o = 0;
+    while o < c {
+        let n = LANES.min(c - o);
+        let b = load(bias[o..].as_ptr(), n);
+        // t = A^T m (2 x 4), column by column (A^T = [[1, 1, 1, 0], [0, 1, -1, -1]]);
+        // then t A.
+        let mut t = [[[0f32; LANES]; 4]; 2];
+        for j in 0..4 {
+            let (m0, m1, m2, m3) = (
+                load(m[j].add(o), n),
+                load(m[4 + j].add(o), n),
+                load(m[8 + j].add(o), n),
+                load(m[12 + j].add(o), n),
+            );
+            for l in 0..LANES {
+                t[0][j][l] = m0[l] + m1[l] + m2[l];
+                t[1][j][l] = m1[l] - m2[l] - m3[l];
+            }
+        }
+        for (i, r) in t.iter().enumerate() {
+            let mut v = [[0f32; LANES]; 2];
+            for l in 0..LANES {
+                v[0][l] = r[0][l] + r[1][l] + r[2][l] + b[l];
+                v[1][l] = r[1][l] - r[2][l] - r[3][l] + b[l];
+                if relu {
+                    v[0][l] = v[0][l].max(0.0);
+                    v[1][l] = v[1][l].max(0.0);
+                }
+            }
+            store(y[2 * i].add(o), &v[0], n);
+            store(y[2 * i + 1].add(o), &v[1], n);
+        }
+        o += n;
+    }
+}
+
+/// Defines a function dispatching to `body` compiled for AVX-512, AVX2 + FMA or the
+/// baseline, so the per-channel loops vectorise (as `kernels` does for its kernels).
+macro_rules! dispatch {
+    ($name:ident, $body:ident, ($($arg:ident : $ty:ty),*)) => {
+        /// See the body function of the same shape.
+        ///
+        /// # Safety
+        /// As the body function's.
+        unsafe fn $name(isa: Isa, $($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
+            unsafe fn v512($($arg: $ty),*) { $body($($arg),*) }
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn v256($($arg: $ty),*) { $body($($arg),*) }
+            match isa {
+                #[cfg(target_arch = "x86_64")]
+                Isa::Avx512 => v512($($arg),*),
+                #[cfg(target_arch = "x86_64")]
+                Isa::Avx2 => v256($($arg),*),
+                _ => $body($($arg),*),
+            }
+        }
+    };
+}
+
+dispatch!(input_transform, input_body, (d: &[*const f32; 16], u: &[*mut f32; 16], c: usize));
+dispatch!(output_transform, output_body, (m: &[*const f32; 16], y: &[*mut f32; 4], bias: &[f32], relu: bool));
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rand(n: usize, seed: u32) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(2_654_435_761).wrapping_add(1);
+        (0..n)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 17;
+                s ^= s << 5;
+                (s as f32 / u32::MAX as f32) * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    /// Direct 3x3 / pad 1 convolution in f64, im2col weight order.
+    #[allow(clippy::too_many_arguments)]
+    fn direct(
+        src: &[f32],
+        ld: usize,
+        fs: usize,
+        w: &[f32],
+        b: &[f32],
+        cin: usize,
+        cout: usize,
+        relu: bool,
+    ) -> Vec<f64> {
+        let mut out = vec![0f64; fs * fs * cout];
+        for y in 0..fs {
+            for x in 0..fs {
+                for o in 0..cout {
+                    let mut acc = b[o] as f64;
+                    for ky in 0..3 {
+                        for kx in 0..3 {
+                            let (sy, sx) =
+                                (y as isize + ky as isize - 1, x as isize + kx as isize - 1);
+                            if sy < 0 || sx < 0 || sy >= fs as isize || sx >= fs as isize {
+                                continue;
+                            }
+                            let row = &src[(sy as usize * fs + sx as usize) * ld..];
+                            for c in 0..cin {
+                                acc +=
+                                    row[c] as f64 * w[o * 9 * cin + (ky * 3 + kx) * cin + c] as f64;
+                            }
+                        }
+                    }
+                    out[(y * fs + x) * cout + o] = if relu { acc.max(0.0) } else { acc };
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn matches_the_direct_convolution_on_every_instruction_set() {
+        // Channel counts off the panel and vector widths, a strided input, both
+        // activations, and map sides of the demo (8) and paper (16) heads.
+        for &(fs, cin, cout, ld, relu) in &[
+            (8usize, 64usize, 32usize, 64usize, true),
+            (4, 13, 37, 20, false),
+            (16, 48, 70, 3 * 48, true),
+            (2, 5, 3, 5, false),
+        ] {
+            let src = rand((fs * fs - 1) * ld + cin, 1 + fs as u32);
+            let w = rand(cout * 9 * cin, 2);
+            let b = rand(cout, 3);
+            let want = direct(&src, ld, fs, &w, &b, cin, cout, relu);
+            for isa in [Isa::Scalar, Isa::Avx2, Isa::Avx512] {
+                let isa = isa.supported();
+                let conv = WinogradConv3x3::new(isa, &w, &b, cin, cout);
+                let gemm = Gemm::new(isa);
+                let mut scratch = WinogradScratch::new(fs, cin, cout);
+                let ldc = cout + 3;
+                let mut dst = vec![f32::NAN; fs * fs * ldc];
+                for threads in [1, 2] {
+                    let pool = rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads)
+                        .build()
+                        .unwrap();
+                    pool.install(|| {
+                        conv.run(
+                            &gemm,
+                            threads,
+                            fs,
+                            &src,
+                            ld,
+                            &mut dst,
+                            ldc,
+                            relu,
+                            &mut scratch,
+                        )
+                    });
+                    let scale = want.iter().fold(0f64, |a, v| a.max(v.abs()));
+                    for p in 0..fs * fs {
+                        for o in 0..cout {
+                            let d = (dst[p * ldc + o] as f64 - want[p * cout + o]).abs();
+                            assert!(
+                                d <= 1e-5 * scale.max(1.0),
+                                "fs {fs} cin {cin} cout {cout} {isa:?} threads {threads}: pixel {p} channel {o}: {} vs {}",
+                                dst[p * ldc + o],
+                                want[p * cout + o]
+                            );
+                        }
+                    }
+                    // The padding columns past cout are not written.
+                    assert!(dst[cout..ldc].iter().all(|v| v.is_nan()));
+                }
+            }
+        }
+    }
+}
