@@ -6,7 +6,7 @@ use std::path::Path;
 use ortrack::engine::{FastNetwork, Isa};
 use ortrack::fixtures::require_fixtures;
 use ortrack::model::Weights;
-use ortrack::tracker::HeadMaps;
+use ortrack::tracker::{HeadMaps, TrackingNetwork};
 use safetensors::{Dtype, SafeTensors};
 
 fn f32s(st: &SafeTensors<'_>, name: &str) -> Vec<f32> {
@@ -93,6 +93,13 @@ fn check(model: &str, ckpt: &Path, full_trace: bool) {
         let boxes = decode(&out, &windowed);
         let d = max_abs(&boxes, &g("pred_boxes_hann"));
         assert!(d < 1e-5, "{tag} pred_boxes_hann {d}: {boxes:?}");
+        // The tracking pass skips the last block's template rows (the head never
+        // reads them); every search row is computed exactly as in the traced pass.
+        let mut fast = HeadMaps::default();
+        net.forward(&z, &x, &mut fast).unwrap();
+        assert_eq!(fast.score, out.score, "{tag} untraced score map");
+        assert_eq!(fast.size, out.size, "{tag} untraced size map");
+        assert_eq!(fast.offset, out.offset, "{tag} untraced offset map");
     }
 }
 

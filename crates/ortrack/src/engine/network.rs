@@ -571,7 +571,15 @@ impl FastNetwork {
         }
         lap(times, &mut stage);
 
+        // The head reads only the search tokens, so after the last block's qkv
+        // (template keys and values are still needed) its queries, projection and
+        // MLP run on the search rows alone (rows tz..t), 20% of that block's work.
+        // The traced pass keeps every row, as the parity fixtures hold them all.
+        let trim = trace.is_none();
         for (bi, blk) in blocks.iter().enumerate() {
+            let last = bi + 1 == blocks.len();
+            let r0 = if last && trim { tz } else { 0 };
+            let rows = t - r0;
             // qkv
             let mm = MatMul {
                 m: t,
@@ -610,12 +618,12 @@ impl FastNetwork {
                     }
                 });
                 let (kt_r, v_r): (&[PackedB], &[PackedB]) = (kt, v);
-                let qb = t.div_ceil(QUERY_BLOCK);
+                let qb = rows.div_ceil(QUERY_BLOCK);
                 let sp = SendPtr(scores.as_mut_ptr());
                 let ap = SendPtr(attn.as_mut_ptr());
                 par_tasks(nt, heads * qb, |task, worker| {
                     let (hh, q) = (task / qb, task % qb);
-                    let r0 = q * QUERY_BLOCK;
+                    let r0 = r0 + q * QUERY_BLOCK;
                     let m = QUERY_BLOCK.min(t - r0);
                     // SAFETY: one score block per worker thread; a worker runs one task at a time.
                     let s = unsafe {
@@ -652,41 +660,51 @@ impl FastNetwork {
             }
             lap(times, &mut stage);
 
-            // x += attn proj, then norm2 -> h.
+            // x += attn proj, then norm2 -> h (rows r0..t).
             let mm = MatMul {
-                m: t,
-                a: attn,
+                m: rows,
+                a: &attn[r0 * d..],
                 lda: d,
                 b: &blk.proj,
                 ldc: d,
                 accumulate: true,
                 act: Activation::None,
             };
-            g.run_par_rows(&mm, x, nt, ln_rows(isa, d, &blk.ln2_g, &blk.ln2_b, hp));
+            // SAFETY (of the pointer offsets below): r0 <= t rows of `[T, d]` buffers.
+            let hp_r0 = SendPtr(unsafe { hp.get().add(r0 * d) });
+            g.run_par_rows(
+                &mm,
+                &mut x[r0 * d..],
+                nt,
+                ln_rows(isa, d, &blk.ln2_g, &blk.ln2_b, hp_r0),
+            );
             lap(times, &mut stage);
 
             // MLP: fc1 + GELU.
             let mm = MatMul {
-                m: t,
-                a: h,
+                m: rows,
+                a: &h[r0 * d..],
                 lda: d,
                 b: &blk.fc1,
                 ldc: hid,
                 accumulate: false,
                 act: Activation::Gelu,
             };
-            g.run_par(&mm, mlp, nt);
+            g.run_par(&mm, &mut mlp[..rows * hid], nt);
             lap(times, &mut stage);
 
             // x += fc2, then the next norm (next block's norm1, or the final norm).
-            let last = bi + 1 == blocks.len();
             let (ng, nb, dst) = if last {
-                (&norm_g[..], &norm_b[..], SendPtr(feat.as_mut_ptr()))
+                (
+                    &norm_g[..],
+                    &norm_b[..],
+                    SendPtr(feat[r0 * d..].as_mut_ptr()),
+                )
             } else {
                 (&blocks[bi + 1].ln1_g[..], &blocks[bi + 1].ln1_b[..], hp)
             };
             let mm = MatMul {
-                m: t,
+                m: rows,
                 a: mlp,
                 lda: hid,
                 b: &blk.fc2,
@@ -694,7 +712,7 @@ impl FastNetwork {
                 accumulate: true,
                 act: Activation::None,
             };
-            g.run_par_rows(&mm, x, nt, ln_rows(isa, d, ng, nb, dst));
+            g.run_par_rows(&mm, &mut x[r0 * d..], nt, ln_rows(isa, d, ng, nb, dst));
             if let Some(tr) = trace.as_deref_mut() {
                 if bi == 0 {
                     tr.block0_out = x.clone();
@@ -948,6 +966,17 @@ mod tests {
                 search_size: 40,
                 head_channels: 32,
             },
+            // Odd map side (5): the head's im2col path instead of Winograd.
+            ModelConfig {
+                embed_dim: 24,
+                depth: 1,
+                num_heads: 2,
+                mlp_ratio: 2,
+                patch_size: 8,
+                template_size: 16,
+                search_size: 40,
+                head_channels: 16,
+            },
         ];
         for (ci, cfg) in configs.iter().enumerate() {
             let w = SyntheticWeights::new(cfg, 11 + ci as u64);
@@ -981,7 +1010,8 @@ mod tests {
                         "{tag} offset {}",
                         max_diff(&out.offset, &offset)
                     );
-                    // A second pass on the same buffers gives the same bits.
+                    // An untraced pass on the same buffers (the last block on the
+                    // search rows only) gives the same bits.
                     let mut again = HeadMaps::default();
                     net.forward(&z, &x, &mut again).unwrap();
                     assert_eq!(again, out, "{tag} repeat");
