@@ -89,6 +89,8 @@ fn main() {
         let flop = 2.0 * (m * n * k) as f64;
         let mut row = Vec::new();
         for threads in [1usize, 2] {
+            let workers = ortrack::engine::pool::Workers::new(threads).unwrap();
+            workers.set_hot(true);
             let mm = MatMul {
                 m,
                 a: &a,
@@ -102,7 +104,7 @@ fn main() {
                 (0..reps)
                     .map(|_| {
                         let t = Instant::now();
-                        pool.install(|| g.run_par(&mm, &mut c, threads));
+                        g.run_par(&mm, &mut c, &workers);
                         t.elapsed().as_secs_f64()
                     })
                     .collect(),

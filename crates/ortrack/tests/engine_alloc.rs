@@ -1,11 +1,8 @@
 //! The fast engine does not allocate per frame: a counting global allocator sees
 //! zero allocations in the engine over many forward passes after warm-up.
 //!
-//! At 1 thread the count is exactly zero. With a pool, each forward pass hands one
-//! job to rayon from outside the pool (`ThreadPool::install`), and rayon's injector
-//! queue (crossbeam's `Injector`) is a list of 63-slot blocks: it allocates one new
-//! block per 63 injected jobs. So 2 threads allow at most `passes / 63 + 1`
-//! allocations, and none come from the engine itself.
+//! The count must be exactly zero at 1 and at 2 threads: the engine's pool
+//! (`engine::pool::Workers`) publishes borrowed jobs without allocating.
 //!
 //! One test only in this binary, so no other test allocates concurrently.
 
@@ -73,11 +70,9 @@ fn forward_does_not_allocate_after_warm_up() {
         }
         COUNTING.store(false, Ordering::SeqCst);
         let n = ALLOCS.load(Ordering::SeqCst);
-        let allowed = if threads == 1 { 0 } else { passes / 63 + 1 };
-        eprintln!("{n} heap allocations in {passes} forward passes at {threads} thread(s)");
-        assert!(
-            n <= allowed,
-            "{n} heap allocations in {passes} passes at {threads} thread(s), allowed {allowed}"
+        assert_eq!(
+            n, 0,
+            "{n} heap allocations in {passes} forward passes at {threads} thread(s)"
         );
         // The passes did run: the maps are filled with valid probabilities.
         assert!(out.score.iter().all(|&s| (1e-4..=1.0 - 1e-4).contains(&s)));

@@ -21,6 +21,7 @@
 
 use super::cpu::Isa;
 use super::kernels;
+use super::pool::Workers;
 
 /// Depth of one pass over a panel: a `KC x NR` slice of `B` (32 KiB at NR = 32)
 /// stays in L1 while every row tile of `A` streams past it.
@@ -288,11 +289,12 @@ impl Gemm {
         self.run_range(mm, c, 0..mm.m, 0..mm.b.panels())
     }
 
-    /// `C = ...` split over `threads` tasks on the current rayon pool: by panels
-    /// when there are enough of them (each thread then reads only its share of
-    /// the weights), else by row tiles.
-    pub fn run_par(&self, mm: &MatMul<'_>, c: &mut [f32], threads: usize) {
+    /// `C = ...` split over the pool's threads: by panels when there are enough of
+    /// them (each thread then reads only its share of the weights), else by row
+    /// tiles.
+    pub fn run_par(&self, mm: &MatMul<'_>, c: &mut [f32], pool: &Workers) {
         self.check(mm, c.len());
+        let threads = pool.threads();
         let panels = mm.b.panels();
         let tiles = mm.m.div_ceil(self.mr);
         if threads <= 1 || tiles * panels < 2 {
@@ -300,8 +302,7 @@ impl Gemm {
         }
         let cp = SendPtr(c.as_mut_ptr());
         let by_panels = panels >= threads && (panels % threads == 0 || panels >= 4 * threads);
-        use rayon::prelude::*;
-        (0..threads).into_par_iter().for_each(|t| {
+        pool.run(threads, |t, _| {
             let (rows, pans) = if by_panels {
                 (0..mm.m, split(panels, threads, t, 1))
             } else {
@@ -316,16 +317,16 @@ impl Gemm {
         });
     }
 
-    /// `C = ...` split by rows over `threads` tasks; each task then calls
+    /// `C = ...` split by rows over the pool's threads; each task then calls
     /// `after(rows, c)` on its finished rows while they are still in cache (the
     /// fused residual + LayerNorm). `c` must be exactly the `m x ldc` output.
-    pub fn run_par_rows<F>(&self, mm: &MatMul<'_>, c: &mut [f32], threads: usize, after: F)
+    pub fn run_par_rows<F>(&self, mm: &MatMul<'_>, c: &mut [f32], pool: &Workers, after: F)
     where
         F: Fn(std::ops::Range<usize>, &mut [f32]) + Sync,
     {
         self.check(mm, c.len());
         let tiles = mm.m.div_ceil(self.mr);
-        let threads = threads.max(1).min(tiles.max(1));
+        let threads = pool.threads().min(tiles.max(1));
         let cp = SendPtr(c.as_mut_ptr());
         let clen = c.len();
         let ldc = mm.ldc;
@@ -343,12 +344,7 @@ impl Gemm {
             let mine = unsafe { std::slice::from_raw_parts_mut(cp.get().add(lo), hi - lo) };
             after(rows, mine);
         };
-        if threads <= 1 {
-            task(0);
-        } else {
-            use rayon::prelude::*;
-            (0..threads).into_par_iter().for_each(task);
-        }
+        pool.run(threads, |t, _| task(t));
     }
 
     /// # Safety
@@ -695,10 +691,7 @@ mod tests {
     /// one and two threads, against an f64 reference.
     #[test]
     fn packed_gemm_matches_naive_on_odd_shapes() {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(2)
-            .build()
-            .unwrap();
+        let pools = [Workers::new(1).unwrap(), Workers::new(2).unwrap()];
         let mut seed = 7u64;
         for isa in [Isa::Scalar, Isa::Avx2, Isa::Avx512] {
             let g = Gemm::new(isa);
@@ -734,9 +727,10 @@ mod tests {
                     };
                     let mut want = c0.clone();
                     naive(m, k, n, &a, lda, &b, &bias, &mut want, ldc, acc, act);
-                    for threads in [1, 2] {
+                    for pool in &pools {
+                        let threads = pool.threads();
                         let mut got = c0.clone();
-                        pool.install(|| g.run_par(&mm, &mut got, threads));
+                        g.run_par(&mm, &mut got, pool);
                         for i in 0..m {
                             for j in 0..n {
                                 let (x, y) = (got[i * ldc + j], want[i * ldc + j]);

@@ -7,7 +7,7 @@
 //!   layout ([`gemm`]); BatchNorm is folded into the head's convolutions; every
 //!   buffer is allocated at construction, so a forward pass does not allocate.
 //! - Kernels are chosen at run time for AVX-512, AVX2 + FMA or plain Rust
-//!   ([`cpu::Isa`]); a rayon pool of `threads` threads runs the GEMMs and attention.
+//!   ([`cpu::Isa`]); a [`pool::Workers`] pool of `threads` threads runs the GEMMs and attention.
 
 pub mod bench;
 pub mod cpu;
@@ -15,6 +15,7 @@ pub mod gemm;
 pub mod kernels;
 mod network;
 pub mod params;
+pub mod pool;
 #[cfg(test)]
 mod reference;
 pub mod winograd;

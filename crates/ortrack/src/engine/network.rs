@@ -28,6 +28,7 @@ use super::cpu::Isa;
 use super::gemm::{Activation, Gemm, MatMul, PackedB, SendPtr};
 use super::kernels;
 use super::params::{ParamSource, BRANCHES};
+use super::pool::Workers;
 use super::winograd::{WinogradConv3x3, WinogradScratch};
 use super::EngineError;
 use crate::model::ModelConfig;
@@ -121,8 +122,7 @@ pub struct FastNetwork {
     cfg: ModelConfig,
     gemm: Gemm,
     isa: Isa,
-    threads: usize,
-    pool: Option<rayon::ThreadPool>,
+    workers: Workers,
     p: Params,
     b: Buffers,
     times: Vec<f64>,
@@ -133,24 +133,8 @@ impl std::fmt::Debug for FastNetwork {
         f.debug_struct("FastNetwork")
             .field("cfg", &self.cfg)
             .field("isa", &self.isa)
-            .field("threads", &self.threads)
+            .field("threads", &self.workers.threads())
             .finish_non_exhaustive()
-    }
-}
-
-/// Runs `f(task, worker)` for `task in 0..n`, on the current rayon pool if
-/// `threads > 1`; `worker < threads` indexes per-thread scratch.
-fn par_tasks(threads: usize, n: usize, f: impl Fn(usize, usize) + Sync + Send) {
-    if threads <= 1 {
-        for i in 0..n {
-            f(i, 0);
-        }
-    } else {
-        use rayon::prelude::*;
-        (0..n)
-            .into_par_iter()
-            .with_max_len(1)
-            .for_each(|i| f(i, rayon::current_thread_index().unwrap_or(0) % threads));
     }
 }
 
@@ -181,7 +165,7 @@ impl Conv3x3 {
     fn run(
         &self,
         g: Gemm,
-        nt: usize,
+        nt: &Workers,
         fs: usize,
         src: &[f32],
         ld: usize,
@@ -213,11 +197,11 @@ impl Conv3x3 {
 
 /// Channels-last 3x3 / pad 1 im2col: `src` is `[fs*fs, c]` at row stride `ld`,
 /// `dst` is `[fs*fs, 9c]` with column `(ky*3 + kx)*c + ch`.
-fn im2col3x3(threads: usize, src: &[f32], ld: usize, c: usize, fs: usize, dst: &mut [f32]) {
+fn im2col3x3(pool: &Workers, src: &[f32], ld: usize, c: usize, fs: usize, dst: &mut [f32]) {
     let row_len = fs * 9 * c;
     let dp = SendPtr(dst.as_mut_ptr());
     assert!(dst.len() >= fs * row_len);
-    par_tasks(threads, fs, |y, _| {
+    pool.run(fs, |y, _| {
         // SAFETY: task y writes only output rows y*fs..(y+1)*fs.
         let out = unsafe { std::slice::from_raw_parts_mut(dp.get().add(y * row_len), row_len) };
         for x in 0..fs {
@@ -399,24 +383,13 @@ impl FastNetwork {
             head_a: vec![0.0; s * widths[1].max(widths[3])],
             head_b: vec![0.0; s * widths[2]],
         };
-        let pool = if threads > 1 {
-            Some(
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
-                    .thread_name(|i| format!("ortrack-engine-{i}"))
-                    .build()
-                    .map_err(|e| EngineError::ThreadPool(e.to_string()))?,
-            )
-        } else {
-            None
-        };
+        let workers = Workers::new(threads).map_err(|e| EngineError::ThreadPool(e.to_string()))?;
         let n_stages = stage_count(cfg.depth);
         Ok(Self {
             cfg: cfg.clone(),
             gemm: Gemm::new(isa),
             isa,
-            threads,
-            pool,
+            workers,
             p: Params {
                 patch,
                 pos_bias,
@@ -439,7 +412,7 @@ impl FastNetwork {
 
     /// Size of the thread pool.
     pub fn threads(&self) -> usize {
-        self.threads
+        self.workers.threads()
     }
 
     /// Seconds each stage of the last forward pass took, with the stage names
@@ -486,13 +459,10 @@ impl FastNetwork {
                 expected: sl,
             });
         }
-        match self.pool.take() {
-            Some(pool) => {
-                pool.install(|| self.forward_impl(template, search, out, trace));
-                self.pool = Some(pool);
-            }
-            None => self.forward_impl(template, search, out, trace),
-        }
+        // Workers spin between the pass's ~100 parallel regions, park after it.
+        self.workers.set_hot(true);
+        self.forward_impl(template, search, out, trace);
+        self.workers.set_hot(false);
         Ok(())
     }
 
@@ -504,7 +474,7 @@ impl FastNetwork {
         mut trace: Option<&mut Trace>,
     ) {
         let cfg = &self.cfg;
-        let (d, t, nt) = (cfg.embed_dim, cfg.num_tokens(), self.threads);
+        let (d, t, nt) = (cfg.embed_dim, cfg.num_tokens(), &self.workers);
         let (tz, p) = (cfg.num_template_tokens(), cfg.patch_size);
         let (heads, hd, hid) = (cfg.num_heads, cfg.head_dim(), cfg.mlp_ratio * d);
         let g = self.gemm;
@@ -598,7 +568,7 @@ impl FastNetwork {
                 let qkv_r: &[f32] = qkv;
                 let ktp = kt.as_mut_ptr() as usize;
                 let vp = v.as_mut_ptr() as usize;
-                par_tasks(nt, 2 * heads, |i, _| {
+                nt.run(2 * heads, |i, _| {
                     let hh = i / 2;
                     // SAFETY: task i alone touches kt[hh] (even i) or v[hh] (odd i).
                     unsafe {
@@ -621,7 +591,7 @@ impl FastNetwork {
                 let qb = rows.div_ceil(QUERY_BLOCK);
                 let sp = SendPtr(scores.as_mut_ptr());
                 let ap = SendPtr(attn.as_mut_ptr());
-                par_tasks(nt, heads * qb, |task, worker| {
+                nt.run(heads * qb, |task, worker| {
                     let (hh, q) = (task / qb, task % qb);
                     let r0 = r0 + q * QUERY_BLOCK;
                     let m = QUERY_BLOCK.min(t - r0);

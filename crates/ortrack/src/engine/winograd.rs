@@ -20,6 +20,7 @@
 
 use super::cpu::Isa;
 use super::gemm::{Activation, Gemm, MatMul, PackedB, SendPtr};
+use super::pool::Workers;
 
 /// A 3x3 / pad 1 convolution with its filters in the Winograd domain.
 #[derive(Debug, Clone)]
@@ -103,13 +104,14 @@ impl WinogradConv3x3 {
     }
 
     /// `dst = relu?(conv3x3(src) + bias)` on an `fs x fs` map: `src` is `[fs*fs, cin]`
-    /// at row stride `ld`, `dst` `[fs*fs, cout]` at row stride `ldc`. Runs on the
-    /// current rayon pool with `threads` tasks per phase. `fs` must be even.
+    /// at row stride `ld`, `dst` `[fs*fs, cout]` at row stride `ldc`, on the pool's
+    /// threads (three phases: input transform, GEMMs, output transform). `fs` must
+    /// be even.
     #[allow(clippy::too_many_arguments)]
     pub fn run(
         &self,
         gemm: &Gemm,
-        threads: usize,
+        pool: &Workers,
         fs: usize,
         src: &[f32],
         ld: usize,
@@ -145,7 +147,7 @@ impl WinogradConv3x3 {
         // Input transform, one task per row of tiles.
         let up = SendPtr(u.as_mut_ptr());
         let zeros: &[f32] = zeros;
-        par(threads, side, |ty| {
+        pool.run(side, |ty, _| {
             for tx in 0..side {
                 let tile = ty * side + tx;
                 let mut d = [zeros.as_ptr(); 16];
@@ -171,7 +173,7 @@ impl WinogradConv3x3 {
         // The 16 GEMMs, one task each.
         let mp = SendPtr(m.as_mut_ptr());
         let u: &[f32] = u;
-        par(threads, 16, |e| {
+        pool.run(16, |e, _| {
             let mm = MatMul {
                 m: tiles,
                 a: &u[e * tiles * cin..(e + 1) * tiles * cin],
@@ -189,7 +191,7 @@ impl WinogradConv3x3 {
         let m: &[f32] = m;
         let dp = SendPtr(dst.as_mut_ptr());
         let bias = &self.bias;
-        par(threads, side, |ty| {
+        pool.run(side, |ty, _| {
             for tx in 0..side {
                 let tile = ty * side + tx;
                 let planes: [*const f32; 16] =
@@ -208,16 +210,6 @@ impl WinogradConv3x3 {
                 }
             }
         });
-    }
-}
-
-/// Runs `f(i)` for `i in 0..n` on the current rayon pool if `threads > 1`.
-fn par(threads: usize, n: usize, f: impl Fn(usize) + Sync + Send) {
-    if threads <= 1 {
-        (0..n).for_each(f);
-    } else {
-        use rayon::prelude::*;
-        (0..n).into_par_iter().with_max_len(1).for_each(f);
     }
 }
 
@@ -447,23 +439,18 @@ mod tests {
                 let ldc = cout + 3;
                 let mut dst = vec![f32::NAN; fs * fs * ldc];
                 for threads in [1, 2] {
-                    let pool = rayon::ThreadPoolBuilder::new()
-                        .num_threads(threads)
-                        .build()
-                        .unwrap();
-                    pool.install(|| {
-                        conv.run(
-                            &gemm,
-                            threads,
-                            fs,
-                            &src,
-                            ld,
-                            &mut dst,
-                            ldc,
-                            relu,
-                            &mut scratch,
-                        )
-                    });
+                    let pool = Workers::new(threads).unwrap();
+                    conv.run(
+                        &gemm,
+                        &pool,
+                        fs,
+                        &src,
+                        ld,
+                        &mut dst,
+                        ldc,
+                        relu,
+                        &mut scratch,
+                    );
                     let scale = want.iter().fold(0f64, |a, v| a.max(v.abs()));
                     for p in 0..fs * fs {
                         for o in 0..cout {
