@@ -187,7 +187,7 @@ impl std::fmt::Debug for Gemm {
     }
 }
 
-/// Raw pointer that may cross to another rayon worker (each task writes a disjoint
+/// Raw pointer that may cross to another pool worker (each task writes a disjoint
 /// region; see the call sites).
 #[derive(Clone, Copy)]
 pub(crate) struct SendPtr(pub *mut f32);

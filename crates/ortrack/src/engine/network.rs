@@ -29,7 +29,7 @@ use super::gemm::{Activation, Gemm, MatMul, PackedB, SendPtr};
 use super::kernels;
 use super::params::{ParamSource, BRANCHES};
 use super::pool::Workers;
-use super::winograd::{WinogradConv3x3, WinogradScratch};
+use super::winograd::{self, WinogradConv3x3, WinogradJob, WinogradScratch};
 use super::EngineError;
 use crate::model::ModelConfig;
 use crate::tracker::network::NetworkError;
@@ -98,10 +98,12 @@ struct Buffers {
     feat: Vec<f32>,
     /// Winograd transforms of the head's convolutions.
     winograd: WinogradScratch,
-    /// Head activations: after conv1 `[S, 3 w0]`, then per-branch ping-pong `[S, w]`.
+    /// Head activations after conv1: `[S, 3 w0]` (the branches side by side).
     head1: Vec<f32>,
-    head_a: Vec<f32>,
-    head_b: Vec<f32>,
+    /// Outputs of conv2, conv3, conv4: the three branches' `[S, w]` maps one after another.
+    head2: Vec<f32>,
+    head3: Vec<f32>,
+    head4: Vec<f32>,
 }
 
 /// Intermediate tensors of one forward pass, for parity checks (row-major `[T, D]`).
@@ -155,6 +157,56 @@ impl Conv3x3 {
             Conv3x3::Im2col {
                 w: PackedB::from_linear(isa, w, cout, 9 * cin, Some(b)),
                 cin,
+            }
+        }
+    }
+
+    /// Layer `l` of the head's convolutions after conv1 (0: conv2) for the three
+    /// branches: branch `i` reads `src[off[i]..]` at row stride `ld` and writes the
+    /// `i`-th third of `dst` (packed `[fs*fs, cout]` maps). One Winograd batch, so
+    /// the branches share the parallel phases.
+    #[allow(clippy::too_many_arguments)]
+    fn run_branches(
+        g: Gemm,
+        nt: &Workers,
+        fs: usize,
+        convs: &[Vec<Conv3x3>],
+        l: usize,
+        src: &[f32],
+        ld: usize,
+        off: [usize; 3],
+        dst: &mut [f32],
+        cols: &mut [f32],
+        scratch: &mut WinogradScratch,
+    ) {
+        let per = dst.len() / 3;
+        let mut outs = dst.chunks_exact_mut(per);
+        let mut outs: [&mut [f32]; 3] = std::array::from_fn(|_| outs.next().expect("3 branches"));
+        let wino: Option<[&WinogradConv3x3; 3]> = match [&convs[0][l], &convs[1][l], &convs[2][l]] {
+            [Conv3x3::Winograd(a), Conv3x3::Winograd(b), Conv3x3::Winograd(c)] => Some([a, b, c]),
+            _ => None,
+        };
+        match wino {
+            Some(cv) => {
+                let [d0, d1, d2] = outs;
+                let mut jobs = [(cv[0], d0), (cv[1], d1), (cv[2], d2)]
+                    .into_iter()
+                    .zip(off)
+                    .map(|((conv, dst), o)| WinogradJob {
+                        conv,
+                        src: &src[o..],
+                        ld,
+                        ldc: conv.cout(),
+                        dst,
+                    });
+                let mut jobs: [WinogradJob<'_>; 3] =
+                    std::array::from_fn(|_| jobs.next().expect("3 branches"));
+                winograd::run_batch(&g, nt, fs, &mut jobs, true, scratch);
+            }
+            None => {
+                for (bi, out) in outs.iter_mut().enumerate() {
+                    convs[bi][l].run(g, nt, fs, &src[off[bi]..], ld, out, cols, scratch);
+                }
             }
         }
     }
@@ -374,14 +426,17 @@ impl FastNetwork {
                 .collect(),
             scores: vec![0.0; threads * QUERY_BLOCK * t],
             feat: vec![0.0; t * d],
+            // The largest Winograd batches: conv1 (d in, 3 w0 out) and the three
+            // branches' conv2 (3 w0 in, 3 w1 out).
             winograd: WinogradScratch::new(
                 if fs % 2 == 0 { fs } else { 0 },
-                d.max(widths[0]),
+                d.max(3 * widths[0]),
                 3 * widths[0],
             ),
             head1: vec![0.0; s * 3 * widths[0]],
-            head_a: vec![0.0; s * widths[1].max(widths[3])],
-            head_b: vec![0.0; s * widths[2]],
+            head2: vec![0.0; 3 * s * widths[1]],
+            head3: vec![0.0; 3 * s * widths[2]],
+            head4: vec![0.0; 3 * s * widths[3]],
         };
         let workers = Workers::new(threads).map_err(|e| EngineError::ThreadPool(e.to_string()))?;
         let n_stages = stage_count(cfg.depth);
@@ -502,8 +557,9 @@ impl FastNetwork {
             feat,
             winograd,
             head1,
-            head_a,
-            head_b,
+            head2,
+            head3,
+            head4,
         } = &mut self.b;
         let times = &mut self.times;
         let mut clock = Instant::now();
@@ -721,38 +777,28 @@ impl FastNetwork {
         out.score.resize(s, 0.0);
         out.size.resize(2 * s, 0.0);
         out.offset.resize(2 * s, 0.0);
-        for (bi, (rest, oc)) in convs.iter().zip(outc).enumerate() {
-            // conv2 reads this branch's slice of head1.
-            rest[0].run(
-                g,
-                nt,
-                fs,
-                &head1[bi * w[0]..],
-                3 * w[0],
-                &mut head_a[..s * w[1]],
-                cols,
-                winograd,
-            );
-            rest[1].run(
-                g,
-                nt,
-                fs,
-                head_a,
-                w[1],
-                &mut head_b[..s * w[2]],
-                cols,
-                winograd,
-            );
-            rest[2].run(
-                g,
-                nt,
-                fs,
-                head_b,
-                w[2],
-                &mut head_a[..s * w[3]],
-                cols,
-                winograd,
-            );
+        // conv2, conv3, conv4 of the three branches, one batch per layer; conv2
+        // reads each branch's columns of head1.
+        let c0 = [0, w[0], 2 * w[0]];
+        Conv3x3::run_branches(
+            g,
+            nt,
+            fs,
+            convs,
+            0,
+            head1,
+            3 * w[0],
+            c0,
+            head2,
+            cols,
+            winograd,
+        );
+        let o1 = [0, s * w[1], 2 * s * w[1]];
+        Conv3x3::run_branches(g, nt, fs, convs, 1, head2, w[1], o1, head3, cols, winograd);
+        let o2 = [0, s * w[2], 2 * s * w[2]];
+        Conv3x3::run_branches(g, nt, fs, convs, 2, head3, w[2], o2, head4, cols, winograd);
+        for (bi, oc) in outc.iter().enumerate() {
+            let head_a = &head4[bi * s * w[3]..(bi + 1) * s * w[3]];
             // conv5 (1x1) and the output non-linearity, channel-major maps.
             let dst: &mut [f32] = match bi {
                 0 => &mut out.score,

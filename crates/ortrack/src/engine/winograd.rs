@@ -43,7 +43,7 @@ pub struct WinogradScratch {
 
 impl WinogradScratch {
     /// Scratch for convolutions on an `fs x fs` map with at most `cin` input and
-    /// `cout` output channels.
+    /// `cout` output channels in all (summed over the convolutions of a batch).
     pub fn new(fs: usize, cin: usize, cout: usize) -> Self {
         let tiles = (fs / 2) * (fs / 2);
         Self {
@@ -105,8 +105,7 @@ impl WinogradConv3x3 {
 
     /// `dst = relu?(conv3x3(src) + bias)` on an `fs x fs` map: `src` is `[fs*fs, cin]`
     /// at row stride `ld`, `dst` `[fs*fs, cout]` at row stride `ldc`, on the pool's
-    /// threads (three phases: input transform, GEMMs, output transform). `fs` must
-    /// be even.
+    /// threads. `fs` must be even.
     #[allow(clippy::too_many_arguments)]
     pub fn run(
         &self,
@@ -120,97 +119,160 @@ impl WinogradConv3x3 {
         relu: bool,
         scratch: &mut WinogradScratch,
     ) {
-        let (cin, cout) = (self.cin, self.cout);
+        let mut jobs = [WinogradJob {
+            conv: self,
+            src,
+            ld,
+            dst,
+            ldc,
+        }];
+        run_batch(gemm, pool, fs, &mut jobs, relu, scratch);
+    }
+}
+
+/// Most convolutions [`run_batch`] takes at once (the head's three branches).
+pub const MAX_BATCH: usize = 4;
+
+/// One convolution of a [`run_batch`]: `dst = relu?(conv(src) + bias)`, `src`
+/// `[fs*fs, cin]` at row stride `ld`, `dst` `[fs*fs, cout]` at row stride `ldc`.
+pub struct WinogradJob<'a> {
+    /// The filters.
+    pub conv: &'a WinogradConv3x3,
+    /// Input map.
+    pub src: &'a [f32],
+    /// Row stride of `src`.
+    pub ld: usize,
+    /// Output map.
+    pub dst: &'a mut [f32],
+    /// Row stride of `dst`.
+    pub ldc: usize,
+}
+
+/// Up to [`MAX_BATCH`] independent convolutions on `fs x fs` maps in three parallel
+/// phases (input transforms, GEMMs, output transforms), each phase spreading the
+/// tasks of every convolution over the pool: the head's three branches then cost
+/// three synchronisations per layer instead of nine, and small convolutions
+/// (conv4 has one weight panel) still keep both threads busy. `scratch` must hold
+/// the sum of the jobs' transforms.
+pub fn run_batch(
+    gemm: &Gemm,
+    pool: &Workers,
+    fs: usize,
+    jobs: &mut [WinogradJob<'_>],
+    relu: bool,
+    scratch: &mut WinogradScratch,
+) {
+    assert!(
+        fs >= 2 && fs % 2 == 0,
+        "Winograd F(2x2, 3x3) needs an even map side, got {fs}"
+    );
+    assert!(
+        jobs.len() <= MAX_BATCH,
+        "at most {MAX_BATCH} convolutions per batch"
+    );
+    let nj = jobs.len();
+    let side = fs / 2;
+    let tiles = side * side;
+    // Offsets of each job's U and M planes in the scratch.
+    let (mut u_off, mut m_off) = ([0usize; MAX_BATCH + 1], [0usize; MAX_BATCH + 1]);
+    let mut dsts = [SendPtr(std::ptr::null_mut()); MAX_BATCH];
+    for (j, job) in jobs.iter_mut().enumerate() {
+        let (cin, cout) = (job.conv.cin, job.conv.cout);
         assert!(
-            fs >= 2 && fs % 2 == 0,
-            "Winograd F(2x2, 3x3) needs an even map side, got {fs}"
-        );
-        let side = fs / 2;
-        let tiles = side * side;
-        assert!(
-            ld >= cin && src.len() >= (fs * fs - 1) * ld + cin,
+            job.ld >= cin && job.src.len() >= (fs * fs - 1) * job.ld + cin,
             "input too short"
         );
         assert!(
-            ldc >= cout && dst.len() >= (fs * fs - 1) * ldc + cout,
+            job.ldc >= cout && job.dst.len() >= (fs * fs - 1) * job.ldc + cout,
             "output too short"
         );
-        assert!(
-            scratch.u.len() >= 16 * tiles * cin
-                && scratch.m.len() >= 16 * tiles * cout
-                && scratch.zeros.len() >= cin,
-            "Winograd scratch too small"
-        );
-        let isa = gemm.isa();
-        let WinogradScratch { u, m, zeros } = scratch;
+        assert!(scratch.zeros.len() >= cin, "Winograd scratch too small");
+        u_off[j + 1] = u_off[j] + 16 * tiles * cin;
+        m_off[j + 1] = m_off[j] + 16 * tiles * cout;
+        dsts[j] = SendPtr(job.dst.as_mut_ptr());
+    }
+    assert!(
+        scratch.u.len() >= u_off[nj] && scratch.m.len() >= m_off[nj],
+        "Winograd scratch too small"
+    );
+    let isa = gemm.isa();
+    let WinogradScratch { u, m, zeros } = scratch;
+    let jobs: &[WinogradJob<'_>] = jobs;
 
-        // Input transform, one task per row of tiles.
-        let up = SendPtr(u.as_mut_ptr());
-        let zeros: &[f32] = zeros;
-        pool.run(side, |ty, _| {
-            for tx in 0..side {
-                let tile = ty * side + tx;
-                let mut d = [zeros.as_ptr(); 16];
-                for i in 0..4 {
-                    let y = (2 * ty + i) as isize - 1;
-                    for j in 0..4 {
-                        let x = (2 * tx + j) as isize - 1;
-                        if y >= 0 && x >= 0 && (y as usize) < fs && (x as usize) < fs {
-                            d[i * 4 + j] = src[(y as usize * fs + x as usize) * ld..].as_ptr();
-                        }
+    // Input transforms, one task per (convolution, row of tiles).
+    let up = SendPtr(u.as_mut_ptr());
+    let zeros: &[f32] = zeros;
+    pool.run(nj * side, |task, _| {
+        let (j, ty) = (task / side, task % side);
+        let WinogradJob { conv, src, ld, .. } = &jobs[j];
+        let cin = conv.cin;
+        for tx in 0..side {
+            let tile = ty * side + tx;
+            let mut d = [zeros.as_ptr(); 16];
+            for i in 0..4 {
+                let y = (2 * ty + i) as isize - 1;
+                for jj in 0..4 {
+                    let x = (2 * tx + jj) as isize - 1;
+                    if y >= 0 && x >= 0 && (y as usize) < fs && (x as usize) < fs {
+                        d[i * 4 + jj] = src[(y as usize * fs + x as usize) * ld..].as_ptr();
                     }
                 }
-                // SAFETY: every d[e] has cin readable values (a row of src, or zeros);
-                // task ty alone writes the rows `tile` of the 16 planes of U.
-                unsafe {
-                    let o: [*mut f32; 16] =
-                        std::array::from_fn(|e| up.get().add((e * tiles + tile) * cin));
-                    input_transform(isa, &d, &o, cin);
-                }
             }
-        });
-
-        // The 16 GEMMs, one task each.
-        let mp = SendPtr(m.as_mut_ptr());
-        let u: &[f32] = u;
-        pool.run(16, |e, _| {
-            let mm = MatMul {
-                m: tiles,
-                a: &u[e * tiles * cin..(e + 1) * tiles * cin],
-                lda: cin,
-                b: &self.filters[e],
-                ldc: cout,
-                accumulate: false,
-                act: Activation::None,
-            };
-            // SAFETY: task e alone writes plane e of M (tiles x cout).
-            unsafe { gemm.run_ptr(&mm, mp.get().add(e * tiles * cout)) };
-        });
-
-        // Output transform + bias + ReLU, one task per row of tiles.
-        let m: &[f32] = m;
-        let dp = SendPtr(dst.as_mut_ptr());
-        let bias = &self.bias;
-        pool.run(side, |ty, _| {
-            for tx in 0..side {
-                let tile = ty * side + tx;
-                let planes: [*const f32; 16] =
-                    std::array::from_fn(|e| m[(e * tiles + tile) * cout..].as_ptr());
-                let (y, x) = (2 * ty, 2 * tx);
-                // SAFETY: the four output pixels of this tile are rows of dst that no
-                // other task writes; each has cout writable values (checked above).
-                unsafe {
-                    let o = [
-                        dp.get().add((y * fs + x) * ldc),
-                        dp.get().add((y * fs + x + 1) * ldc),
-                        dp.get().add(((y + 1) * fs + x) * ldc),
-                        dp.get().add(((y + 1) * fs + x + 1) * ldc),
-                    ];
-                    output_transform(isa, &planes, &o, bias, relu);
-                }
+            // SAFETY: every d[e] has cin readable values (a row of src, or zeros);
+            // this task alone writes the rows `tile` of job j's 16 planes of U.
+            unsafe {
+                let o: [*mut f32; 16] =
+                    std::array::from_fn(|e| up.get().add(u_off[j] + (e * tiles + tile) * cin));
+                input_transform(isa, &d, &o, cin);
             }
-        });
-    }
+        }
+    });
+
+    // The GEMMs, one task per (convolution, element).
+    let mp = SendPtr(m.as_mut_ptr());
+    let u: &[f32] = u;
+    pool.run(nj * 16, |task, _| {
+        let (j, e) = (task / 16, task % 16);
+        let conv = jobs[j].conv;
+        let (cin, cout) = (conv.cin, conv.cout);
+        let a0 = u_off[j] + e * tiles * cin;
+        let mm = MatMul {
+            m: tiles,
+            a: &u[a0..a0 + tiles * cin],
+            lda: cin,
+            b: &conv.filters[e],
+            ldc: cout,
+            accumulate: false,
+            act: Activation::None,
+        };
+        // SAFETY: this task alone writes plane e of job j's M (tiles x cout).
+        unsafe { gemm.run_ptr(&mm, mp.get().add(m_off[j] + e * tiles * cout)) };
+    });
+
+    // Output transforms + bias + ReLU, one task per (convolution, row of tiles).
+    let m: &[f32] = m;
+    pool.run(nj * side, |task, _| {
+        let (j, ty) = (task / side, task % side);
+        let WinogradJob { conv, ldc, .. } = &jobs[j];
+        let (cout, ldc, dp) = (conv.cout, *ldc, dsts[j]);
+        for tx in 0..side {
+            let tile = ty * side + tx;
+            let planes: [*const f32; 16] =
+                std::array::from_fn(|e| m[m_off[j] + (e * tiles + tile) * cout..].as_ptr());
+            let (y, x) = (2 * ty, 2 * tx);
+            // SAFETY: the four output pixels of this tile are rows of job j's dst that
+            // no other task writes; each has cout writable values (checked above).
+            unsafe {
+                let o = [
+                    dp.get().add((y * fs + x) * ldc),
+                    dp.get().add((y * fs + x + 1) * ldc),
+                    dp.get().add(((y + 1) * fs + x) * ldc),
+                    dp.get().add(((y + 1) * fs + x + 1) * ldc),
+                ];
+                output_transform(isa, &planes, &o, &conv.bias, relu);
+            }
+        }
+    });
 }
 
 /// Channels per step of the transforms: the loads go to local arrays first, so
