@@ -86,9 +86,29 @@ pub fn erf_approx(x: f32) -> f32 {
     p / q
 }
 
+/// In place: `x = 0.5 x (1 + erf(x / sqrt 2))` (exact GELU, PyTorch's default).
+pub fn gelu(isa: Isa, x: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 {
+        // SAFETY: Isa::Avx512 is only used where the CPU has AVX-512F.
+        return unsafe { avx512::gelu(x) };
+    }
+    gelu_portable(isa, x)
+}
+
+/// In place, one row: `x = softmax(x)` (max-subtracted).
+pub fn softmax(isa: Isa, x: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 {
+        // SAFETY: as above.
+        return unsafe { avx512::softmax(x) };
+    }
+    softmax_portable(isa, x)
+}
+
 multiversion! {
-    /// In place: `x = 0.5 x (1 + erf(x / sqrt 2))` (exact GELU, PyTorch's default).
-    pub fn gelu(x: &mut [f32]) {
+    /// [`gelu`] in plain Rust (the AVX2 and baseline builds).
+    pub fn gelu_portable(x: &mut [f32]) {
         for v in x.iter_mut() {
             let t = *v;
             *v = 0.5 * t * (1.0 + erf_approx(t * std::f32::consts::FRAC_1_SQRT_2));
@@ -97,8 +117,8 @@ multiversion! {
 }
 
 multiversion! {
-    /// In place, one row: `x = softmax(x)` (max-subtracted).
-    pub fn softmax(x: &mut [f32]) {
+    /// [`softmax`] in plain Rust (the AVX2 and baseline builds).
+    pub fn softmax_portable(x: &mut [f32]) {
         let mut m = [f32::NEG_INFINITY; LANES];
         let mut chunks = x.chunks_exact(LANES);
         for c in &mut chunks {
@@ -162,6 +182,152 @@ fn lane_sum(x: &[f32], f: impl Fn(f32) -> f32) -> f32 {
     t
 }
 
+/// GELU and softmax written with AVX-512 intrinsics: the same polynomials as
+/// [`erf_approx`] / [`exp_approx`], but with fused multiply-adds (plain Rust never
+/// fuses), `rcp14` + one Newton step instead of the division of the rational erf
+/// (a 512-bit division issues once per ~10 cycles, which bounded GELU), `scalef` for
+/// the 2^n of exp, and masked tails. ~8% of a frame was in these two kernels.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    /// Rounding mode of `roundscale`: to nearest, no exceptions.
+    const NEAREST: i32 = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
+
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn splat(v: f32) -> __m512 {
+        _mm512_set1_ps(v)
+    }
+
+    /// `exp(x)` lane-wise (Cephes range reduction and polynomial, as `exp_approx`).
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn exp(x: __m512) -> __m512 {
+        let x = _mm512_min_ps(_mm512_max_ps(x, splat(-87.0)), splat(88.0));
+        let n = _mm512_roundscale_ps::<NEAREST>(_mm512_mul_ps(x, splat(std::f32::consts::LOG2_E)));
+        let r = _mm512_fnmadd_ps(n, splat(0.693_359_4), x);
+        let r = _mm512_fnmadd_ps(n, splat(-2.121_944_4e-4), r);
+        let mut p = splat(1.987_569_1e-4);
+        for c in [
+            1.398_2e-3,
+            8.333_452e-3,
+            4.166_579_6e-2,
+            1.666_666_5e-1,
+            5.000_000_1e-1,
+        ] {
+            p = _mm512_fmadd_ps(p, r, splat(c));
+        }
+        let p = _mm512_fmadd_ps(p, _mm512_mul_ps(r, r), _mm512_add_ps(r, splat(1.0)));
+        _mm512_scalef_ps(p, n)
+    }
+
+    /// `0.5 x (1 + erf(x / sqrt 2))` lane-wise (the rational erf of `erf_approx`).
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn gelu1(t: __m512) -> __m512 {
+        let x = _mm512_mul_ps(t, splat(std::f32::consts::FRAC_1_SQRT_2));
+        let x = _mm512_min_ps(_mm512_max_ps(x, splat(-4.0)), splat(4.0));
+        let x2 = _mm512_mul_ps(x, x);
+        let mut p = splat(-2.726_142_3e-10);
+        for c in [
+            2.770_681_4e-8,
+            -2.101_024e-6,
+            -5.692_506_4e-5,
+            -7.349_906_3e-4,
+            -2.954_600_1e-3,
+            -1.609_603_3e-2,
+        ] {
+            p = _mm512_fmadd_ps(p, x2, splat(c));
+        }
+        let p = _mm512_mul_ps(p, x);
+        let mut q = splat(-1.456_607_2e-5);
+        for c in [-2.133_740_6e-4, -1.682_827e-3, -7.373_329e-3, -1.426_474e-2] {
+            q = _mm512_fmadd_ps(q, x2, splat(c));
+        }
+        // 1/q: 14-bit estimate, one Newton step (r (2 - q r)) to ~2^-28 relative.
+        let r = _mm512_rcp14_ps(q);
+        let r = _mm512_mul_ps(r, _mm512_fnmadd_ps(q, r, splat(2.0)));
+        let erf = _mm512_mul_ps(p, r);
+        let h = _mm512_mul_ps(t, splat(0.5));
+        _mm512_fmadd_ps(h, erf, h)
+    }
+
+    /// Mask of the first `n < 16` lanes.
+    #[inline]
+    fn tail(n: usize) -> __mmask16 {
+        ((1u32 << n) - 1) as __mmask16
+    }
+
+    /// See [`super::gelu`].
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn gelu(x: &mut [f32]) {
+        let n = x.len();
+        let p = x.as_mut_ptr();
+        let mut i = 0;
+        while i + 16 <= n {
+            _mm512_storeu_ps(p.add(i), gelu1(_mm512_loadu_ps(p.add(i))));
+            i += 16;
+        }
+        if i < n {
+            let m = tail(n - i);
+            let v = _mm512_maskz_loadu_ps(m, p.add(i));
+            _mm512_mask_storeu_ps(p.add(i), m, gelu1(v));
+        }
+    }
+
+    /// See [`super::softmax`].
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn softmax(x: &mut [f32]) {
+        let n = x.len();
+        if n == 0 {
+            return;
+        }
+        let p = x.as_mut_ptr();
+        let full = n / 16 * 16;
+        let m = tail(n - full);
+        let mut mx = splat(f32::NEG_INFINITY);
+        let mut i = 0;
+        while i < full {
+            mx = _mm512_max_ps(mx, _mm512_loadu_ps(p.add(i)));
+            i += 16;
+        }
+        if full < n {
+            mx = _mm512_mask_max_ps(mx, m, mx, _mm512_maskz_loadu_ps(m, p.add(full)));
+        }
+        let mx = splat(_mm512_reduce_max_ps(mx));
+        let mut sum = _mm512_setzero_ps();
+        i = 0;
+        while i < full {
+            let e = exp(_mm512_sub_ps(_mm512_loadu_ps(p.add(i)), mx));
+            _mm512_storeu_ps(p.add(i), e);
+            sum = _mm512_add_ps(sum, e);
+            i += 16;
+        }
+        if full < n {
+            let e = exp(_mm512_sub_ps(_mm512_maskz_loadu_ps(m, p.add(full)), mx));
+            _mm512_mask_storeu_ps(p.add(full), m, e);
+            sum = _mm512_mask_add_ps(sum, m, sum, e);
+        }
+        let inv = splat(1.0 / _mm512_reduce_add_ps(sum));
+        i = 0;
+        while i < full {
+            _mm512_storeu_ps(p.add(i), _mm512_mul_ps(_mm512_loadu_ps(p.add(i)), inv));
+            i += 16;
+        }
+        if full < n {
+            let v = _mm512_maskz_loadu_ps(m, p.add(full));
+            _mm512_mask_storeu_ps(p.add(full), m, _mm512_mul_ps(v, inv));
+        }
+    }
+}
+
 /// Exact GELU in f64 (reference for tests).
 #[cfg(test)]
 pub(crate) fn gelu_ref(x: f64) -> f64 {
@@ -190,6 +356,40 @@ mod tests {
         assert!(max_erf < 1e-6, "erf max abs error {max_erf}");
         // Cephes expf: a few ulp relative (ulp = 6e-8).
         assert!(max_exp < 5e-7, "exp max rel error {max_exp}");
+    }
+
+    /// Rows of the attention's length (320) over the whole range the kernels clamp.
+    #[test]
+    fn gelu_and_softmax_match_f64_on_long_rows_on_every_isa() {
+        for n in [320usize, 333, 5] {
+            let x: Vec<f32> = (0..n)
+                .map(|i| (i as f32 * 0.618).fract() * 24.0 - 12.0)
+                .collect();
+            let xd: Vec<f64> = x.iter().map(|&v| v as f64).collect();
+            let mx = xd.iter().cloned().fold(f64::MIN, f64::max);
+            let z: f64 = xd.iter().map(|v| (v - mx).exp()).sum();
+            for isa in ISAS {
+                let isa = isa.supported();
+                let mut y = x.clone();
+                gelu(isa, &mut y);
+                for (a, &v) in y.iter().zip(&xd) {
+                    let want = gelu_ref(v);
+                    assert!(
+                        (*a as f64 - want).abs() < 2e-6 * want.abs().max(1.0),
+                        "{isa} gelu({v}) = {a}, want {want}"
+                    );
+                }
+                let mut s = x.clone();
+                softmax(isa, &mut s);
+                for (a, &v) in s.iter().zip(&xd) {
+                    let want = (v - mx).exp() / z;
+                    assert!(
+                        (*a as f64 - want).abs() < 1e-6 * want.max(1e-3),
+                        "{isa} softmax {a} vs {want}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
