@@ -35,6 +35,23 @@ fn demo_configs_describe_the_reduced_teacher_and_student() {
             ..expected
         }
     );
+    // The second stages (`--resume` in the same run directories) keep the
+    // architecture and the seed (resume refuses another TRAIN.SEED) and extend the
+    // schedule.
+    for (first, second) in [
+        (&teacher, load("demo_teacher_finetune.yaml")),
+        (&student, load("demo_student_finetune.yaml")),
+    ] {
+        assert_eq!(
+            second.model_config().unwrap(),
+            first.model_config().unwrap()
+        );
+        assert_eq!(second.train.seed, first.train.seed);
+        assert!(second.train.epoch > first.train.epoch);
+        assert!(second.train.lr_drop_epoch > first.train.epoch);
+        assert_eq!(second.model.is_distill, first.model.is_distill);
+        assert_eq!(second.train.orr.enabled, first.train.orr.enabled);
+    }
     assert!(teacher.train.orr.enabled && !teacher.model.is_distill);
     assert!(student.model.is_distill);
     assert_eq!(student.train.afkd.student_init, "teacher");
