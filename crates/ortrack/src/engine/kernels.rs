@@ -358,6 +358,35 @@ mod tests {
         assert!(max_exp < 5e-7, "exp max rel error {max_exp}");
     }
 
+    /// GELU and softmax of `x` on every instruction set against f64: errors below
+    /// `gelu_tol * max(|want|, 1)` and `softmax_tol * max(want, 1e-3)`.
+    fn check_gelu_and_softmax(x: &[f32], gelu_tol: f64, softmax_tol: f64) {
+        let xd: Vec<f64> = x.iter().map(|&v| v as f64).collect();
+        let mx = xd.iter().cloned().fold(f64::MIN, f64::max);
+        let z: f64 = xd.iter().map(|v| (v - mx).exp()).sum();
+        for isa in ISAS {
+            let isa = isa.supported();
+            let mut y = x.to_vec();
+            gelu(isa, &mut y);
+            for (a, &v) in y.iter().zip(&xd) {
+                let want = gelu_ref(v);
+                assert!(
+                    (*a as f64 - want).abs() < gelu_tol * want.abs().max(1.0),
+                    "{isa} gelu({v}) = {a}, want {want}"
+                );
+            }
+            let mut s = x.to_vec();
+            softmax(isa, &mut s);
+            for (a, &v) in s.iter().zip(&xd) {
+                let want = (v - mx).exp() / z;
+                assert!(
+                    (*a as f64 - want).abs() < softmax_tol * want.max(1e-3),
+                    "{isa} softmax {a} vs {want}"
+                );
+            }
+        }
+    }
+
     /// Rows of the attention's length (320) over the whole range the kernels clamp.
     #[test]
     fn gelu_and_softmax_match_f64_on_long_rows_on_every_isa() {
@@ -365,30 +394,7 @@ mod tests {
             let x: Vec<f32> = (0..n)
                 .map(|i| (i as f32 * 0.618).fract() * 24.0 - 12.0)
                 .collect();
-            let xd: Vec<f64> = x.iter().map(|&v| v as f64).collect();
-            let mx = xd.iter().cloned().fold(f64::MIN, f64::max);
-            let z: f64 = xd.iter().map(|v| (v - mx).exp()).sum();
-            for isa in ISAS {
-                let isa = isa.supported();
-                let mut y = x.clone();
-                gelu(isa, &mut y);
-                for (a, &v) in y.iter().zip(&xd) {
-                    let want = gelu_ref(v);
-                    assert!(
-                        (*a as f64 - want).abs() < 2e-6 * want.abs().max(1.0),
-                        "{isa} gelu({v}) = {a}, want {want}"
-                    );
-                }
-                let mut s = x.clone();
-                softmax(isa, &mut s);
-                for (a, &v) in s.iter().zip(&xd) {
-                    let want = (v - mx).exp() / z;
-                    assert!(
-                        (*a as f64 - want).abs() < 1e-6 * want.max(1e-3),
-                        "{isa} softmax {a} vs {want}"
-                    );
-                }
-            }
+            check_gelu_and_softmax(&x, 2e-6, 1e-6);
         }
     }
 
@@ -403,25 +409,11 @@ mod tests {
         let xd: Vec<f64> = x.iter().map(|&v| v as f64).collect();
         let mean = xd.iter().sum::<f64>() / n as f64;
         let var = xd.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64;
-        let mx = xd.iter().cloned().fold(f64::MIN, f64::max);
-        let z: f64 = xd.iter().map(|v| (v - mx).exp()).sum();
+        // erf error 1.5e-7 times |x| <= 4, plus f32 rounding; softmax values <= 1
+        // with a few ulp from exp and the sum.
+        check_gelu_and_softmax(&x, 1e-6, 1e-6);
         for isa in ISAS {
             let isa = isa.supported();
-            let mut y = x.clone();
-            gelu(isa, &mut y);
-            for (a, &v) in y.iter().zip(&xd) {
-                // erf error 1.5e-7 times |x| <= 4, plus f32 rounding.
-                assert!((*a as f64 - gelu_ref(v)).abs() < 1e-6, "{isa} gelu");
-            }
-            let mut s = x.clone();
-            softmax(isa, &mut s);
-            for (a, &v) in s.iter().zip(&xd) {
-                // softmax values <= 1 with a few ulp from exp and the sum.
-                assert!(
-                    (*a as f64 - (v - mx).exp() / z).abs() < 1e-6,
-                    "{isa} softmax"
-                );
-            }
             let mut o = vec![0f32; n];
             layer_norm(isa, &x, &g, &b, 1e-6, &mut o);
             for i in 0..n {

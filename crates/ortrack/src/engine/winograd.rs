@@ -295,6 +295,16 @@ unsafe fn load(p: *const f32, n: usize) -> [f32; LANES] {
     }
 }
 
+/// Column `j` of a 4x4 tile whose element `(i, j)` is at `p[4 i + j]`: the four
+/// rows' `n <= LANES` values from offset `off`.
+///
+/// # Safety
+/// Every `p[4 i + j]` is valid for `off + n` reads.
+#[inline(always)]
+unsafe fn load_column(p: &[*const f32; 16], j: usize, off: usize, n: usize) -> [[f32; LANES]; 4] {
+    std::array::from_fn(|i| load(p[4 * i + j].add(off), n))
+}
+
 /// The first `n <= LANES` values of `v` to `p`.
 ///
 /// # Safety
@@ -322,12 +332,7 @@ unsafe fn input_body(d: &[*const f32; 16], u: &[*mut f32; 16], c: usize) {
         // so at most 16 + 4 vectors are live; then each row of t B is stored.
         let mut t = [[[0f32; LANES]; 4]; 4];
         for j in 0..4 {
-            let (d0, d1, d2, d3) = (
-                load(d[j].add(ch), n),
-                load(d[4 + j].add(ch), n),
-                load(d[8 + j].add(ch), n),
-                load(d[12 + j].add(ch), n),
-            );
+            let [d0, d1, d2, d3] = load_column(d, j, ch, n);
             for l in 0..LANES {
                 t[0][j][l] = d0[l] - d2[l];
                 t[1][j][l] = d1[l] + d2[l];
@@ -368,12 +373,7 @@ unsafe fn output_body(m: &[*const f32; 16], y: &[*mut f32; 4], bias: &[f32], rel
         // then t A.
         let mut t = [[[0f32; LANES]; 4]; 2];
         for j in 0..4 {
-            let (m0, m1, m2, m3) = (
-                load(m[j].add(o), n),
-                load(m[4 + j].add(o), n),
-                load(m[8 + j].add(o), n),
-                load(m[12 + j].add(o), n),
-            );
+            let [m0, m1, m2, m3] = load_column(m, j, o, n);
             for l in 0..LANES {
                 t[0][j][l] = m0[l] + m1[l] + m2[l];
                 t[1][j][l] = m1[l] - m2[l] - m3[l];
