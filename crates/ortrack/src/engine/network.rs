@@ -274,20 +274,19 @@ fn im2col3x3(pool: &Workers, src: &[f32], ld: usize, c: usize, fs: usize, dst: &
     });
 }
 
-/// Patch im2col of one CHW image of side `size` into rows `[grid^2, 3 p p]`
-/// (column `ch*p*p + ky*p + kx`, the Conv2d weight's flattening).
-fn im2col_patches(img: &[f32], size: usize, p: usize, dst: &mut [f32]) {
+/// Patch im2col of one row of patches `py` of a CHW image of side `size` into
+/// `dst`, its `grid` rows of `[3 p p]` (column `ch*p*p + ky*p + kx`, the Conv2d
+/// weight's flattening).
+fn im2col_patch_row(img: &[f32], size: usize, p: usize, py: usize, dst: &mut [f32]) {
     let g = size / p;
     let k = 3 * p * p;
-    for py in 0..g {
-        for px in 0..g {
-            let row = &mut dst[(py * g + px) * k..(py * g + px + 1) * k];
-            for ch in 0..3 {
-                for ky in 0..p {
-                    let s = ch * size * size + (py * p + ky) * size + px * p;
-                    let o = ch * p * p + ky * p;
-                    row[o..o + p].copy_from_slice(&img[s..s + p]);
-                }
+    for px in 0..g {
+        let row = &mut dst[px * k..(px + 1) * k];
+        for ch in 0..3 {
+            for ky in 0..p {
+                let s = ch * size * size + (py * p + ky) * size + px * p;
+                let o = ch * p * p + ky * p;
+                row[o..o + p].copy_from_slice(&img[s..s + p]);
             }
         }
     }
@@ -573,9 +572,29 @@ impl FastNetwork {
 
         // Patch embedding (template tokens first), + pos + bias, then block 0's norm1.
         let k = 3 * p * p;
-        im2col_patches(template, cfg.template_size, p, &mut cols[..tz * k]);
-        im2col_patches(search, cfg.search_size, p, &mut cols[tz * k..t * k]);
-        x.copy_from_slice(pos_bias);
+        // im2col of both crops and the GEMM's start value (pos + bias), one task per
+        // row of patches (template rows first).
+        {
+            let (gz, gs) = (cfg.template_size / p, cfg.search_size / p);
+            let (cp, xp) = (SendPtr(cols.as_mut_ptr()), SendPtr(x.as_mut_ptr()));
+            nt.run(gz + gs, |r, _| {
+                let (img, size, py, tok0) = if r < gz {
+                    (template, cfg.template_size, r, r * gz)
+                } else {
+                    (search, cfg.search_size, r - gz, tz + (r - gz) * gs)
+                };
+                let n = size / p;
+                // SAFETY: task r alone writes tokens tok0..tok0+n of cols and x.
+                let (dst, xr) = unsafe {
+                    (
+                        std::slice::from_raw_parts_mut(cp.get().add(tok0 * k), n * k),
+                        std::slice::from_raw_parts_mut(xp.get().add(tok0 * d), n * d),
+                    )
+                };
+                im2col_patch_row(img, size, p, py, dst);
+                xr.copy_from_slice(&pos_bias[tok0 * d..(tok0 + n) * d]);
+            });
+        }
         let hp = SendPtr(h.as_mut_ptr());
         let mm = MatMul {
             m: t,
