@@ -185,9 +185,14 @@ fn worker(sh: &Shared, w: usize) {
             if sh.stop.load(Ordering::Acquire) {
                 return;
             }
-            if spins < COLD_SPINS || sh.hot.load(Ordering::Relaxed) {
-                spins = spins.saturating_add(1);
+            if spins < COLD_SPINS {
+                spins += 1;
                 std::hint::spin_loop();
+            } else if sh.hot.load(Ordering::Relaxed) {
+                // A long wait inside a pass (the caller is doing serial work, or was
+                // preempted on a busy machine): keep polling, but give the core away
+                // between polls so an oversubscribed machine does not lose it to us.
+                std::thread::yield_now();
             } else {
                 // Woken by `run` (unpark) or `drop`; spurious wake-ups re-check.
                 std::thread::park();
