@@ -485,162 +485,113 @@ unsafe fn kscalar<const MR: usize>(
 mod x86 {
     use std::arch::x86_64::*;
 
-    /// AVX-512 microkernel: `MR` (<= 8) rows x 32 columns, 2 x MR zmm accumulators.
+    /// One register-blocked microkernel per vector width: `MR` rows x 2 vectors of
+    /// columns (`NR = 2 W`), 2 x MR accumulators, bias and ReLU on the accumulators
+    /// before the single store. The AVX-512 and AVX2 kernels are the same algorithm
+    /// with different intrinsics, so one body serves both.
     ///
-    /// # Safety
-    /// CPU has AVX-512F; pointers valid for an `MR x 32` tile over depth `k`.
-    #[target_feature(enable = "avx512f")]
-    #[allow(clippy::too_many_arguments)]
-    pub unsafe fn k512<const MR: usize>(
-        k: usize,
-        a: *const f32,
-        lda: usize,
-        b: *const f32,
-        c: *mut f32,
-        ldc: usize,
-        load_c: bool,
-        bias: *const f32,
-        relu: bool,
-    ) {
-        let mut c0 = [_mm512_setzero_ps(); MR];
-        let mut c1 = [_mm512_setzero_ps(); MR];
-        if load_c {
-            for i in 0..MR {
-                c0[i] = _mm512_loadu_ps(c.add(i * ldc));
-                c1[i] = _mm512_loadu_ps(c.add(i * ldc + 16));
-            }
-        }
-        let mut ap = a;
-        let mut bp = b;
-        // Depth unrolled by 4: each row's address is formed once per 4 steps and
-        // the 4 broadcasts use fixed displacements from it, so the integer
-        // address arithmetic (which shares execution ports with the FMAs; ~15% of
-        // the cycles when formed every step) is a quarter of what it was.
-        let k4 = k / 4 * 4;
-        let mut kk = 0;
-        while kk < k4 {
-            for u in 0..4 {
-                let b0 = _mm512_loadu_ps(bp.add(32 * u));
-                let b1 = _mm512_loadu_ps(bp.add(32 * u + 16));
+    /// The depth loop is unrolled by 4: each row's address is formed once per 4
+    /// steps and the 4 broadcasts use fixed displacements from it, so the integer
+    /// address arithmetic (which shares execution ports with the FMAs; ~15% of the
+    /// cycles when formed every step) is a quarter of what it was.
+    macro_rules! microkernel {
+        ($(#[$doc:meta])* $name:ident, $feature:literal, $w:literal,
+         $zero:ident, $load:ident, $store:ident, $set1:ident, $fma:ident, $add:ident, $max:ident) => {
+            $(#[$doc])*
+            #[target_feature(enable = $feature)]
+            #[allow(clippy::too_many_arguments)]
+            pub unsafe fn $name<const MR: usize>(
+                k: usize,
+                a: *const f32,
+                lda: usize,
+                b: *const f32,
+                c: *mut f32,
+                ldc: usize,
+                load_c: bool,
+                bias: *const f32,
+                relu: bool,
+            ) {
+                const W: usize = $w;
+                let mut c0 = [$zero(); MR];
+                let mut c1 = [$zero(); MR];
+                if load_c {
+                    for i in 0..MR {
+                        c0[i] = $load(c.add(i * ldc));
+                        c1[i] = $load(c.add(i * ldc + W));
+                    }
+                }
+                let mut ap = a;
+                let mut bp = b;
+                let k4 = k / 4 * 4;
+                let mut kk = 0;
+                while kk < k4 {
+                    for u in 0..4 {
+                        let b0 = $load(bp.add(2 * W * u));
+                        let b1 = $load(bp.add(2 * W * u + W));
+                        for i in 0..MR {
+                            let av = $set1(*ap.add(i * lda + u));
+                            c0[i] = $fma(av, b0, c0[i]);
+                            c1[i] = $fma(av, b1, c1[i]);
+                        }
+                    }
+                    ap = ap.add(4);
+                    bp = bp.add(8 * W);
+                    kk += 4;
+                }
+                while kk < k {
+                    let b0 = $load(bp);
+                    let b1 = $load(bp.add(W));
+                    for i in 0..MR {
+                        let av = $set1(*ap.add(i * lda));
+                        c0[i] = $fma(av, b0, c0[i]);
+                        c1[i] = $fma(av, b1, c1[i]);
+                    }
+                    ap = ap.add(1);
+                    bp = bp.add(2 * W);
+                    kk += 1;
+                }
+                if !bias.is_null() {
+                    let b0 = $load(bias);
+                    let b1 = $load(bias.add(W));
+                    for i in 0..MR {
+                        c0[i] = $add(c0[i], b0);
+                        c1[i] = $add(c1[i], b1);
+                    }
+                }
+                if relu {
+                    let z = $zero();
+                    for i in 0..MR {
+                        c0[i] = $max(c0[i], z);
+                        c1[i] = $max(c1[i], z);
+                    }
+                }
                 for i in 0..MR {
-                    let av = _mm512_set1_ps(*ap.add(i * lda + u));
-                    c0[i] = _mm512_fmadd_ps(av, b0, c0[i]);
-                    c1[i] = _mm512_fmadd_ps(av, b1, c1[i]);
+                    $store(c.add(i * ldc), c0[i]);
+                    $store(c.add(i * ldc + W), c1[i]);
                 }
             }
-            ap = ap.add(4);
-            bp = bp.add(128);
-            kk += 4;
-        }
-        while kk < k {
-            let b0 = _mm512_loadu_ps(bp);
-            let b1 = _mm512_loadu_ps(bp.add(16));
-            for i in 0..MR {
-                let av = _mm512_set1_ps(*ap.add(i * lda));
-                c0[i] = _mm512_fmadd_ps(av, b0, c0[i]);
-                c1[i] = _mm512_fmadd_ps(av, b1, c1[i]);
-            }
-            ap = ap.add(1);
-            bp = bp.add(32);
-            kk += 1;
-        }
-        if !bias.is_null() {
-            let b0 = _mm512_loadu_ps(bias);
-            let b1 = _mm512_loadu_ps(bias.add(16));
-            for i in 0..MR {
-                c0[i] = _mm512_add_ps(c0[i], b0);
-                c1[i] = _mm512_add_ps(c1[i], b1);
-            }
-        }
-        if relu {
-            let z = _mm512_setzero_ps();
-            for i in 0..MR {
-                c0[i] = _mm512_max_ps(c0[i], z);
-                c1[i] = _mm512_max_ps(c1[i], z);
-            }
-        }
-        for i in 0..MR {
-            _mm512_storeu_ps(c.add(i * ldc), c0[i]);
-            _mm512_storeu_ps(c.add(i * ldc + 16), c1[i]);
-        }
+        };
     }
 
-    /// AVX2 + FMA microkernel: `MR` (<= 6) rows x 16 columns, 2 x MR ymm accumulators.
-    ///
-    /// # Safety
-    /// CPU has AVX2 and FMA; pointers valid for an `MR x 16` tile over depth `k`.
-    #[target_feature(enable = "avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
-    pub unsafe fn k256<const MR: usize>(
-        k: usize,
-        a: *const f32,
-        lda: usize,
-        b: *const f32,
-        c: *mut f32,
-        ldc: usize,
-        load_c: bool,
-        bias: *const f32,
-        relu: bool,
-    ) {
-        let mut c0 = [_mm256_setzero_ps(); MR];
-        let mut c1 = [_mm256_setzero_ps(); MR];
-        if load_c {
-            for i in 0..MR {
-                c0[i] = _mm256_loadu_ps(c.add(i * ldc));
-                c1[i] = _mm256_loadu_ps(c.add(i * ldc + 8));
-            }
-        }
-        let mut ap = a;
-        let mut bp = b;
-        // Depth unrolled by 4, as in `k512` (fewer address computations).
-        let k4 = k / 4 * 4;
-        let mut kk = 0;
-        while kk < k4 {
-            for u in 0..4 {
-                let b0 = _mm256_loadu_ps(bp.add(16 * u));
-                let b1 = _mm256_loadu_ps(bp.add(16 * u + 8));
-                for i in 0..MR {
-                    let av = _mm256_broadcast_ss(&*ap.add(i * lda + u));
-                    c0[i] = _mm256_fmadd_ps(av, b0, c0[i]);
-                    c1[i] = _mm256_fmadd_ps(av, b1, c1[i]);
-                }
-            }
-            ap = ap.add(4);
-            bp = bp.add(64);
-            kk += 4;
-        }
-        while kk < k {
-            let b0 = _mm256_loadu_ps(bp);
-            let b1 = _mm256_loadu_ps(bp.add(8));
-            for i in 0..MR {
-                let av = _mm256_broadcast_ss(&*ap.add(i * lda));
-                c0[i] = _mm256_fmadd_ps(av, b0, c0[i]);
-                c1[i] = _mm256_fmadd_ps(av, b1, c1[i]);
-            }
-            ap = ap.add(1);
-            bp = bp.add(16);
-            kk += 1;
-        }
-        if !bias.is_null() {
-            let b0 = _mm256_loadu_ps(bias);
-            let b1 = _mm256_loadu_ps(bias.add(8));
-            for i in 0..MR {
-                c0[i] = _mm256_add_ps(c0[i], b0);
-                c1[i] = _mm256_add_ps(c1[i], b1);
-            }
-        }
-        if relu {
-            let z = _mm256_setzero_ps();
-            for i in 0..MR {
-                c0[i] = _mm256_max_ps(c0[i], z);
-                c1[i] = _mm256_max_ps(c1[i], z);
-            }
-        }
-        for i in 0..MR {
-            _mm256_storeu_ps(c.add(i * ldc), c0[i]);
-            _mm256_storeu_ps(c.add(i * ldc + 8), c1[i]);
-        }
-    }
+    microkernel!(
+        /// AVX-512 microkernel: `MR` (<= 8) rows x 32 columns, 2 x MR zmm accumulators.
+        ///
+        /// # Safety
+        /// CPU has AVX-512F; pointers valid for an `MR x 32` tile over depth `k`.
+        k512, "avx512f", 16,
+        _mm512_setzero_ps, _mm512_loadu_ps, _mm512_storeu_ps, _mm512_set1_ps,
+        _mm512_fmadd_ps, _mm512_add_ps, _mm512_max_ps
+    );
+
+    microkernel!(
+        /// AVX2 + FMA microkernel: `MR` (<= 6) rows x 16 columns, 2 x MR ymm accumulators.
+        ///
+        /// # Safety
+        /// CPU has AVX2 and FMA; pointers valid for an `MR x 16` tile over depth `k`.
+        k256, "avx2,fma", 8,
+        _mm256_setzero_ps, _mm256_loadu_ps, _mm256_storeu_ps, _mm256_set1_ps,
+        _mm256_fmadd_ps, _mm256_add_ps, _mm256_max_ps
+    );
 }
 
 #[cfg(test)]
