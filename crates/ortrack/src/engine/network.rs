@@ -19,8 +19,9 @@
 //! - fc1: bias + exact GELU on each output tile while it is in L1;
 //! - head: BatchNorm folded into the 3x3 convolutions (f64 arithmetic at load),
 //!   Winograd F(2x2, 3x3) for them when the map side is even ([`super::winograd`]),
-//!   ReLU after the output transform, and the three branches' first convolutions (which
-//!   share their input) as one GEMM with N = 3 x 256.
+//!   ReLU after the output transform, the three branches' first convolutions (which
+//!   share their input) as one convolution with 3 x 256 outputs, and their later
+//!   convolutions as one Winograd batch per layer.
 
 use std::time::Instant;
 

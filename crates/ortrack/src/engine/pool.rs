@@ -9,8 +9,10 @@
 //! of all samples in the kernel's scheduler (`finish_task_switch`, `sched_yield`,
 //! futex wake-ups) and rayon's injector allocates a queue block every 63 jobs. Here
 //! the workers spin (with `spin_loop`) while a forward pass is running ("hot") and
-//! park only between passes, a job is a borrowed closure published through one
-//! atomic epoch, and tasks are handed out by an atomic counter. Nothing allocates
+//! park only between passes (a wait of more than ~1 ms inside a pass yields the
+//! core between polls, for oversubscribed machines), a job is a borrowed closure
+//! published through one atomic epoch, and tasks are handed out by an atomic
+//! counter. Nothing allocates
 //! after construction. Rayon remains the crate's pool for coarse work (benchmark
 //! sequences, data loading).
 
