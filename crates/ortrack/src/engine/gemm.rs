@@ -168,9 +168,21 @@ pub struct MatMul<'a> {
 }
 
 /// Microkernel: `MR` rows x one full `NR`-wide panel over depth `k`.
-/// Arguments: k, a, lda, b panel (stride NR), c, ldc, load_c, bias (null: none), relu.
-type Kernel =
-    unsafe fn(usize, *const f32, usize, *const f32, *mut f32, usize, bool, *const f32, bool);
+/// Arguments: k, a, lda, b panel (stride NR), c, ldc, load_c, bias (null: none), relu,
+/// pf: where to start prefetching `k / 4` cache lines of the weights needed next
+/// (any address: a prefetch never faults).
+type Kernel = unsafe fn(
+    usize,
+    *const f32,
+    usize,
+    *const f32,
+    *mut f32,
+    usize,
+    bool,
+    *const f32,
+    bool,
+    *const f32,
+);
 
 /// The GEMM implementation for one instruction set.
 #[derive(Clone, Copy)]
@@ -275,7 +287,7 @@ impl Gemm {
     pub fn run(&self, mm: &MatMul<'_>, c: &mut [f32]) {
         self.check(mm, c.len());
         // SAFETY: bounds checked above; the whole range is ours.
-        unsafe { self.run_range(mm, c.as_mut_ptr(), 0..mm.m, 0..mm.b.panels()) }
+        unsafe { self.run_range(mm, c.as_mut_ptr(), 0..mm.m, 0..mm.b.panels(), None) }
     }
 
     /// `C = ...` on one thread, writing through a raw pointer (for parallel tasks that
@@ -286,7 +298,17 @@ impl Gemm {
     /// and no one else may access that block meanwhile.
     pub unsafe fn run_ptr(&self, mm: &MatMul<'_>, c: *mut f32) {
         self.check(mm, usize::MAX);
-        self.run_range(mm, c, 0..mm.m, 0..mm.b.panels())
+        self.run_range(mm, c, 0..mm.m, 0..mm.b.panels(), None)
+    }
+
+    /// [`Gemm::run_ptr`], prefetching the first weights of `next` (the operand of
+    /// the caller's next product) while it finishes.
+    ///
+    /// # Safety
+    /// As [`Gemm::run_ptr`].
+    pub unsafe fn run_ptr_then(&self, mm: &MatMul<'_>, c: *mut f32, next: &PackedB) {
+        self.check(mm, usize::MAX);
+        self.run_range(mm, c, 0..mm.m, 0..mm.b.panels(), Some(next))
     }
 
     /// `C = ...` split over the pool's threads: by panels when there are enough of
@@ -313,7 +335,7 @@ impl Gemm {
                 )
             };
             // SAFETY: tasks write disjoint column panels or disjoint row ranges of C.
-            unsafe { self.run_range(mm, cp.get(), rows, pans) }
+            unsafe { self.run_range(mm, cp.get(), rows, pans, None) }
         });
     }
 
@@ -337,7 +359,7 @@ impl Gemm {
                 return;
             }
             // SAFETY: tasks own disjoint row ranges of C.
-            unsafe { self.run_range(mm, cp.get(), rows.clone(), 0..mm.b.panels()) };
+            unsafe { self.run_range(mm, cp.get(), rows.clone(), 0..mm.b.panels(), None) };
             let lo = rows.start * ldc;
             let hi = (rows.end * ldc).min(clen);
             // SAFETY: the row range is this task's alone.
@@ -355,6 +377,7 @@ impl Gemm {
         c: *mut f32,
         rows: std::ops::Range<usize>,
         panels: std::ops::Range<usize>,
+        next: Option<&PackedB>,
     ) {
         let (b, k, nr, mr) = (mm.b, mm.b.k, self.nr, self.mr);
         let relu = mm.act == Activation::Relu;
@@ -378,14 +401,35 @@ impl Gemm {
                 };
                 let relu_here = last && relu;
                 let bp = b.panel_ptr(p, k0);
+                // The weights needed after this panel: the next panel of this depth
+                // chunk, else the first of the next chunk, else `next`'s first.
+                let ahead = if p + 1 < panels.end {
+                    b.panel_ptr(p + 1, k0)
+                } else if !last {
+                    b.panel_ptr(panels.start, k0 + KC)
+                } else {
+                    next.map_or(bp, |nb| nb.panel_ptr(0, 0))
+                };
                 let mut r = rows.start;
+                let mut tile = 0;
                 while r < rows.end {
                     let h = mr.min(rows.end - r);
                     let kern = self.kernels[h - 1];
                     let ap = mm.a.as_ptr().add(r * mm.lda + k0);
                     let cp = c.add(r * mm.ldc + j0);
+                    // A kernel call prefetches kl / 4 lines; the first nr / 4 row
+                    // tiles together cover the kl x nr floats ahead. Where the row
+                    // tiles are few (the Winograd products: 8 tiles of 8 rows), each
+                    // weight is used only a few times once loaded, and without this
+                    // the kernel waits on the L3 for every panel (measured 1.4x).
+                    let pf = if tile < nr / 4 {
+                        ahead.wrapping_add(tile * (kl / 4) * 16)
+                    } else {
+                        bp
+                    };
+                    tile += 1;
                     if w == nr {
-                        kern(kl, ap, mm.lda, bp, cp, mm.ldc, load_c, bias, relu_here);
+                        kern(kl, ap, mm.lda, bp, cp, mm.ldc, load_c, bias, relu_here, pf);
                     } else {
                         // Partial last panel: go through a full-width stack tile.
                         if load_c {
@@ -405,6 +449,7 @@ impl Gemm {
                             load_c,
                             bias,
                             relu_here,
+                            pf,
                         );
                         for i in 0..h {
                             for j in 0..w {
@@ -448,6 +493,7 @@ unsafe fn kscalar<const MR: usize>(
     load_c: bool,
     bias: *const f32,
     relu: bool,
+    _pf: *const f32,
 ) {
     const NR: usize = 16;
     let mut acc = [[0f32; NR]; MR];
@@ -510,8 +556,10 @@ mod x86 {
                 load_c: bool,
                 bias: *const f32,
                 relu: bool,
+                pf: *const f32,
             ) {
                 const W: usize = $w;
+                let mut pf = pf;
                 let mut c0 = [$zero(); MR];
                 let mut c1 = [$zero(); MR];
                 if load_c {
@@ -534,6 +582,8 @@ mod x86 {
                             c1[i] = $fma(av, b1, c1[i]);
                         }
                     }
+                    _mm_prefetch::<_MM_HINT_T0>(pf as *const i8);
+                    pf = pf.wrapping_add(16);
                     ap = ap.add(4);
                     bp = bp.add(8 * W);
                     kk += 4;

@@ -228,25 +228,31 @@ pub fn run_batch(
         }
     });
 
-    // The GEMMs, one task per (convolution, element).
+    // The GEMMs, one task per (convolution, 4 consecutive elements): each product
+    // prefetches the next one's first filter panel while it finishes (each filter
+    // is used by only `tiles / 8` row tiles, so a cold panel is a visible stall).
     let mp = SendPtr(m.as_mut_ptr());
     let u: &[f32] = u;
-    pool.run(nj * 16, |task, _| {
-        let (j, e) = (task / 16, task % 16);
+    const RUN: usize = 4;
+    pool.run(nj * 16 / RUN, |task, _| {
+        let j = task * RUN / 16;
         let conv = jobs[j].conv;
         let (cin, cout) = (conv.cin, conv.cout);
-        let a0 = u_off[j] + e * tiles * cin;
-        let mm = MatMul {
-            m: tiles,
-            a: &u[a0..a0 + tiles * cin],
-            lda: cin,
-            b: &conv.filters[e],
-            ldc: cout,
-            accumulate: false,
-            act: Activation::None,
-        };
-        // SAFETY: this task alone writes plane e of job j's M (tiles x cout).
-        unsafe { gemm.run_ptr(&mm, mp.get().add(m_off[j] + e * tiles * cout)) };
+        for e in task * RUN % 16..task * RUN % 16 + RUN {
+            let a0 = u_off[j] + e * tiles * cin;
+            let mm = MatMul {
+                m: tiles,
+                a: &u[a0..a0 + tiles * cin],
+                lda: cin,
+                b: &conv.filters[e],
+                ldc: cout,
+                accumulate: false,
+                act: Activation::None,
+            };
+            let next = &conv.filters[(e + 1).min(15)];
+            // SAFETY: this task alone writes plane e of job j's M (tiles x cout).
+            unsafe { gemm.run_ptr_then(&mm, mp.get().add(m_off[j] + e * tiles * cout), next) };
+        }
     });
 
     // Output transforms + bias + ReLU, one task per (convolution, row of tiles).
@@ -422,8 +428,131 @@ macro_rules! dispatch {
     };
 }
 
-dispatch!(input_transform, input_body, (d: &[*const f32; 16], u: &[*mut f32; 16], c: usize));
-dispatch!(output_transform, output_body, (m: &[*const f32; 16], y: &[*mut f32; 4], bias: &[f32], relu: bool));
+dispatch!(input_portable, input_body, (d: &[*const f32; 16], u: &[*mut f32; 16], c: usize));
+dispatch!(output_portable, output_body, (m: &[*const f32; 16], y: &[*mut f32; 4], bias: &[f32], relu: bool));
+
+/// [`input_body`] for every channel: AVX-512 intrinsics on the whole 16-channel
+/// groups, the portable body on the rest.
+///
+/// # Safety
+/// As [`input_body`]'s; `isa` is supported by this CPU.
+unsafe fn input_transform(isa: Isa, d: &[*const f32; 16], u: &[*mut f32; 16], c: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 {
+        let done = avx512::input(d, u, c);
+        if done < c {
+            let d = d.map(|p| p.add(done));
+            let u = u.map(|p| p.add(done));
+            input_portable(isa, &d, &u, c - done);
+        }
+        return;
+    }
+    input_portable(isa, d, u, c)
+}
+
+/// [`output_body`] for every channel: AVX-512 intrinsics on the whole 16-channel
+/// groups, the portable body on the rest.
+///
+/// # Safety
+/// As [`output_body`]'s; `isa` is supported by this CPU.
+unsafe fn output_transform(
+    isa: Isa,
+    m: &[*const f32; 16],
+    y: &[*mut f32; 4],
+    bias: &[f32],
+    relu: bool,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 {
+        let done = avx512::output(m, y, bias, relu);
+        if done < bias.len() {
+            let m = m.map(|p| p.add(done));
+            let y = y.map(|p| p.add(done));
+            output_portable(isa, &m, &y, &bias[done..], relu);
+        }
+        return;
+    }
+    output_portable(isa, m, y, bias, relu)
+}
+
+/// The transforms with AVX-512 intrinsics. The portable bodies, compiled for
+/// AVX-512, keep their 4x4 tiles of 16-lane arrays on the stack and copy them
+/// through `memmove` (`perf`: ~3% of an ORTrack-D frame); here the 16 + 4 vectors
+/// of a tile live in registers.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    /// `B^T d B` on the whole 16-channel groups of `c`; returns the channels done.
+    ///
+    /// # Safety
+    /// As [`super::input_body`]'s; the CPU has AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn input(d: &[*const f32; 16], u: &[*mut f32; 16], c: usize) -> usize {
+        let mut ch = 0;
+        while ch + 16 <= c {
+            let mut t = [[_mm512_setzero_ps(); 4]; 4];
+            for j in 0..4 {
+                let d0 = _mm512_loadu_ps(d[j].add(ch));
+                let d1 = _mm512_loadu_ps(d[4 + j].add(ch));
+                let d2 = _mm512_loadu_ps(d[8 + j].add(ch));
+                let d3 = _mm512_loadu_ps(d[12 + j].add(ch));
+                t[0][j] = _mm512_sub_ps(d0, d2);
+                t[1][j] = _mm512_add_ps(d1, d2);
+                t[2][j] = _mm512_sub_ps(d2, d1);
+                t[3][j] = _mm512_sub_ps(d1, d3);
+            }
+            for (i, r) in t.iter().enumerate() {
+                _mm512_storeu_ps(u[4 * i].add(ch), _mm512_sub_ps(r[0], r[2]));
+                _mm512_storeu_ps(u[4 * i + 1].add(ch), _mm512_add_ps(r[1], r[2]));
+                _mm512_storeu_ps(u[4 * i + 2].add(ch), _mm512_sub_ps(r[2], r[1]));
+                _mm512_storeu_ps(u[4 * i + 3].add(ch), _mm512_sub_ps(r[1], r[3]));
+            }
+            ch += 16;
+        }
+        ch
+    }
+
+    /// `A^T m A` + bias (+ ReLU) on the whole 16-channel groups of `bias.len()`;
+    /// returns the channels done.
+    ///
+    /// # Safety
+    /// As [`super::output_body`]'s; the CPU has AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn output(
+        m: &[*const f32; 16],
+        y: &[*mut f32; 4],
+        bias: &[f32],
+        relu: bool,
+    ) -> usize {
+        let c = bias.len();
+        let mut o = 0;
+        while o + 16 <= c {
+            let b = _mm512_loadu_ps(bias.as_ptr().add(o));
+            let mut t = [[_mm512_setzero_ps(); 4]; 2];
+            for j in 0..4 {
+                let m0 = _mm512_loadu_ps(m[j].add(o));
+                let m1 = _mm512_loadu_ps(m[4 + j].add(o));
+                let m2 = _mm512_loadu_ps(m[8 + j].add(o));
+                let m3 = _mm512_loadu_ps(m[12 + j].add(o));
+                t[0][j] = _mm512_add_ps(_mm512_add_ps(m0, m1), m2);
+                t[1][j] = _mm512_sub_ps(_mm512_sub_ps(m1, m2), m3);
+            }
+            for (i, r) in t.iter().enumerate() {
+                let mut v0 = _mm512_add_ps(_mm512_add_ps(_mm512_add_ps(r[0], r[1]), r[2]), b);
+                let mut v1 = _mm512_add_ps(_mm512_sub_ps(_mm512_sub_ps(r[1], r[2]), r[3]), b);
+                if relu {
+                    v0 = _mm512_max_ps(v0, _mm512_setzero_ps());
+                    v1 = _mm512_max_ps(v1, _mm512_setzero_ps());
+                }
+                _mm512_storeu_ps(y[2 * i].add(o), v0);
+                _mm512_storeu_ps(y[2 * i + 1].add(o), v1);
+            }
+            o += 16;
+        }
+        o
+    }
+}
 
 #[cfg(test)]
 mod tests {
@@ -486,6 +615,7 @@ mod tests {
         for &(fs, cin, cout, ld, relu) in &[
             (8usize, 64usize, 32usize, 64usize, true),
             (4, 13, 37, 20, false),
+            (6, 20, 37, 24, true),
             (16, 48, 70, 3 * 48, true),
             (2, 5, 3, 5, false),
         ] {
