@@ -97,6 +97,8 @@ impl PackedB {
             "pack source too short: {} <= {last}",
             src.len()
         );
+        #[cfg(target_arch = "x86_64")]
+        let transposing = rs == 1 && nr == 32 && std::arch::is_x86_feature_detected!("avx512f");
         for p in 0..self.panels() {
             let j0 = p * nr;
             let w = nr.min(n - j0);
@@ -104,9 +106,47 @@ impl PackedB {
             if cs == 1 {
                 for kk in 0..k {
                     let s = kk * rs + j0;
-                    panel[kk * nr..kk * nr + w].copy_from_slice(&src[s..s + w]);
+                    if w == 32 && nr == 32 {
+                        // A fixed-size copy is two vector moves; a `w`-long one is a
+                        // `memmove` call (per row of V, every block).
+                        let d: &mut [f32; 32] = (&mut panel[kk * 32..kk * 32 + 32])
+                            .try_into()
+                            .expect("32 values");
+                        *d = src[s..s + 32].try_into().expect("32 values");
+                    } else {
+                        panel[kk * nr..kk * nr + w].copy_from_slice(&src[s..s + w]);
+                    }
                 }
             } else {
+                #[cfg(target_arch = "x86_64")]
+                if transposing {
+                    // K^T: whole 16 x 16 blocks by in-register transposes, the
+                    // remainder below element by element.
+                    let (kb, jb) = (k / 16 * 16, w / 16 * 16);
+                    // SAFETY: AVX-512F is present; every block read lies within
+                    // `src` (the last index was checked above) and every write
+                    // within this panel.
+                    unsafe {
+                        for k0 in (0..kb).step_by(16) {
+                            for jj in (0..jb).step_by(16) {
+                                x86::transpose16(
+                                    src.as_ptr().add((j0 + jj) * cs + k0),
+                                    cs,
+                                    panel.as_mut_ptr().add(k0 * 32 + jj),
+                                    32,
+                                );
+                            }
+                        }
+                    }
+                    for kk in 0..k {
+                        let from = if kk < kb { jb } else { 0 };
+                        let row = &mut panel[kk * nr..kk * nr + w];
+                        for (j, d) in row.iter_mut().enumerate().skip(from) {
+                            *d = src[kk + (j0 + j) * cs];
+                        }
+                    }
+                    continue;
+                }
                 for kk in 0..k {
                     let row = &mut panel[kk * nr..kk * nr + w];
                     for (j, d) in row.iter_mut().enumerate() {
@@ -623,6 +663,51 @@ mod x86 {
         };
     }
 
+    /// `dst[c * lds + i] = src[i * lss + c]` for a 16 x 16 block: a transpose in
+    /// registers (4 rounds of 16 shuffles), for packing K^T.
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F; 16 rows of 16 values readable at `src` (stride `lss`)
+    /// and writable at `dst` (stride `lds`).
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn transpose16(src: *const f32, lss: usize, dst: *mut f32, lds: usize) {
+        let mut r = [_mm512_setzero_ps(); 16];
+        for (i, v) in r.iter_mut().enumerate() {
+            *v = _mm512_loadu_ps(src.add(i * lss));
+        }
+        // Per 128-bit lane: (a0 b0 a1 b1), (a2 b2 a3 b3) of row pairs.
+        let mut t = [_mm512_setzero_ps(); 16];
+        for i in 0..8 {
+            t[2 * i] = _mm512_unpacklo_ps(r[2 * i], r[2 * i + 1]);
+            t[2 * i + 1] = _mm512_unpackhi_ps(r[2 * i], r[2 * i + 1]);
+        }
+        // s[4 g + m], lane l: rows 4g..4g+3 of column 4 l + m.
+        let pd = _mm512_castps_pd;
+        let ps = _mm512_castpd_ps;
+        for g in 0..4 {
+            let (a, b, c, d) = (t[4 * g], t[4 * g + 1], t[4 * g + 2], t[4 * g + 3]);
+            r[4 * g] = ps(_mm512_unpacklo_pd(pd(a), pd(c)));
+            r[4 * g + 1] = ps(_mm512_unpackhi_pd(pd(a), pd(c)));
+            r[4 * g + 2] = ps(_mm512_unpacklo_pd(pd(b), pd(d)));
+            r[4 * g + 3] = ps(_mm512_unpackhi_pd(pd(b), pd(d)));
+        }
+        // Output row 4 l + m, lane g = s[4 g + m] lane l: a 4 x 4 transpose of lanes.
+        for m in 0..4 {
+            let (x0, x1, x2, x3) = (r[m], r[4 + m], r[8 + m], r[12 + m]);
+            let p0 = _mm512_shuffle_f32x4::<0x44>(x0, x1);
+            let p1 = _mm512_shuffle_f32x4::<0xEE>(x0, x1);
+            let p2 = _mm512_shuffle_f32x4::<0x44>(x2, x3);
+            let p3 = _mm512_shuffle_f32x4::<0xEE>(x2, x3);
+            _mm512_storeu_ps(dst.add(m * lds), _mm512_shuffle_f32x4::<0x88>(p0, p2));
+            _mm512_storeu_ps(dst.add((4 + m) * lds), _mm512_shuffle_f32x4::<0xDD>(p0, p2));
+            _mm512_storeu_ps(dst.add((8 + m) * lds), _mm512_shuffle_f32x4::<0x88>(p1, p3));
+            _mm512_storeu_ps(
+                dst.add((12 + m) * lds),
+                _mm512_shuffle_f32x4::<0xDD>(p1, p3),
+            );
+        }
+    }
+
     microkernel!(
         /// AVX-512 microkernel: `MR` (<= 8) rows x 32 columns, 2 x MR zmm accumulators.
         ///
@@ -684,6 +769,50 @@ mod tests {
                     Activation::Gelu => kernels::gelu_ref(v),
                 };
                 c[i * ldc + j] = v as f32;
+            }
+        }
+    }
+
+    /// Per-frame packing (K^T: transposing, row stride 1; V: contiguous rows) puts
+    /// every value where the microkernel reads it and zeros in the padding, on every
+    /// instruction set, with whole 16 x 16 blocks and remainders in both directions.
+    #[test]
+    fn strided_packing_matches_the_logical_operand() {
+        let mut seed = 3u64;
+        for &(k, n, rs, cs) in &[
+            (64usize, 320usize, 1usize, 576usize),
+            (20, 37, 1, 45),
+            (16, 16, 1, 16),
+            (33, 70, 1, 71),
+            (320, 64, 576, 1),
+            (5, 40, 41, 1),
+        ] {
+            let src: Vec<f32> = (0..(k - 1) * rs + (n - 1) * cs + 1)
+                .map(|_| lcg(&mut seed))
+                .collect();
+            for isa in [Isa::Scalar, Isa::Avx2, Isa::Avx512] {
+                let isa = isa.supported();
+                let mut p = PackedB::zeros(isa, k, n);
+                p.data.fill(f32::NAN);
+                p.pack_strided(&src, rs, cs);
+                let nr = p.nr;
+                for pi in 0..p.panels() {
+                    for kk in 0..k {
+                        for jj in 0..nr {
+                            let j = pi * nr + jj;
+                            let got = p.data[pi * k * nr + kk * nr + jj];
+                            if j < n {
+                                assert_eq!(
+                                    got,
+                                    src[kk * rs + j * cs],
+                                    "k {k} n {n} {isa:?} ({kk}, {j})"
+                                );
+                            } else {
+                                assert!(got.is_nan() || got == 0.0, "padding ({kk}, {j})");
+                            }
+                        }
+                    }
+                }
             }
         }
     }
