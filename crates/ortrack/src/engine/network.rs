@@ -636,7 +636,7 @@ impl FastNetwork {
                 accumulate: false,
                 act: Activation::None,
             };
-            g.run_par(&mm, qkv, nt);
+            g.run_par_rows(&mm, qkv, nt, |_, _| {});
             lap(times, &mut stage);
 
             // attention: pack K^T and V per head, then per (head, query block).
@@ -736,7 +736,7 @@ impl FastNetwork {
                 accumulate: false,
                 act: Activation::Gelu,
             };
-            g.run_par(&mm, &mut mlp[..rows * hid], nt);
+            g.run_par_rows(&mm, &mut mlp[..rows * hid], nt, |_, _| {});
             lap(times, &mut stage);
 
             // x += fc2, then the next norm (next block's norm1, or the final norm).
