@@ -15,6 +15,12 @@
 //! 6 x 16, 12 accumulators), with the bias, ReLU and residual add done on the
 //! accumulators before the single store (a fused epilogue `gemm` has no hook for).
 //!
+//! While a panel is in use, the microkernel prefetches the next one (the next
+//! panel, the next depth chunk, or the caller's next operand), a quarter of a line
+//! per depth step: where a product has few row tiles (the head's Winograd GEMMs have
+//! 64 rows) each weight is used only a few times, and without it the kernel stalled
+//! on the L3 for every panel (97 against 158 GFLOP/s on conv1's shape, 1 thread).
+//!
 //! Layout: `B` is logically `K x N`; it is stored as `ceil(N / NR)` panels, each
 //! `K x NR` row-major, zero-padded past `N`. `A` (activations) is read in place,
 //! row-major with any row stride; `C` likewise.
