@@ -504,10 +504,7 @@ impl Gemm {
                         }
                     }
                     if last && mm.act == Activation::Gelu {
-                        for i in 0..h {
-                            let row = std::slice::from_raw_parts_mut(cp.add(i * mm.ldc), w);
-                            kernels::gelu(self.isa, row);
-                        }
+                        kernels::gelu_rows(self.isa, cp, h, mm.ldc, w);
                     }
                     r += h;
                 }

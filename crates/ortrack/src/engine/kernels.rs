@@ -96,6 +96,24 @@ pub fn gelu(isa: Isa, x: &mut [f32]) {
     gelu_portable(isa, x)
 }
 
+/// [`gelu`] on the first `w` values of `rows` rows at stride `ld` (a GEMM output
+/// tile): one call per tile instead of per row, which at the MLP's 8 x 32 tiles
+/// was as much dispatch and loop set-up as arithmetic.
+///
+/// # Safety
+/// `c` is valid for reads and writes of `rows` rows of `w` values at stride `ld`.
+pub unsafe fn gelu_rows(isa: Isa, c: *mut f32, rows: usize, ld: usize, w: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 {
+        // SAFETY: Isa::Avx512 is only used where the CPU has AVX-512F; the caller
+        // vouches for the tile.
+        return avx512::gelu_rows(c, rows, ld, w);
+    }
+    for i in 0..rows {
+        gelu_portable(isa, std::slice::from_raw_parts_mut(c.add(i * ld), w));
+    }
+}
+
 /// In place, one row: `x = softmax(x)` (max-subtracted).
 pub fn softmax(isa: Isa, x: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
@@ -263,6 +281,7 @@ mod avx512 {
     ///
     /// # Safety
     /// The CPU has AVX-512F.
+    #[inline]
     #[target_feature(enable = "avx512f")]
     pub unsafe fn gelu(x: &mut [f32]) {
         let n = x.len();
@@ -276,6 +295,17 @@ mod avx512 {
             let m = tail(n - i);
             let v = _mm512_maskz_loadu_ps(m, p.add(i));
             _mm512_mask_storeu_ps(p.add(i), m, gelu1(v));
+        }
+    }
+
+    /// See [`super::gelu_rows`].
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F; as [`super::gelu_rows`].
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn gelu_rows(c: *mut f32, rows: usize, ld: usize, w: usize) {
+        for r in 0..rows {
+            gelu(std::slice::from_raw_parts_mut(c.add(r * ld), w));
         }
     }
 
