@@ -22,6 +22,11 @@
 //!   ReLU after the output transform, the three branches' first convolutions (which
 //!   share their input) as one convolution with 3 x 256 outputs, and their later
 //!   convolutions as one Winograd batch per layer.
+//!
+//! Threads: every GEMM of a block splits the tokens by rows over the pool, the same
+//! split each time, so a thread keeps its own rows from qkv through fc2 (the MLP's
+//! `[T, 4D]` hidden rows never cross cores; splitting fc1 by weight panels instead
+//! was ~3% slower at 2 threads). Attention is split by (head, query block).
 
 use std::time::Instant;
 
