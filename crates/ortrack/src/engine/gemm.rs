@@ -467,7 +467,7 @@ impl Gemm {
                     // tiles together cover the kl x nr floats ahead. Where the row
                     // tiles are few (the Winograd products: 8 tiles of 8 rows), each
                     // weight is used only a few times once loaded, and without this
-                    // the kernel waits on the L3 for every panel (measured 1.4x).
+                    // the kernel waits on the L3 for every panel (measured 1.6x).
                     let pf = if tile < nr / 4 {
                         ahead.wrapping_add(tile * (kl / 4) * 16)
                     } else {
