@@ -124,13 +124,15 @@ impl PackedB {
                     }
                 }
             } else {
+                // Rows 0..kb x columns 0..jb by 16 x 16 in-register transposes (K^T
+                // on AVX-512), the rest element by element.
+                #[allow(unused_mut)]
+                let (mut kb, mut jb) = (0, 0);
                 #[cfg(target_arch = "x86_64")]
                 if transposing {
-                    // K^T: whole 16 x 16 blocks by in-register transposes, the
-                    // remainder below element by element.
-                    let (kb, jb) = (k / 16 * 16, w / 16 * 16);
-                    // SAFETY: AVX-512F is present; every block read lies within
-                    // `src` (the last index was checked above) and every write
+                    (kb, jb) = (k / 16 * 16, w / 16 * 16);
+                    // SAFETY: AVX-512F is present; with rs == 1 every block read lies
+                    // within `src` (the last index was checked above) and every write
                     // within this panel.
                     unsafe {
                         for k0 in (0..kb).step_by(16) {
@@ -144,18 +146,11 @@ impl PackedB {
                             }
                         }
                     }
-                    for kk in 0..k {
-                        let from = if kk < kb { jb } else { 0 };
-                        let row = &mut panel[kk * nr..kk * nr + w];
-                        for (j, d) in row.iter_mut().enumerate().skip(from) {
-                            *d = src[kk + (j0 + j) * cs];
-                        }
-                    }
-                    continue;
                 }
                 for kk in 0..k {
+                    let from = if kk < kb { jb } else { 0 };
                     let row = &mut panel[kk * nr..kk * nr + w];
-                    for (j, d) in row.iter_mut().enumerate() {
+                    for (j, d) in row.iter_mut().enumerate().skip(from) {
                         *d = src[kk * rs + (j0 + j) * cs];
                     }
                 }
