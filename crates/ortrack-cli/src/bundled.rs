@@ -7,7 +7,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use ortrack::engine::EngineKind;
 use ortrack::model::Weights;
-use ortrack::tracker::TrackingNetwork;
+use ortrack::tracker::{TrackerParams, TrackingNetwork};
 
 /// Where the bundled model lives in the repository.
 pub const MODEL_PATH: &str = "models/demo/ortrack_demo.safetensors";
@@ -17,6 +17,20 @@ const MODEL_BYTES: &[u8] = include_bytes!(concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/../../models/demo/ortrack_demo.safetensors"
 ));
+
+/// The tracker parameters the bundled model runs with: the reference's crop
+/// factors, plus the three state-update guards at the values chosen for it on
+/// validation scenes (bench preset, seeds 101 and 202; see the model card).
+/// Its confidence drops below 0.3 when the target is hidden, and its size
+/// output is unreliable below 0.5.
+pub fn tracker_params() -> TrackerParams {
+    TrackerParams {
+        hold_below: 0.3,
+        keep_size_below: 0.5,
+        max_size_step: 1.03,
+        ..TrackerParams::default()
+    }
+}
 
 /// The bundled model's weights.
 pub fn weights() -> Result<Weights> {

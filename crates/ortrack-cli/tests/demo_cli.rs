@@ -104,6 +104,41 @@ fn bundled_model_beats_the_keep_initial_box_baseline_on_the_demo_sequence() {
     assert!(auc >= base + 10.0, "AUC {auc} vs baseline {base}");
 }
 
+/// The bundled model runs with its state-update guards unless told otherwise;
+/// `--reference-tracker` turns them off, and an out-of-range guard is refused
+/// with the parameter's name.
+#[test]
+fn the_bundled_model_runs_with_its_tracker_guards_and_they_can_be_turned_off() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |extra: &[&str]| {
+        ortrack()
+            .args(["demo", "--frames", "60", "--json", "--threads", "1"])
+            .args(extra)
+            .arg("--out")
+            .arg(dir.path())
+            .output()
+            .unwrap()
+    };
+    let guarded = run(&[]);
+    let j: serde_json::Value = serde_json::from_str(ok(&guarded).trim()).unwrap();
+    let stderr = String::from_utf8_lossy(&guarded.stderr);
+    assert!(stderr.contains("guards on"), "{stderr}");
+    let reference = run(&["--reference-tracker"]);
+    let r: serde_json::Value = serde_json::from_str(ok(&reference).trim()).unwrap();
+    let stderr = String::from_utf8_lossy(&reference.stderr);
+    assert!(stderr.contains("reference's state update"), "{stderr}");
+    // Frame 60 of the demo sequence lies past its first occlusion, where the
+    // two trackers part.
+    assert_ne!(j["auc"], r["auc"]);
+
+    let bad = run(&["--hold-below", "1.5"]);
+    assert!(!bad.status.success());
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert!(stderr.contains("hold_below = 1.5"), "{stderr}");
+    let both = run(&["--reference-tracker", "--max-size-step", "1.1"]);
+    assert!(!both.status.success());
+}
+
 /// Lower bound on the demo sequence's AUC (percent); see the model card.
 const DEMO_MIN_AUC: f64 = 20.0;
 

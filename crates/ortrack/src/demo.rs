@@ -124,19 +124,20 @@ impl TrackedSequence {
     }
 }
 
-/// Tracks `frames` with `network`, initialised on frame 0's ground truth.
+/// Tracks `frames` with `network` under `params`, initialised on frame 0's
+/// ground truth.
 pub fn track_frames(
     name: &str,
     network: Box<dyn TrackingNetwork>,
+    params: TrackerParams,
     frames: impl IntoIterator<Item = SynthFrame>,
     mut on_frame: impl FnMut(&SynthFrame, &BBox),
 ) -> Result<TrackedSequence, DemoError> {
-    let mut tracker =
-        Tracker::new(network, TrackerParams::default()).map_err(|source| DemoError::Track {
-            sequence: name.to_string(),
-            frame: 0,
-            source,
-        })?;
+    let mut tracker = Tracker::new(network, params).map_err(|source| DemoError::Track {
+        sequence: name.to_string(),
+        frame: 0,
+        source,
+    })?;
     let mut seq = TrackedSequence {
         name: name.to_string(),
         gt: Vec::new(),
@@ -230,10 +231,11 @@ pub fn score(seqs: &[TrackedSequence]) -> Result<DemoScores, DemoError> {
     })
 }
 
-/// Tracks every sequence of `config` in memory, each with a fresh network from
-/// `make_network`.
+/// Tracks every sequence of `config` in memory under `params`, each with a
+/// fresh network from `make_network`.
 pub fn track_synth(
     config: &SynthConfig,
+    params: TrackerParams,
     mut make_network: impl FnMut() -> Result<Box<dyn TrackingNetwork>, EngineError>,
     mut on_sequence: impl FnMut(&TrackedSequence),
 ) -> Result<Vec<TrackedSequence>, DemoError> {
@@ -242,7 +244,7 @@ pub fn track_synth(
     for i in 0..config.sequences {
         let r = synth::SequenceRenderer::new(config, &assets, i)?;
         let name = r.name().to_string();
-        let s = track_frames(&name, make_network()?, r, |_, _| {})?;
+        let s = track_frames(&name, make_network()?, params, r, |_, _| {})?;
         on_sequence(&s);
         out.push(s);
     }

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use ortrack::engine::bench::{peak_rss_mb, time_forward, Latency};
 use ortrack::engine::{network_from_weights, EngineKind, FastNetwork};
-use ortrack::tracker::TrackingNetwork;
+use ortrack::tracker::{TrackerParams, TrackingNetwork};
 
 /// Arguments of `ortrack bench`.
 #[derive(clap::Args)]
@@ -46,8 +46,13 @@ fn track_fps(net: Box<dyn TrackingNetwork>, frames: usize) -> Result<f64> {
     let assets = ortrack::data::synth::SynthAssets::load(&cfg)?;
     let r = ortrack::data::synth::SequenceRenderer::new(&cfg, &assets, 0)?;
     let name = r.name().to_string();
-    let s =
-        ortrack::demo::track_frames(&name, net, r.take(frames.clamp(2, cfg.frames)), |_, _| {})?;
+    let s = ortrack::demo::track_frames(
+        &name,
+        net,
+        TrackerParams::default(),
+        r.take(frames.clamp(2, cfg.frames)),
+        |_, _| {},
+    )?;
     let t: f64 = s.times[1..].iter().sum();
     Ok((s.times.len() - 1) as f64 / t.max(1e-12))
 }

@@ -40,6 +40,9 @@ pub struct Args {
     /// Frames of the demo sequence (its first N of 300; tests use fewer).
     #[arg(long, default_value_t = 300, value_parser = clap::value_parser!(u64).range(2..=300))]
     pub frames: u64,
+    /// The tracker's state-update guards.
+    #[command(flatten)]
+    pub tracker: crate::cmd::TrackerArgs,
 }
 
 /// Runs `ortrack demo`.
@@ -47,6 +50,7 @@ pub fn run(a: Args) -> Result<()> {
     let start = Instant::now();
     let weights = crate::bundled::weights_or_bundled(a.checkpoint.as_deref())?;
     let threads = crate::cmd::resolve_threads(a.threads);
+    let params = a.tracker.params(a.checkpoint.is_none());
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let (mut cfg, what) = if a.bench {
         (SynthConfig::preset(Preset::Bench), "synth --preset bench")
@@ -79,6 +83,7 @@ pub fn run(a: Args) -> Result<()> {
     let seqs = if a.bench {
         demo::track_synth(
             &cfg,
+            params,
             || ortrack::engine::network_from_weights(&weights, a.engine, threads),
             |s| bar.inc(s.boxes.len() as u64),
         )?
@@ -91,7 +96,7 @@ pub fn run(a: Args) -> Result<()> {
         let r = synth::SequenceRenderer::new(&cfg, &assets, 0)?;
         let name = r.name().to_string();
         let mut gif_err = None;
-        let s = demo::track_frames(&name, net, r.take(a.frames as usize), |f, b| {
+        let s = demo::track_frames(&name, net, params, r.take(a.frames as usize), |f, b| {
             if gif_err.is_none() {
                 gif_err = gif.add(f, b).err();
             }

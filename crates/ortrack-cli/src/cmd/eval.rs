@@ -10,7 +10,7 @@ use ortrack::engine::EngineKind;
 use ortrack::eval::datasets::{self, same_sequence, BenchmarkKind, LoadOptions};
 use ortrack::eval::metrics::BBox;
 use ortrack::eval::runner::{run_benchmark, SequenceTracker, TrackError};
-use ortrack::tracker::{Tracker, TrackerParams, TrackingNetwork};
+use ortrack::tracker::{Tracker, TrackingNetwork};
 
 /// Arguments of `ortrack eval`.
 #[derive(clap::Args)]
@@ -42,6 +42,9 @@ pub struct Args {
     /// Only these sequences (comma-separated; `uav_bike1` and `bike1` both match).
     #[arg(long, value_delimiter = ',')]
     pub sequences: Vec<String>,
+    /// The tracker's state-update guards.
+    #[command(flatten)]
+    pub tracker: crate::cmd::TrackerArgs,
 }
 
 /// The online tracker as the runner drives it.
@@ -98,13 +101,14 @@ pub fn run(args: Args) -> Result<()> {
             .expect("static progress template"),
     );
     let (engine, threads) = (args.engine, args.threads);
+    let params = args.tracker.params(args.checkpoint.is_none());
     let summary = run_benchmark(
         &sequences,
         &args.output,
         jobs,
         || -> Result<EvalTracker, TrackError> {
             let net = ortrack::engine::network_from_weights(&weights, engine, threads)?;
-            Ok(EvalTracker(Tracker::new(net, TrackerParams::default())?))
+            Ok(EvalTracker(Tracker::new(net, params)?))
         },
         Some(&bar),
     )?;

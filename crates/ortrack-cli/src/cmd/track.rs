@@ -13,7 +13,7 @@ use anyhow::{Context, Result};
 use ortrack::data::draw::{draw_box, draw_label};
 use ortrack::data::{FrameBuf, FrameDir};
 use ortrack::engine::EngineKind;
-use ortrack::tracker::{Tracker, TrackerParams, TrackingNetwork};
+use ortrack::tracker::{Tracker, TrackingNetwork};
 
 /// Arguments of `ortrack track`.
 #[derive(clap::Args, Debug)]
@@ -53,6 +53,9 @@ pub struct Args {
     /// Print the summary as one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// The tracker's state-update guards.
+    #[command(flatten)]
+    pub tracker: crate::cmd::TrackerArgs,
 }
 
 /// Parses `x,y,w,h`.
@@ -344,7 +347,7 @@ fn track_all(
 pub fn run(args: Args) -> Result<()> {
     let frames = FrameDir::open(&args.frames)?;
     let network = load_network(&args)?;
-    let mut tracker = Tracker::new(network, TrackerParams::default())?;
+    let mut tracker = Tracker::new(network, args.tracker.params(args.checkpoint.is_none()))?;
     let mut out = Outputs::create(&args)?;
     let mut totals = Totals::default();
     let result = track_all(&frames, &mut tracker, args.init, &mut out, &mut totals);

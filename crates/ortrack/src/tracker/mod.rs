@@ -9,6 +9,11 @@
 //! so a network that computes the reference's maps gives the reference's
 //! trajectory.
 //!
+//! [`TrackerParams`] also holds three optional guards on the state update, all
+//! off by default (the reference has none): hold the state when the confidence
+//! says the target is hidden, keep the size when the confidence is low, and cap
+//! the per-frame size change. See [`TrackerParams::hold_below`].
+//!
 //! ```no_run
 //! # use ortrack::tracker::{Tracker, TrackerParams, TrackingNetwork};
 //! # use ortrack::data::FrameBuf;
@@ -45,22 +50,75 @@ pub struct TrackerParams {
     pub search_factor: f64,
     /// `clip_box` margin in pixels (10).
     pub clip_margin: f64,
+    /// Occlusion hold (not in the reference; `0.0`, off, by default). When the
+    /// confidence ([`Prediction::score`]) is below this value the target is
+    /// taken as occluded or out of view: the state does not move, so the next
+    /// search region stays where the target was last seen, and the previous
+    /// box is reported. Without it, a hidden target's search region follows
+    /// whatever the network finds best, usually a distractor.
+    pub hold_below: f32,
+    /// Size hold (not in the reference; `0.0`, off, by default). When the
+    /// confidence is below this value (but not below [`Self::hold_below`]) the
+    /// box centre follows the prediction and the size stays as it was: a
+    /// partly hidden target's predicted size is the least reliable output.
+    pub keep_size_below: f32,
+    /// Size-step cap (not in the reference; infinite, off, by default): the
+    /// largest factor by which the box's width, and its height, may change from
+    /// one frame to the next. A size that runs away makes the search region
+    /// run away with it; targets seen from a UAV change size slowly.
+    pub max_size_step: f64,
 }
 
 impl Default for TrackerParams {
+    /// The reference's parameters, with the three guards off.
     fn default() -> Self {
         Self {
             template_factor: 2.0,
             search_factor: 4.0,
             clip_margin: 10.0,
+            hold_below: 0.0,
+            keep_size_below: 0.0,
+            max_size_step: f64::INFINITY,
         }
+    }
+}
+
+impl TrackerParams {
+    /// Whether all three state-update guards are off, so that the tracker
+    /// follows the reference exactly.
+    pub fn is_reference(&self) -> bool {
+        self.hold_below <= 0.0 && self.keep_size_below <= 0.0 && self.max_size_step.is_infinite()
+    }
+
+    /// The next state from the previous one, the mapped-back and clipped
+    /// prediction and its confidence, under the three guards.
+    fn guarded_state(&self, prev: [f64; 4], bbox: [f64; 4], score: f32) -> [f64; 4] {
+        if score < self.hold_below {
+            return prev;
+        }
+        let keep_size = score < self.keep_size_below;
+        if !keep_size && self.max_size_step.is_infinite() {
+            return bbox;
+        }
+        let (cx, cy) = (bbox[0] + 0.5 * bbox[2], bbox[1] + 0.5 * bbox[3]);
+        let (w, h) = if keep_size {
+            (prev[2], prev[3])
+        } else {
+            let m = self.max_size_step;
+            (
+                bbox[2].clamp(prev[2] / m, prev[2] * m),
+                bbox[3].clamp(prev[3] / m, prev[3] * m),
+            )
+        };
+        [cx - 0.5 * w, cy - 0.5 * h, w, h]
     }
 }
 
 /// The tracker's output for one frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Prediction {
-    /// `[x, y, w, h]` in frame pixels (top-left corner, float64).
+    /// `[x, y, w, h]` in frame pixels (top-left corner, float64): the new
+    /// state (with the guards of [`TrackerParams`] off, the decoded box).
     pub bbox: [f64; 4],
     /// Confidence: the maximum of the Hann-windowed score map, in `(0, 1)`.
     /// Low values signal that the target may be lost or occluded.
@@ -217,6 +275,22 @@ impl<N: TrackingNetwork> Tracker<N> {
                 params.clip_margin
             )));
         }
+        for (name, v) in [
+            ("hold_below", params.hold_below),
+            ("keep_size_below", params.keep_size_below),
+        ] {
+            if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
+                return Err(TrackerError::Config(format!(
+                    "{name} = {v} is not a confidence in [0, 1]"
+                )));
+            }
+        }
+        if !(params.max_size_step >= 1.0) {
+            return Err(TrackerError::Config(format!(
+                "max_size_step = {} is not a factor of at least 1",
+                params.max_size_step
+            )));
+        }
         Ok(Self {
             network,
             params,
@@ -316,7 +390,8 @@ impl<N: TrackingNetwork> Tracker<N> {
         let d = decode_windowed(&self.maps, &self.window, &mut self.response);
         let pred = box_in_crop_pixels(d.box_cxcywh, self.search_size, resize_factor);
         let before_clip = map_box_back(pred.map(f64::from), prev, self.search_size, resize_factor);
-        let bbox = clip_box(before_clip, h, w, self.params.clip_margin);
+        let clipped = clip_box(before_clip, h, w, self.params.clip_margin);
+        let bbox = self.params.guarded_state(prev, clipped, d.score);
         self.state = Some(bbox);
         self.last = Some(StepDetails {
             previous_bbox: prev,
@@ -429,6 +504,8 @@ mod tests {
         cell: usize,
         calls: usize,
         nan: bool,
+        /// The score at `cell` (0.1 everywhere else).
+        peak: f32,
     }
 
     impl TrackingNetwork for Fixed {
@@ -446,7 +523,7 @@ mod tests {
             self.calls += 1;
             *out = HeadMaps::zeros(16);
             out.score.iter_mut().for_each(|v| *v = 0.1);
-            out.score[self.cell] = if self.nan { f32::NAN } else { 0.9 };
+            out.score[self.cell] = if self.nan { f32::NAN } else { self.peak };
             out.size[self.cell] = 0.25;
             out.size[256 + self.cell] = 0.125;
             Ok(())
@@ -459,6 +536,7 @@ mod tests {
             cell,
             calls: 0,
             nan: false,
+            peak: 0.9,
         }
     }
 
@@ -524,5 +602,90 @@ mod tests {
             ..TrackerParams::default()
         };
         assert!(Tracker::new(net(0), bad).is_err());
+        for bad in [
+            TrackerParams {
+                hold_below: 1.5,
+                ..TrackerParams::default()
+            },
+            TrackerParams {
+                keep_size_below: f32::NAN,
+                ..TrackerParams::default()
+            },
+            TrackerParams {
+                max_size_step: 0.5,
+                ..TrackerParams::default()
+            },
+        ] {
+            let e = Tracker::new(net(0), bad).unwrap_err().to_string();
+            assert!(e.contains("network configuration"), "{e}");
+        }
+    }
+
+    /// One step from the box `[140, 100, 40, 40]` with the peak (score
+    /// `peak` > 0.12, before the window, so that it beats the 0.1 elsewhere)
+    /// at cell (8, 10): the decoded box is
+    /// centred 20 px right of the previous centre and is 40 x 20 px.
+    fn step(params: TrackerParams, peak: f32) -> (Prediction, [f64; 4]) {
+        let f = FrameBuf::filled(320, 240, [90, 120, 150]).unwrap();
+        let mut n = net(8 * 16 + 10);
+        n.peak = peak;
+        let mut t = Tracker::new(n, params).unwrap();
+        t.initialize(&f.view(), [140.0, 100.0, 40.0, 40.0]).unwrap();
+        let p = t.track(&f.view()).unwrap();
+        assert_eq!(Some(p.bbox), t.state());
+        (p, t.last_step().unwrap().box_before_clip_xywh)
+    }
+
+    fn close(a: [f64; 4], b: [f64; 4]) -> bool {
+        a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-9)
+    }
+
+    #[test]
+    fn the_guards_are_off_by_default() {
+        assert!(TrackerParams::default().is_reference());
+        let (p, decoded) = step(TrackerParams::default(), 0.15);
+        // Off: even a confidence below 0.15 moves the box (clip_box leaves it).
+        assert!(p.score < 0.15);
+        assert!(close(p.bbox, decoded), "{:?} vs {decoded:?}", p.bbox);
+        assert!(close(p.bbox, [160.0, 110.0, 40.0, 20.0]), "{:?}", p.bbox);
+    }
+
+    #[test]
+    fn a_low_confidence_holds_the_state() {
+        let params = TrackerParams {
+            hold_below: 0.3,
+            ..TrackerParams::default()
+        };
+        assert!(!params.is_reference());
+        let (p, _) = step(params, 0.25);
+        assert!(p.score < 0.3);
+        assert_eq!(p.bbox, [140.0, 100.0, 40.0, 40.0]);
+        let (p, decoded) = step(params, 0.9);
+        assert!(p.score >= 0.3);
+        assert!(close(p.bbox, decoded), "{:?}", p.bbox);
+    }
+
+    #[test]
+    fn a_middling_confidence_moves_the_centre_and_keeps_the_size() {
+        let params = TrackerParams {
+            hold_below: 0.1,
+            keep_size_below: 0.5,
+            ..TrackerParams::default()
+        };
+        let (p, _) = step(params, 0.4);
+        assert!((0.1..0.5).contains(&p.score), "{}", p.score);
+        // Centre (180, 120) of the decoded box, size of the previous one.
+        assert!(close(p.bbox, [160.0, 100.0, 40.0, 40.0]), "{:?}", p.bbox);
+    }
+
+    #[test]
+    fn the_size_step_is_capped() {
+        let params = TrackerParams {
+            max_size_step: 1.25,
+            ..TrackerParams::default()
+        };
+        let (p, _) = step(params, 0.9);
+        // Height 40 -> 20 is capped at 40 / 1.25 = 32; width 40 -> 40 is free.
+        assert!(close(p.bbox, [160.0, 104.0, 40.0, 32.0]), "{:?}", p.bbox);
     }
 }
