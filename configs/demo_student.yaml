@@ -1,15 +1,17 @@
-# Student of the bundled demo model (models/demo/ortrack_demo.safetensors, issue 9),
-# distilled with AFKD from the teacher of configs/demo_teacher.yaml. Exact command:
-#   ortrack distill --teacher teacher/checkpoints/ep0038.safetensors \
-#     --config configs/demo_student.yaml --data GOT10K=synth-train --output student
-# Same crops and width as the teacher, 2 blocks (the teacher has 4), initialised from
-# the teacher's first 2 blocks and its head; ORR stays on for the student.
+# The bundled demo model (issue 9): a 3-block ORTrack student distilled with AFKD from the
+# demo teacher after its third stage (epoch 74 of demo_teacher.yaml,
+# demo_teacher_finetune.yaml and demo_teacher_stage3.yaml, one after the other in the
+# same run directory), on the same 960 sequences as that stage. It starts from the
+# teacher's first 3 blocks and its head. Exact command:
+#   ortrack distill --teacher teacher/checkpoints/ep0074.safetensors \
+#     --config configs/demo_student.yaml --data GOT10K=combined --output student
+#   cp student/checkpoints/ep0008.safetensors models/demo/ortrack_demo.safetensors
 DATA:
   MAX_SAMPLE_INTERVAL: 100
   SEARCH:
     CENTER_JITTER: 3
     FACTOR: 4.0
-    SCALE_JITTER: 0.25
+    SCALE_JITTER: 0.35
     SIZE: 128
   TEMPLATE:
     CENTER_JITTER: 0
@@ -31,7 +33,7 @@ MODEL:
     TYPE: deit_tiny_patch16_224
     STRIDE: 16
     EMBED_DIM: 128
-    DEPTH: 2
+    DEPTH: 3
     NUM_HEADS: 2
   HEAD:
     TYPE: CENTER
@@ -40,9 +42,9 @@ TRAIN:
   BACKBONE_MULTIPLIER: 1.0    # the reference's 0.1 protects ImageNet weights; ours start random
   DROP_PATH_RATE: 0.0         # a short run from scratch under-fits, it does not over-fit
   BATCH_SIZE: 16
-  EPOCH: 6
-  LR: 0.0004
-  LR_DROP_EPOCH: 5
+  EPOCH: 8
+  LR: 0.0003
+  LR_DROP_EPOCH: 6
   GRAD_CLIP_NORM: 0.1
   NUM_WORKER: 1
   PRINT_INTERVAL: 20

@@ -83,10 +83,11 @@ fn demo_writes_its_outputs_and_prints_the_json_it_promises() {
 
 /// The bundled model tracks the held-out demo sequence (300 frames, moderate
 /// occlusion, seed 77, never seen in training) far better than keeping the
-/// initial box. Recorded in `models/demo/MODEL_CARD.md`: AUC 20.7 % against the
-/// baseline's 3.4 %, the same on the fast engine's AVX-512, AVX2 and scalar
-/// kernels and on the candle engine; the bound leaves 0.7 points for CPUs whose
-/// last float bits differ again.
+/// initial box. Recorded in `models/demo/MODEL_CARD.md`: AUC 69.5 % against the
+/// baseline's 3.4 % (23.4 % with `--reference-tracker`), the same on the fast
+/// engine's AVX-512, AVX2 and scalar kernels and on the candle engine. The
+/// bound leaves 4.5 points, because on a CPU whose last float bits differ a
+/// confidence on the edge of a guard's threshold can flip a hold decision.
 #[test]
 fn bundled_model_beats_the_keep_initial_box_baseline_on_the_demo_sequence() {
     let dir = tempfile::tempdir().unwrap();
@@ -140,7 +141,7 @@ fn the_bundled_model_runs_with_its_tracker_guards_and_they_can_be_turned_off() {
 }
 
 /// Lower bound on the demo sequence's AUC (percent); see the model card.
-const DEMO_MIN_AUC: f64 = 20.0;
+const DEMO_MIN_AUC: f64 = 65.0;
 
 #[test]
 fn track_and_eval_fall_back_to_the_bundled_model_and_say_so() {

@@ -5,7 +5,7 @@
 //! The sequences come from [`crate::data::synth`], rendered in memory (no JPEG
 //! round trip, no files). The demo sequence and the benchmark preset use seeds
 //! that the bundled demo model never saw in training (its training scenes are
-//! drawn with seed [`TRAINING_SEED`]; see `models/demo/MODEL_CARD.md`).
+//! drawn with the seeds [`TRAINING_SEEDS`]; see `models/demo/MODEL_CARD.md`).
 //!
 //! Scores follow the ORTrack analysis protocol ([`Protocol::Ortrack`]): frames
 //! where the target is not seen at all have no ground truth and count as failures
@@ -30,9 +30,10 @@ use crate::tracker::{Tracker, TrackerError, TrackerParams, TrackingNetwork};
 /// and from the benchmark preset's 20250611).
 pub const DEMO_SEED: u64 = 77;
 
-/// Seed of the synthetic scenes the bundled demo model was trained on
-/// (`ortrack synth --layout got10k --seed 1000 ...`, see `models/demo/MODEL_CARD.md`).
-pub const TRAINING_SEED: u64 = 1000;
+/// Seeds of the synthetic scenes the bundled demo model was trained on
+/// (`ortrack synth --layout got10k --seed 1000 ...` and `--seed 2000`, see
+/// `models/demo/MODEL_CARD.md`).
+pub const TRAINING_SEEDS: [u64; 2] = [1000, 2000];
 
 /// Errors of the demo; each says which step failed.
 #[derive(Debug, thiserror::Error)]

@@ -31,26 +31,27 @@ fn demo_configs_describe_the_reduced_teacher_and_student() {
     assert_eq!(
         student.model_config().unwrap(),
         ModelConfig {
-            depth: 2,
+            depth: 3,
             ..expected
         }
     );
-    // The second stages (`--resume` in the same run directories) keep the
-    // architecture and the seed (resume refuses another TRAIN.SEED) and extend the
-    // schedule.
-    for (first, second) in [
-        (&teacher, load("demo_teacher_finetune.yaml")),
-        (&student, load("demo_student_finetune.yaml")),
-    ] {
+    // The teacher's later stages (`--resume` in the same run directory) keep the
+    // architecture and the seed (resume refuses another TRAIN.SEED), ORR and
+    // extend the schedule, each dropping the learning rate after the previous
+    // stage's end.
+    let mut previous = teacher.clone();
+    for name in ["demo_teacher_finetune.yaml", "demo_teacher_stage3.yaml"] {
+        let next = load(name);
         assert_eq!(
-            second.model_config().unwrap(),
-            first.model_config().unwrap()
+            next.model_config().unwrap(),
+            previous.model_config().unwrap(),
+            "{name}"
         );
-        assert_eq!(second.train.seed, first.train.seed);
-        assert!(second.train.epoch > first.train.epoch);
-        assert!(second.train.lr_drop_epoch > first.train.epoch);
-        assert_eq!(second.model.is_distill, first.model.is_distill);
-        assert_eq!(second.train.orr.enabled, first.train.orr.enabled);
+        assert_eq!(next.train.seed, previous.train.seed, "{name}");
+        assert!(next.train.epoch > previous.train.epoch, "{name}");
+        assert!(next.train.lr_drop_epoch > previous.train.epoch, "{name}");
+        assert!(!next.model.is_distill && next.train.orr.enabled, "{name}");
+        previous = next;
     }
     assert!(teacher.train.orr.enabled && !teacher.model.is_distill);
     assert!(student.model.is_distill);
@@ -63,7 +64,7 @@ fn demo_configs_describe_the_reduced_teacher_and_student() {
 }
 
 /// The bundled model (`models/demo/ortrack_demo.safetensors`, embedded in the
-/// CLI) is the student of `configs/demo_student.yaml`: the architecture in its
+/// CLI) is the 3-block student of `configs/demo_student.yaml`: the architecture in its
 /// metadata is that config's, every tensor the network needs is there, and it
 /// stays under the 10 MB the repository allows it.
 #[test]

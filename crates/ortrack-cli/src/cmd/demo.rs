@@ -33,8 +33,8 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
     /// Seed of the generated scenes instead of the demo's 77 (or, with `--bench`,
-    /// the preset's 20250611). The bundled model was trained on seed 1000: any
-    /// other seed is unseen.
+    /// the preset's 20250611). The bundled model was trained on seeds 1000 and
+    /// 2000: any other seed is unseen.
     #[arg(long)]
     pub seed: Option<u64>,
     /// Frames of the demo sequence (its first N of 300; tests use fewer).
@@ -58,7 +58,7 @@ pub fn run(a: Args) -> Result<()> {
         (demo::demo_synth_config(), "demo sequence")
     };
     if let Some(seed) = a.seed {
-        if seed == demo::TRAINING_SEED && a.checkpoint.is_none() {
+        if demo::TRAINING_SEEDS.contains(&seed) && a.checkpoint.is_none() {
             tracing::warn!(
                 "--seed {seed}: the bundled model was trained on scenes of this seed; scores are not held-out"
             );
