@@ -622,9 +622,9 @@ mod tests {
     }
 
     /// One step from the box `[140, 100, 40, 40]` with the peak (score
-    /// `peak` > 0.12, before the window, so that it beats the 0.1 elsewhere)
-    /// at cell (8, 10): the decoded box is
-    /// centred 20 px right of the previous centre and is 40 x 20 px.
+    /// `peak` > 0.12 before the window, so that it beats the 0.1 elsewhere) at
+    /// cell (8, 10): the decoded box is centred 20 px right of the previous
+    /// centre and is 40 x 20 px.
     fn step(params: TrackerParams, peak: f32) -> (Prediction, [f64; 4]) {
         let f = FrameBuf::filled(320, 240, [90, 120, 150]).unwrap();
         let mut n = net(8 * 16 + 10);
