@@ -18,13 +18,19 @@
 //! | [`eval`] | benchmark readers, metrics, analysis, plots |
 //! | [`train`] | sampling, augmentation, masking, losses, training loops |
 
+#![deny(unsafe_op_in_unsafe_fn)]
+#![deny(clippy::undocumented_unsafe_blocks)]
+
 pub mod data;
 pub mod demo;
 pub mod engine;
 pub mod eval;
 pub mod files;
 pub mod fixtures;
+pub mod isa;
 pub mod model;
 pub mod preprocess;
 pub mod tracker;
 pub mod train;
+
+pub use isa::{Isa, IsaLevel};

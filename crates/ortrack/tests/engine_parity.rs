@@ -3,10 +3,11 @@
 
 use std::path::Path;
 
-use ortrack::engine::{FastNetwork, Isa};
+use ortrack::engine::FastNetwork;
 use ortrack::fixtures::require_fixtures;
 use ortrack::model::Weights;
 use ortrack::tracker::{HeadMaps, TrackingNetwork};
+use ortrack::{Isa, IsaLevel};
 use safetensors::{Dtype, SafeTensors};
 
 fn f32s(st: &SafeTensors<'_>, name: &str) -> Vec<f32> {
@@ -56,7 +57,11 @@ fn check(model: &str, ckpt: &Path, full_trace: bool) {
     let hann = f32s(&st, "hann");
     let w = Weights::load(ckpt).unwrap();
     let cfg = w.config().unwrap();
-    for (threads, isa) in [(1, Isa::detect()), (2, Isa::detect()), (1, Isa::Avx2)] {
+    for (threads, isa) in [
+        (1, Isa::detect()),
+        (2, Isa::detect()),
+        (1, Isa::detect_hardware().capped(IsaLevel::Avx2)),
+    ] {
         let mut net = FastNetwork::with_isa(&cfg, &w, threads, isa).unwrap();
         let tag = format!("{model} {} t{threads}", net.isa());
         let mut out = HeadMaps::default();

@@ -106,3 +106,5 @@ mod tests {
         assert!(mb > 0.1 && mb < 1e6, "{mb}");
     }
 }
+
+pub use super::kernel_bench::kernel_report;

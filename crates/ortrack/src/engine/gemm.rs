@@ -25,9 +25,9 @@
 //! `K x NR` row-major, zero-padded past `N`. `A` (activations) is read in place,
 //! row-major with any row stride; `C` likewise.
 
-use super::cpu::Isa;
 use super::kernels;
 use super::pool::Workers;
+use crate::isa::{Isa, IsaLevel};
 
 /// Depth of one pass over a panel: a `KC x NR` slice of `B` (32 KiB at NR = 32)
 /// stays in L1 while every row tile of `A` streams past it.
@@ -36,7 +36,8 @@ const KC: usize = 256;
 /// A right-hand GEMM operand (`K x N`) in the microkernel's panel layout, with an
 /// optional per-column bias.
 #[derive(Debug, Clone)]
-pub struct PackedB {
+pub(crate) struct PackedB {
+    isa: Isa,
     k: usize,
     n: usize,
     nr: usize,
@@ -47,10 +48,11 @@ pub struct PackedB {
 impl PackedB {
     /// A zero operand of shape `k x n` for `isa`'s panel width, to be filled by
     /// [`PackedB::pack_strided`] (per-frame packing of activations, e.g. K^T and V).
-    pub fn zeros(isa: Isa, k: usize, n: usize) -> Self {
+    pub(crate) fn zeros(isa: Isa, k: usize, n: usize) -> Self {
         let nr = isa.panel_width();
         let panels = n.div_ceil(nr);
         Self {
+            isa,
             k,
             n,
             nr,
@@ -60,7 +62,14 @@ impl PackedB {
     }
 
     /// Packs `B[kk][j] = src[kk * rs + j * cs]` for a `k x n` operand.
-    pub fn from_strided(isa: Isa, src: &[f32], k: usize, n: usize, rs: usize, cs: usize) -> Self {
+    pub(crate) fn from_strided(
+        isa: Isa,
+        src: &[f32],
+        k: usize,
+        n: usize,
+        rs: usize,
+        cs: usize,
+    ) -> Self {
         let mut p = Self::zeros(isa, k, n);
         p.pack_strided(src, rs, cs);
         p
@@ -68,7 +77,13 @@ impl PackedB {
 
     /// Packs a PyTorch `Linear` / flattened conv weight `w` of shape `[n, k]`
     /// (`y = x w^T + bias`), i.e. `B = w^T`.
-    pub fn from_linear(isa: Isa, w: &[f32], n: usize, k: usize, bias: Option<&[f32]>) -> Self {
+    pub(crate) fn from_linear(
+        isa: Isa,
+        w: &[f32],
+        n: usize,
+        k: usize,
+        bias: Option<&[f32]>,
+    ) -> Self {
         assert_eq!(
             w.len(),
             n * k,
@@ -83,7 +98,7 @@ impl PackedB {
     }
 
     /// Sets the per-column bias (`n` values).
-    pub fn set_bias(&mut self, bias: &[f32]) {
+    pub(crate) fn set_bias(&mut self, bias: &[f32]) {
         assert_eq!(bias.len(), self.n, "bias length");
         let mut b = vec![0.0; self.panels() * self.nr];
         b[..self.n].copy_from_slice(bias);
@@ -92,19 +107,22 @@ impl PackedB {
 
     /// Re-packs the whole operand from `src` (`B[kk][j] = src[kk * rs + j * cs]`);
     /// allocation-free, used per frame.
-    pub fn pack_strided(&mut self, src: &[f32], rs: usize, cs: usize) {
+    pub(crate) fn pack_strided(&mut self, src: &[f32], rs: usize, cs: usize) {
         let (k, n, nr) = (self.k, self.n, self.nr);
         if k == 0 || n == 0 {
             return;
         }
-        let last = (k - 1) * rs + (n - 1) * cs;
+        let last = (k - 1)
+            .checked_mul(rs)
+            .zip((n - 1).checked_mul(cs))
+            .and_then(|(a, b)| a.checked_add(b));
         assert!(
-            last < src.len(),
-            "pack source too short: {} <= {last}",
+            last.is_some_and(|l| l < src.len()),
+            "pack source too short: {} values for {k} x {n} at strides ({rs}, {cs})",
             src.len()
         );
         #[cfg(target_arch = "x86_64")]
-        let transposing = rs == 1 && nr == 32 && std::arch::is_x86_feature_detected!("avx512f");
+        let transposing = rs == 1 && self.isa.level() == IsaLevel::Avx512;
         for p in 0..self.panels() {
             let j0 = p * nr;
             let w = nr.min(n - j0);
@@ -131,9 +149,9 @@ impl PackedB {
                 #[cfg(target_arch = "x86_64")]
                 if transposing {
                     (kb, jb) = (k / 16 * 16, w / 16 * 16);
-                    // SAFETY: AVX-512F is present; with rs == 1 every block read lies
-                    // within `src` (the last index was checked above) and every write
-                    // within this panel.
+                    // SAFETY: this operand's token is Avx512, so the CPU has AVX-512F;
+                    // with rs == 1 every block read lies within `src` (the last index
+                    // was checked above) and every write within this panel (nr = 32).
                     unsafe {
                         for k0 in (0..kb).step_by(16) {
                             for jj in (0..jb).step_by(16) {
@@ -158,18 +176,13 @@ impl PackedB {
         }
     }
 
-    /// Depth `K`.
-    pub fn k(&self) -> usize {
-        self.k
-    }
-
     /// Columns `N`.
-    pub fn n(&self) -> usize {
+    pub(crate) fn n(&self) -> usize {
         self.n
     }
 
     /// Number of `NR`-wide panels.
-    pub fn panels(&self) -> usize {
+    pub(crate) fn panels(&self) -> usize {
         self.n.div_ceil(self.nr)
     }
 
@@ -180,7 +193,7 @@ impl PackedB {
 
 /// What happens to a product tile before it is stored.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Activation {
+pub(crate) enum Activation {
     /// `C = A B + bias`.
     None,
     /// `C = max(A B + bias, 0)`.
@@ -191,21 +204,21 @@ pub enum Activation {
 
 /// One GEMM call's operands: `C[m x n] (+)= act(A[m x k] B + bias)`.
 #[derive(Clone, Copy)]
-pub struct MatMul<'a> {
+pub(crate) struct MatMul<'a> {
     /// Rows of `A` and `C`.
-    pub m: usize,
+    pub(crate) m: usize,
     /// Left operand, row-major with row stride `lda` (at least `(m-1)*lda + k` values).
-    pub a: &'a [f32],
+    pub(crate) a: &'a [f32],
     /// Row stride of `a`.
-    pub lda: usize,
+    pub(crate) lda: usize,
     /// Packed right operand.
-    pub b: &'a PackedB,
+    pub(crate) b: &'a PackedB,
     /// Row stride of the output.
-    pub ldc: usize,
+    pub(crate) ldc: usize,
     /// Add the product to the existing contents of `C` (a residual connection).
-    pub accumulate: bool,
+    pub(crate) accumulate: bool,
     /// Activation applied after the bias.
-    pub act: Activation,
+    pub(crate) act: Activation,
 }
 
 /// Microkernel: `MR` rows x one full `NR`-wide panel over depth `k`.
@@ -227,7 +240,7 @@ type Kernel = unsafe fn(
 
 /// The GEMM implementation for one instruction set.
 #[derive(Clone, Copy)]
-pub struct Gemm {
+pub(crate) struct Gemm {
     isa: Isa,
     mr: usize,
     nr: usize,
@@ -257,12 +270,12 @@ unsafe impl Send for SendPtr {}
 unsafe impl Sync for SendPtr {}
 
 impl Gemm {
-    /// The GEMM for `isa` (which must be supported by this CPU: use [`Isa::supported`]).
-    pub fn new(isa: Isa) -> Self {
-        let isa = isa.supported();
-        let kernels: [Kernel; 8] = match isa {
+    /// The GEMM for `isa`. Its microkernels are compiled for `isa`'s features; they
+    /// are called only through this value, which the token proves the CPU can run.
+    pub(crate) fn new(isa: Isa) -> Self {
+        let kernels: [Kernel; 8] = match isa.level() {
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 => [
+            IsaLevel::Avx512 => [
                 x86::k512::<1>,
                 x86::k512::<2>,
                 x86::k512::<3>,
@@ -273,7 +286,7 @@ impl Gemm {
                 x86::k512::<8>,
             ],
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 => [
+            IsaLevel::Avx2 => [
                 x86::k256::<1>,
                 x86::k256::<2>,
                 x86::k256::<3>,
@@ -303,29 +316,36 @@ impl Gemm {
     }
 
     /// The instruction set the kernels use.
-    pub fn isa(&self) -> Isa {
+    pub(crate) fn isa(&self) -> Isa {
         self.isa
     }
 
-    /// Rows per microkernel tile.
-    pub fn tile_rows(&self) -> usize {
-        self.mr
-    }
-
+    /// The bounds every kernel call relies on: `A` holds `m` rows of `k` at stride
+    /// `lda`, `C` holds `m` rows of `n` at stride `ldc >= n` (so different rows of
+    /// `C` never overlap: the parallel paths hand disjoint row ranges to their
+    /// tasks), all without overflow.
     fn check(&self, mm: &MatMul<'_>, c_len: usize) {
         assert_eq!(
             mm.b.nr, self.nr,
             "operand packed for another instruction set"
         );
+        assert!(mm.ldc >= mm.b.n, "ldc {} < n {}", mm.ldc, mm.b.n);
         if mm.m == 0 {
             return;
         }
-        assert!(mm.a.len() >= (mm.m - 1) * mm.lda + mm.b.k, "A too short");
-        assert!(c_len >= (mm.m - 1) * mm.ldc + mm.b.n, "C too short");
+        let need = |ld: usize, w: usize| (mm.m - 1).checked_mul(ld).and_then(|r| r.checked_add(w));
+        assert!(
+            need(mm.lda, mm.b.k).is_some_and(|n| mm.a.len() >= n),
+            "A too short"
+        );
+        assert!(
+            need(mm.ldc, mm.b.n).is_some_and(|n| c_len >= n),
+            "C too short"
+        );
     }
 
     /// `C = ...` on one thread.
-    pub fn run(&self, mm: &MatMul<'_>, c: &mut [f32]) {
+    pub(crate) fn run(&self, mm: &MatMul<'_>, c: &mut [f32]) {
         self.check(mm, c.len());
         // SAFETY: bounds checked above; the whole range is ours.
         unsafe { self.run_range(mm, c.as_mut_ptr(), 0..mm.m, 0..mm.b.panels(), None) }
@@ -337,9 +357,12 @@ impl Gemm {
     /// # Safety
     /// `c` must be valid for writes of rows `0..m` x columns `0..n` at stride `ldc`,
     /// and no one else may access that block meanwhile.
-    pub unsafe fn run_ptr(&self, mm: &MatMul<'_>, c: *mut f32) {
-        self.check(mm, usize::MAX);
-        self.run_range(mm, c, 0..mm.m, 0..mm.b.panels(), None)
+    pub(crate) unsafe fn run_ptr(&self, mm: &MatMul<'_>, c: *mut f32) {
+        // SAFETY: the caller vouches for the output block; `check` has bounded A.
+        unsafe {
+            self.check(mm, usize::MAX);
+            self.run_range(mm, c, 0..mm.m, 0..mm.b.panels(), None)
+        }
     }
 
     /// [`Gemm::run_ptr`], prefetching the first weights of `next` (the operand of
@@ -347,15 +370,18 @@ impl Gemm {
     ///
     /// # Safety
     /// As [`Gemm::run_ptr`].
-    pub unsafe fn run_ptr_then(&self, mm: &MatMul<'_>, c: *mut f32, next: &PackedB) {
-        self.check(mm, usize::MAX);
-        self.run_range(mm, c, 0..mm.m, 0..mm.b.panels(), Some(next))
+    pub(crate) unsafe fn run_ptr_then(&self, mm: &MatMul<'_>, c: *mut f32, next: &PackedB) {
+        // SAFETY: as in `run_ptr`.
+        unsafe {
+            self.check(mm, usize::MAX);
+            self.run_range(mm, c, 0..mm.m, 0..mm.b.panels(), Some(next))
+        }
     }
 
     /// `C = ...` split over the pool's threads: by panels when there are enough of
     /// them (each thread then reads only its share of the weights), else by row
     /// tiles.
-    pub fn run_par(&self, mm: &MatMul<'_>, c: &mut [f32], pool: &Workers) {
+    pub(crate) fn run_par(&self, mm: &MatMul<'_>, c: &mut [f32], pool: &Workers) {
         self.check(mm, c.len());
         let threads = pool.threads();
         let panels = mm.b.panels();
@@ -383,7 +409,7 @@ impl Gemm {
     /// `C = ...` split by rows over the pool's threads; each task then calls
     /// `after(rows, c)` on its finished rows while they are still in cache (the
     /// fused residual + LayerNorm). `c` must be exactly the `m x ldc` output.
-    pub fn run_par_rows<F>(&self, mm: &MatMul<'_>, c: &mut [f32], pool: &Workers, after: F)
+    pub(crate) fn run_par_rows<F>(&self, mm: &MatMul<'_>, c: &mut [f32], pool: &Workers, after: F)
     where
         F: Fn(std::ops::Range<usize>, &mut [f32]) + Sync,
     {
@@ -420,88 +446,93 @@ impl Gemm {
         panels: std::ops::Range<usize>,
         next: Option<&PackedB>,
     ) {
-        let (b, k, nr, mr) = (mm.b, mm.b.k, self.nr, self.mr);
-        let relu = mm.act == Activation::Relu;
-        let mut tmp = [0f32; 8 * 32];
-        let nk = k.div_ceil(KC).max(1);
-        // Loop order: depth chunk outer, panels inner. The A chunk (rows x KC) stays
-        // in L2 across all panels; each panel's KC x NR slice of B stays in L1
-        // across all row tiles; every weight is read from memory once per call.
-        for kc in 0..nk {
-            let k0 = kc * KC;
-            let kl = KC.min(k - k0.min(k));
-            let first = kc == 0;
-            let last = kc + 1 == nk;
-            let load_c = mm.accumulate || !first;
-            for p in panels.clone() {
-                let j0 = p * nr;
-                let w = nr.min(b.n - j0);
-                let bias = match (&b.bias, last) {
-                    (Some(v), true) => v.as_ptr().add(j0),
-                    _ => std::ptr::null(),
-                };
-                let relu_here = last && relu;
-                let bp = b.panel_ptr(p, k0);
-                // The weights needed after this panel: the next panel of this depth
-                // chunk, else the first of the next chunk, else `next`'s first.
-                let ahead = if p + 1 < panels.end {
-                    b.panel_ptr(p + 1, k0)
-                } else if !last {
-                    b.panel_ptr(panels.start, k0 + KC)
-                } else {
-                    next.map_or(bp, |nb| nb.panel_ptr(0, 0))
-                };
-                let mut r = rows.start;
-                let mut tile = 0;
-                while r < rows.end {
-                    let h = mr.min(rows.end - r);
-                    let kern = self.kernels[h - 1];
-                    let ap = mm.a.as_ptr().add(r * mm.lda + k0);
-                    let cp = c.add(r * mm.ldc + j0);
-                    // A kernel call prefetches kl / 4 lines; the first nr / 4 row
-                    // tiles together cover the kl x nr floats ahead. Where the row
-                    // tiles are few (the Winograd products: 8 tiles of 8 rows), each
-                    // weight is used only a few times once loaded, and without this
-                    // the kernel waits on the L3 for every panel (measured 1.6x).
-                    let pf = if tile < nr / 4 {
-                        ahead.wrapping_add(tile * (kl / 4) * 16)
-                    } else {
-                        bp
+        // the caller vouches for C's rows and panels; `check` bounded A (rows
+        // `rows`, depth k) and B's panels are its own; the kernels are this Gemm's,
+        // whose token proves the CPU runs them; `gelu_rows` gets the tile just stored.
+        unsafe {
+            let (b, k, nr, mr) = (mm.b, mm.b.k, self.nr, self.mr);
+            let relu = mm.act == Activation::Relu;
+            let mut tmp = [0f32; 8 * 32];
+            let nk = k.div_ceil(KC).max(1);
+            // Loop order: depth chunk outer, panels inner. The A chunk (rows x KC) stays
+            // in L2 across all panels; each panel's KC x NR slice of B stays in L1
+            // across all row tiles; every weight is read from memory once per call.
+            for kc in 0..nk {
+                let k0 = kc * KC;
+                let kl = KC.min(k - k0.min(k));
+                let first = kc == 0;
+                let last = kc + 1 == nk;
+                let load_c = mm.accumulate || !first;
+                for p in panels.clone() {
+                    let j0 = p * nr;
+                    let w = nr.min(b.n - j0);
+                    let bias = match (&b.bias, last) {
+                        (Some(v), true) => v.as_ptr().add(j0),
+                        _ => std::ptr::null(),
                     };
-                    tile += 1;
-                    if w == nr {
-                        kern(kl, ap, mm.lda, bp, cp, mm.ldc, load_c, bias, relu_here, pf);
+                    let relu_here = last && relu;
+                    let bp = b.panel_ptr(p, k0);
+                    // The weights needed after this panel: the next panel of this depth
+                    // chunk, else the first of the next chunk, else `next`'s first.
+                    let ahead = if p + 1 < panels.end {
+                        b.panel_ptr(p + 1, k0)
+                    } else if !last {
+                        b.panel_ptr(panels.start, k0 + KC)
                     } else {
-                        // Partial last panel: go through a full-width stack tile.
-                        if load_c {
+                        next.map_or(bp, |nb| nb.panel_ptr(0, 0))
+                    };
+                    let mut r = rows.start;
+                    let mut tile = 0;
+                    while r < rows.end {
+                        let h = mr.min(rows.end - r);
+                        let kern = self.kernels[h - 1];
+                        let ap = mm.a.as_ptr().add(r * mm.lda + k0);
+                        let cp = c.add(r * mm.ldc + j0);
+                        // A kernel call prefetches kl / 4 lines; the first nr / 4 row
+                        // tiles together cover the kl x nr floats ahead. Where the row
+                        // tiles are few (the Winograd products: 8 tiles of 8 rows), each
+                        // weight is used only a few times once loaded, and without this
+                        // the kernel waits on the L3 for every panel (measured 1.6x).
+                        let pf = if tile < nr / 4 {
+                            ahead.wrapping_add(tile * (kl / 4) * 16)
+                        } else {
+                            bp
+                        };
+                        tile += 1;
+                        if w == nr {
+                            kern(kl, ap, mm.lda, bp, cp, mm.ldc, load_c, bias, relu_here, pf);
+                        } else {
+                            // Partial last panel: go through a full-width stack tile.
+                            if load_c {
+                                for i in 0..h {
+                                    for j in 0..w {
+                                        tmp[i * nr + j] = *cp.add(i * mm.ldc + j);
+                                    }
+                                }
+                            }
+                            kern(
+                                kl,
+                                ap,
+                                mm.lda,
+                                bp,
+                                tmp.as_mut_ptr(),
+                                nr,
+                                load_c,
+                                bias,
+                                relu_here,
+                                pf,
+                            );
                             for i in 0..h {
                                 for j in 0..w {
-                                    tmp[i * nr + j] = *cp.add(i * mm.ldc + j);
+                                    *cp.add(i * mm.ldc + j) = tmp[i * nr + j];
                                 }
                             }
                         }
-                        kern(
-                            kl,
-                            ap,
-                            mm.lda,
-                            bp,
-                            tmp.as_mut_ptr(),
-                            nr,
-                            load_c,
-                            bias,
-                            relu_here,
-                            pf,
-                        );
-                        for i in 0..h {
-                            for j in 0..w {
-                                *cp.add(i * mm.ldc + j) = tmp[i * nr + j];
-                            }
+                        if last && mm.act == Activation::Gelu {
+                            kernels::gelu_rows(self.isa, cp, h, mm.ldc, w);
                         }
+                        r += h;
                     }
-                    if last && mm.act == Activation::Gelu {
-                        kernels::gelu_rows(self.isa, cp, h, mm.ldc, w);
-                    }
-                    r += h;
                 }
             }
         }
@@ -533,34 +564,38 @@ unsafe fn kscalar<const MR: usize>(
     relu: bool,
     _pf: *const f32,
 ) {
-    const NR: usize = 16;
-    let mut acc = [[0f32; NR]; MR];
-    if load_c {
+    // the caller's contract: an MR x 16 tile of C, MR rows of A and a 16-wide
+    // panel of B over depth k, all valid.
+    unsafe {
+        const NR: usize = 16;
+        let mut acc = [[0f32; NR]; MR];
+        if load_c {
+            for (i, row) in acc.iter_mut().enumerate() {
+                for (j, v) in row.iter_mut().enumerate() {
+                    *v = *c.add(i * ldc + j);
+                }
+            }
+        }
+        for kk in 0..k {
+            let brow = std::slice::from_raw_parts(b.add(kk * NR), NR);
+            for (i, row) in acc.iter_mut().enumerate() {
+                let av = *a.add(i * lda + kk);
+                for j in 0..NR {
+                    row[j] += av * brow[j];
+                }
+            }
+        }
         for (i, row) in acc.iter_mut().enumerate() {
             for (j, v) in row.iter_mut().enumerate() {
-                *v = *c.add(i * ldc + j);
+                let mut x = *v;
+                if !bias.is_null() {
+                    x += *bias.add(j);
+                }
+                if relu && x < 0.0 {
+                    x = 0.0;
+                }
+                *c.add(i * ldc + j) = x;
             }
-        }
-    }
-    for kk in 0..k {
-        let brow = std::slice::from_raw_parts(b.add(kk * NR), NR);
-        for (i, row) in acc.iter_mut().enumerate() {
-            let av = *a.add(i * lda + kk);
-            for j in 0..NR {
-                row[j] += av * brow[j];
-            }
-        }
-    }
-    for (i, row) in acc.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            let mut x = *v;
-            if !bias.is_null() {
-                x += *bias.add(j);
-            }
-            if relu && x < 0.0 {
-                x = 0.0;
-            }
-            *c.add(i * ldc + j) = x;
         }
     }
 }
@@ -596,66 +631,70 @@ mod x86 {
                 relu: bool,
                 pf: *const f32,
             ) {
-                const W: usize = $w;
-                let mut pf = pf;
-                let mut c0 = [$zero(); MR];
-                let mut c1 = [$zero(); MR];
-                if load_c {
-                    for i in 0..MR {
-                        c0[i] = $load(c.add(i * ldc));
-                        c1[i] = $load(c.add(i * ldc + W));
-                    }
-                }
-                let mut ap = a;
-                let mut bp = b;
-                let k4 = k / 4 * 4;
-                let mut kk = 0;
-                while kk < k4 {
-                    for u in 0..4 {
-                        let b0 = $load(bp.add(2 * W * u));
-                        let b1 = $load(bp.add(2 * W * u + W));
+                // SAFETY: the caller's contract: an MR x 2W tile of C, MR rows of A and
+                // a 2W-wide panel of B over depth k, all valid (a prefetch never faults).
+                unsafe {
+                    const W: usize = $w;
+                    let mut pf = pf;
+                    let mut c0 = [$zero(); MR];
+                    let mut c1 = [$zero(); MR];
+                    if load_c {
                         for i in 0..MR {
-                            let av = $set1(*ap.add(i * lda + u));
+                            c0[i] = $load(c.add(i * ldc));
+                            c1[i] = $load(c.add(i * ldc + W));
+                        }
+                    }
+                    let mut ap = a;
+                    let mut bp = b;
+                    let k4 = k / 4 * 4;
+                    let mut kk = 0;
+                    while kk < k4 {
+                        for u in 0..4 {
+                            let b0 = $load(bp.add(2 * W * u));
+                            let b1 = $load(bp.add(2 * W * u + W));
+                            for i in 0..MR {
+                                let av = $set1(*ap.add(i * lda + u));
+                                c0[i] = $fma(av, b0, c0[i]);
+                                c1[i] = $fma(av, b1, c1[i]);
+                            }
+                        }
+                        _mm_prefetch::<_MM_HINT_T0>(pf as *const i8);
+                        pf = pf.wrapping_add(16);
+                        ap = ap.add(4);
+                        bp = bp.add(8 * W);
+                        kk += 4;
+                    }
+                    while kk < k {
+                        let b0 = $load(bp);
+                        let b1 = $load(bp.add(W));
+                        for i in 0..MR {
+                            let av = $set1(*ap.add(i * lda));
                             c0[i] = $fma(av, b0, c0[i]);
                             c1[i] = $fma(av, b1, c1[i]);
                         }
+                        ap = ap.add(1);
+                        bp = bp.add(2 * W);
+                        kk += 1;
                     }
-                    _mm_prefetch::<_MM_HINT_T0>(pf as *const i8);
-                    pf = pf.wrapping_add(16);
-                    ap = ap.add(4);
-                    bp = bp.add(8 * W);
-                    kk += 4;
-                }
-                while kk < k {
-                    let b0 = $load(bp);
-                    let b1 = $load(bp.add(W));
+                    if !bias.is_null() {
+                        let b0 = $load(bias);
+                        let b1 = $load(bias.add(W));
+                        for i in 0..MR {
+                            c0[i] = $add(c0[i], b0);
+                            c1[i] = $add(c1[i], b1);
+                        }
+                    }
+                    if relu {
+                        let z = $zero();
+                        for i in 0..MR {
+                            c0[i] = $max(c0[i], z);
+                            c1[i] = $max(c1[i], z);
+                        }
+                    }
                     for i in 0..MR {
-                        let av = $set1(*ap.add(i * lda));
-                        c0[i] = $fma(av, b0, c0[i]);
-                        c1[i] = $fma(av, b1, c1[i]);
+                        $store(c.add(i * ldc), c0[i]);
+                        $store(c.add(i * ldc + W), c1[i]);
                     }
-                    ap = ap.add(1);
-                    bp = bp.add(2 * W);
-                    kk += 1;
-                }
-                if !bias.is_null() {
-                    let b0 = $load(bias);
-                    let b1 = $load(bias.add(W));
-                    for i in 0..MR {
-                        c0[i] = $add(c0[i], b0);
-                        c1[i] = $add(c1[i], b1);
-                    }
-                }
-                if relu {
-                    let z = $zero();
-                    for i in 0..MR {
-                        c0[i] = $max(c0[i], z);
-                        c1[i] = $max(c1[i], z);
-                    }
-                }
-                for i in 0..MR {
-                    $store(c.add(i * ldc), c0[i]);
-                    $store(c.add(i * ldc + W), c1[i]);
                 }
             }
         };
@@ -669,40 +708,43 @@ mod x86 {
     /// and writable at `dst` (stride `lds`).
     #[target_feature(enable = "avx512f")]
     pub unsafe fn transpose16(src: *const f32, lss: usize, dst: *mut f32, lds: usize) {
-        let mut r = [_mm512_setzero_ps(); 16];
-        for (i, v) in r.iter_mut().enumerate() {
-            *v = _mm512_loadu_ps(src.add(i * lss));
-        }
-        // Per 128-bit lane: (a0 b0 a1 b1), (a2 b2 a3 b3) of row pairs.
-        let mut t = [_mm512_setzero_ps(); 16];
-        for i in 0..8 {
-            t[2 * i] = _mm512_unpacklo_ps(r[2 * i], r[2 * i + 1]);
-            t[2 * i + 1] = _mm512_unpackhi_ps(r[2 * i], r[2 * i + 1]);
-        }
-        // s[4 g + m], lane l: rows 4g..4g+3 of column 4 l + m.
-        let pd = _mm512_castps_pd;
-        let ps = _mm512_castpd_ps;
-        for g in 0..4 {
-            let (a, b, c, d) = (t[4 * g], t[4 * g + 1], t[4 * g + 2], t[4 * g + 3]);
-            r[4 * g] = ps(_mm512_unpacklo_pd(pd(a), pd(c)));
-            r[4 * g + 1] = ps(_mm512_unpackhi_pd(pd(a), pd(c)));
-            r[4 * g + 2] = ps(_mm512_unpacklo_pd(pd(b), pd(d)));
-            r[4 * g + 3] = ps(_mm512_unpackhi_pd(pd(b), pd(d)));
-        }
-        // Output row 4 l + m, lane g = s[4 g + m] lane l: a 4 x 4 transpose of lanes.
-        for m in 0..4 {
-            let (x0, x1, x2, x3) = (r[m], r[4 + m], r[8 + m], r[12 + m]);
-            let p0 = _mm512_shuffle_f32x4::<0x44>(x0, x1);
-            let p1 = _mm512_shuffle_f32x4::<0xEE>(x0, x1);
-            let p2 = _mm512_shuffle_f32x4::<0x44>(x2, x3);
-            let p3 = _mm512_shuffle_f32x4::<0xEE>(x2, x3);
-            _mm512_storeu_ps(dst.add(m * lds), _mm512_shuffle_f32x4::<0x88>(p0, p2));
-            _mm512_storeu_ps(dst.add((4 + m) * lds), _mm512_shuffle_f32x4::<0xDD>(p0, p2));
-            _mm512_storeu_ps(dst.add((8 + m) * lds), _mm512_shuffle_f32x4::<0x88>(p1, p3));
-            _mm512_storeu_ps(
-                dst.add((12 + m) * lds),
-                _mm512_shuffle_f32x4::<0xDD>(p1, p3),
-            );
+        // SAFETY: the caller's contract: 16 rows readable at `src`, writable at `dst`.
+        unsafe {
+            let mut r = [_mm512_setzero_ps(); 16];
+            for (i, v) in r.iter_mut().enumerate() {
+                *v = _mm512_loadu_ps(src.add(i * lss));
+            }
+            // Per 128-bit lane: (a0 b0 a1 b1), (a2 b2 a3 b3) of row pairs.
+            let mut t = [_mm512_setzero_ps(); 16];
+            for i in 0..8 {
+                t[2 * i] = _mm512_unpacklo_ps(r[2 * i], r[2 * i + 1]);
+                t[2 * i + 1] = _mm512_unpackhi_ps(r[2 * i], r[2 * i + 1]);
+            }
+            // s[4 g + m], lane l: rows 4g..4g+3 of column 4 l + m.
+            let pd = _mm512_castps_pd;
+            let ps = _mm512_castpd_ps;
+            for g in 0..4 {
+                let (a, b, c, d) = (t[4 * g], t[4 * g + 1], t[4 * g + 2], t[4 * g + 3]);
+                r[4 * g] = ps(_mm512_unpacklo_pd(pd(a), pd(c)));
+                r[4 * g + 1] = ps(_mm512_unpackhi_pd(pd(a), pd(c)));
+                r[4 * g + 2] = ps(_mm512_unpacklo_pd(pd(b), pd(d)));
+                r[4 * g + 3] = ps(_mm512_unpackhi_pd(pd(b), pd(d)));
+            }
+            // Output row 4 l + m, lane g = s[4 g + m] lane l: a 4 x 4 transpose of lanes.
+            for m in 0..4 {
+                let (x0, x1, x2, x3) = (r[m], r[4 + m], r[8 + m], r[12 + m]);
+                let p0 = _mm512_shuffle_f32x4::<0x44>(x0, x1);
+                let p1 = _mm512_shuffle_f32x4::<0xEE>(x0, x1);
+                let p2 = _mm512_shuffle_f32x4::<0x44>(x2, x3);
+                let p3 = _mm512_shuffle_f32x4::<0xEE>(x2, x3);
+                _mm512_storeu_ps(dst.add(m * lds), _mm512_shuffle_f32x4::<0x88>(p0, p2));
+                _mm512_storeu_ps(dst.add((4 + m) * lds), _mm512_shuffle_f32x4::<0xDD>(p0, p2));
+                _mm512_storeu_ps(dst.add((8 + m) * lds), _mm512_shuffle_f32x4::<0x88>(p1, p3));
+                _mm512_storeu_ps(
+                    dst.add((12 + m) * lds),
+                    _mm512_shuffle_f32x4::<0xDD>(p1, p3),
+                );
+            }
         }
     }
 
@@ -788,8 +830,7 @@ mod tests {
             let src: Vec<f32> = (0..(k - 1) * rs + (n - 1) * cs + 1)
                 .map(|_| lcg(&mut seed))
                 .collect();
-            for isa in [Isa::Scalar, Isa::Avx2, Isa::Avx512] {
-                let isa = isa.supported();
+            for isa in Isa::all_supported() {
                 let mut p = PackedB::zeros(isa, k, n);
                 p.data.fill(f32::NAN);
                 p.pack_strided(&src, rs, cs);
@@ -821,7 +862,7 @@ mod tests {
     fn packed_gemm_matches_naive_on_odd_shapes() {
         let pools = [Workers::new(1).unwrap(), Workers::new(2).unwrap()];
         let mut seed = 7u64;
-        for isa in [Isa::Scalar, Isa::Avx2, Isa::Avx512] {
+        for isa in Isa::all_supported() {
             let g = Gemm::new(isa);
             for &(m, k, n) in &[
                 (1, 1, 1),

@@ -9,32 +9,33 @@
 //! GELU and softmax scalar library calls (the issue measured candle's scalar GELU
 //! as a bottleneck).
 
-use super::cpu::Isa;
+use crate::isa::{Isa, IsaLevel};
 
 /// Lanes of the manual reduction accumulators (one zmm register of f32).
 const LANES: usize = 16;
 
-/// Defines `pub fn name(isa: Isa, args...)` dispatching to the body compiled for
-/// AVX-512, AVX2 + FMA or the baseline.
+/// Defines `pub(crate) fn name(isa: Isa, args...)` dispatching to the body compiled
+/// for AVX-512, AVX2 + FMA or the baseline.
 macro_rules! multiversion {
-    ($(#[$m:meta])* pub fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $body:block) => {
+    ($(#[$m:meta])* pub(crate) fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $body:block) => {
         $(#[$m])*
-        pub fn $name(isa: Isa, $($arg: $ty),*) {
+        pub(crate) fn $name(isa: Isa, $($arg: $ty),*) {
             #[inline(always)]
             fn body($($arg: $ty),*) $body
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
-            unsafe fn v512($($arg: $ty),*) { body($($arg),*) }
+            fn v512($($arg: $ty),*) { body($($arg),*) }
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx2,fma")]
-            unsafe fn v256($($arg: $ty),*) { body($($arg),*) }
-            match isa {
-                // SAFETY: an `Isa` above Scalar is only used where the CPU has it
-                // (`Isa::detect` / `Isa::supported`).
+            fn v256($($arg: $ty),*) { body($($arg),*) }
+            match isa.level() {
+                // SAFETY: an `Isa` of this level exists only where the CPU has every
+                // feature the body is compiled with (the token's invariant).
                 #[cfg(target_arch = "x86_64")]
-                Isa::Avx512 => unsafe { v512($($arg),*) },
+                IsaLevel::Avx512 => unsafe { v512($($arg),*) },
+                // SAFETY: as above, AVX2 and FMA.
                 #[cfg(target_arch = "x86_64")]
-                Isa::Avx2 => unsafe { v256($($arg),*) },
+                IsaLevel::Avx2 => unsafe { v256($($arg),*) },
                 _ => body($($arg),*),
             }
         }
@@ -44,7 +45,7 @@ macro_rules! multiversion {
 /// `exp(x)` for `x` in about [-87, 88] (Cephes `expf`: range reduction by ln 2 and a
 /// degree-5 polynomial; relative error ~2 ulp), branch-free so it vectorises.
 #[inline(always)]
-pub fn exp_approx(x: f32) -> f32 {
+pub(crate) fn exp_approx(x: f32) -> f32 {
     // 1.5 * 2^23: adding it rounds to an integer held in the low mantissa bits,
     // so n = round(x log2 e) needs no float -> int conversion (which would stop
     // LLVM from vectorising).
@@ -67,7 +68,7 @@ pub fn exp_approx(x: f32) -> f32 {
 /// `erf(x)`: the rational approximation used by Eigen and XLA (odd degree-13 over
 /// even degree-8 polynomial on [-4, 4], saturating outside); max abs error 6e-8 in exact arithmetic, 4.5e-7 evaluated in f32.
 #[inline(always)]
-pub fn erf_approx(x: f32) -> f32 {
+pub(crate) fn erf_approx(x: f32) -> f32 {
     let x = x.clamp(-4.0, 4.0);
     let x2 = x * x;
     let mut p = -2.726_142_3e-10_f32;
@@ -87,10 +88,11 @@ pub fn erf_approx(x: f32) -> f32 {
 }
 
 /// In place: `x = 0.5 x (1 + erf(x / sqrt 2))` (exact GELU, PyTorch's default).
-pub fn gelu(isa: Isa, x: &mut [f32]) {
+pub(crate) fn gelu(isa: Isa, x: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
-    if isa == Isa::Avx512 {
-        // SAFETY: Isa::Avx512 is only used where the CPU has AVX-512F.
+    if isa.level() == IsaLevel::Avx512 {
+        // SAFETY: an Avx512 token exists only where the CPU has AVX-512F (the
+        // token's invariant).
         return unsafe { avx512::gelu(x) };
     }
     gelu_portable(isa, x)
@@ -102,23 +104,26 @@ pub fn gelu(isa: Isa, x: &mut [f32]) {
 ///
 /// # Safety
 /// `c` is valid for reads and writes of `rows` rows of `w` values at stride `ld`.
-pub unsafe fn gelu_rows(isa: Isa, c: *mut f32, rows: usize, ld: usize, w: usize) {
+pub(crate) unsafe fn gelu_rows(isa: Isa, c: *mut f32, rows: usize, ld: usize, w: usize) {
     #[cfg(target_arch = "x86_64")]
-    if isa == Isa::Avx512 {
-        // SAFETY: Isa::Avx512 is only used where the CPU has AVX-512F; the caller
+    if isa.level() == IsaLevel::Avx512 {
+        // SAFETY: an Avx512 token exists only where the CPU has AVX-512F; the caller
         // vouches for the tile.
-        return avx512::gelu_rows(c, rows, ld, w);
+        return unsafe { avx512::gelu_rows(c, rows, ld, w) };
     }
     for i in 0..rows {
-        gelu_portable(isa, std::slice::from_raw_parts_mut(c.add(i * ld), w));
+        // SAFETY: row `i` of the tile: `w` values at `c + i * ld`, valid and not
+        // otherwise borrowed (the caller's contract).
+        let row = unsafe { std::slice::from_raw_parts_mut(c.add(i * ld), w) };
+        gelu_portable(isa, row);
     }
 }
 
 /// In place, one row: `x = softmax(x)` (max-subtracted).
-pub fn softmax(isa: Isa, x: &mut [f32]) {
+pub(crate) fn softmax(isa: Isa, x: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
-    if isa == Isa::Avx512 {
-        // SAFETY: as above.
+    if isa.level() == IsaLevel::Avx512 {
+        // SAFETY: as in `gelu`.
         return unsafe { avx512::softmax(x) };
     }
     softmax_portable(isa, x)
@@ -126,7 +131,7 @@ pub fn softmax(isa: Isa, x: &mut [f32]) {
 
 multiversion! {
     /// [`gelu`] in plain Rust (the AVX2 and baseline builds).
-    pub fn gelu_portable(x: &mut [f32]) {
+    pub(crate) fn gelu_portable(x: &mut [f32]) {
         for v in x.iter_mut() {
             let t = *v;
             *v = 0.5 * t * (1.0 + erf_approx(t * std::f32::consts::FRAC_1_SQRT_2));
@@ -136,7 +141,7 @@ multiversion! {
 
 multiversion! {
     /// [`softmax`] in plain Rust (the AVX2 and baseline builds).
-    pub fn softmax_portable(x: &mut [f32]) {
+    pub(crate) fn softmax_portable(x: &mut [f32]) {
         let mut m = [f32::NEG_INFINITY; LANES];
         let mut chunks = x.chunks_exact(LANES);
         for c in &mut chunks {
@@ -174,7 +179,7 @@ multiversion! {
 multiversion! {
     /// One row: `out = (x - mean) / sqrt(var + eps) * gamma + beta` (biased variance,
     /// as `torch.nn.LayerNorm`).
-    pub fn layer_norm(x: &[f32], gamma: &[f32], beta: &[f32], eps: f32, out: &mut [f32]) {
+    pub(crate) fn layer_norm(x: &[f32], gamma: &[f32], beta: &[f32], eps: f32, out: &mut [f32]) {
         let d = x.len();
         let mean = lane_sum(x, |v| v) / d as f32;
         let var = lane_sum(x, |v| (v - mean) * (v - mean)) / d as f32;
@@ -214,14 +219,14 @@ mod avx512 {
 
     #[inline]
     #[target_feature(enable = "avx512f")]
-    unsafe fn splat(v: f32) -> __m512 {
+    fn splat(v: f32) -> __m512 {
         _mm512_set1_ps(v)
     }
 
     /// `exp(x)` lane-wise (Cephes range reduction and polynomial, as `exp_approx`).
     #[inline]
     #[target_feature(enable = "avx512f")]
-    unsafe fn exp(x: __m512) -> __m512 {
+    fn exp(x: __m512) -> __m512 {
         let x = _mm512_min_ps(_mm512_max_ps(x, splat(-87.0)), splat(88.0));
         let n = _mm512_roundscale_ps::<NEAREST>(_mm512_mul_ps(x, splat(std::f32::consts::LOG2_E)));
         let r = _mm512_fnmadd_ps(n, splat(0.693_359_4), x);
@@ -243,7 +248,7 @@ mod avx512 {
     /// `0.5 x (1 + erf(x / sqrt 2))` lane-wise (the rational erf of `erf_approx`).
     #[inline]
     #[target_feature(enable = "avx512f")]
-    unsafe fn gelu1(t: __m512) -> __m512 {
+    fn gelu1(t: __m512) -> __m512 {
         let x = _mm512_mul_ps(t, splat(std::f32::consts::FRAC_1_SQRT_2));
         let x = _mm512_min_ps(_mm512_max_ps(x, splat(-4.0)), splat(4.0));
         let x2 = _mm512_mul_ps(x, x);
@@ -278,43 +283,43 @@ mod avx512 {
     }
 
     /// See [`super::gelu`].
-    ///
-    /// # Safety
-    /// The CPU has AVX-512F.
     #[inline]
     #[target_feature(enable = "avx512f")]
-    pub unsafe fn gelu(x: &mut [f32]) {
+    pub(super) fn gelu(x: &mut [f32]) {
         let n = x.len();
         let p = x.as_mut_ptr();
         let mut i = 0;
         while i + 16 <= n {
-            _mm512_storeu_ps(p.add(i), gelu1(_mm512_loadu_ps(p.add(i))));
+            // SAFETY: i + 16 <= n: 16 values of `x` at i.
+            unsafe { _mm512_storeu_ps(p.add(i), gelu1(_mm512_loadu_ps(p.add(i)))) };
             i += 16;
         }
         if i < n {
             let m = tail(n - i);
-            let v = _mm512_maskz_loadu_ps(m, p.add(i));
-            _mm512_mask_storeu_ps(p.add(i), m, gelu1(v));
+            // SAFETY: the mask covers the n - i < 16 values of `x` left at i; masked-off
+            // lanes are neither read nor written.
+            unsafe {
+                let v = _mm512_maskz_loadu_ps(m, p.add(i));
+                _mm512_mask_storeu_ps(p.add(i), m, gelu1(v));
+            }
         }
     }
 
     /// See [`super::gelu_rows`].
     ///
     /// # Safety
-    /// The CPU has AVX-512F; as [`super::gelu_rows`].
+    /// As [`super::gelu_rows`].
     #[target_feature(enable = "avx512f")]
-    pub unsafe fn gelu_rows(c: *mut f32, rows: usize, ld: usize, w: usize) {
+    pub(super) unsafe fn gelu_rows(c: *mut f32, rows: usize, ld: usize, w: usize) {
         for r in 0..rows {
-            gelu(std::slice::from_raw_parts_mut(c.add(r * ld), w));
+            // SAFETY: row r of the tile the caller vouches for.
+            gelu(unsafe { std::slice::from_raw_parts_mut(c.add(r * ld), w) });
         }
     }
 
     /// See [`super::softmax`].
-    ///
-    /// # Safety
-    /// The CPU has AVX-512F.
     #[target_feature(enable = "avx512f")]
-    pub unsafe fn softmax(x: &mut [f32]) {
+    pub(super) fn softmax(x: &mut [f32]) {
         let n = x.len();
         if n == 0 {
             return;
@@ -322,38 +327,43 @@ mod avx512 {
         let p = x.as_mut_ptr();
         let full = n / 16 * 16;
         let m = tail(n - full);
-        let mut mx = splat(f32::NEG_INFINITY);
-        let mut i = 0;
-        while i < full {
-            mx = _mm512_max_ps(mx, _mm512_loadu_ps(p.add(i)));
-            i += 16;
-        }
-        if full < n {
-            mx = _mm512_mask_max_ps(mx, m, mx, _mm512_maskz_loadu_ps(m, p.add(full)));
-        }
-        let mx = splat(_mm512_reduce_max_ps(mx));
-        let mut sum = _mm512_setzero_ps();
-        i = 0;
-        while i < full {
-            let e = exp(_mm512_sub_ps(_mm512_loadu_ps(p.add(i)), mx));
-            _mm512_storeu_ps(p.add(i), e);
-            sum = _mm512_add_ps(sum, e);
-            i += 16;
-        }
-        if full < n {
-            let e = exp(_mm512_sub_ps(_mm512_maskz_loadu_ps(m, p.add(full)), mx));
-            _mm512_mask_storeu_ps(p.add(full), m, e);
-            sum = _mm512_mask_add_ps(sum, m, sum, e);
-        }
-        let inv = splat(1.0 / _mm512_reduce_add_ps(sum));
-        i = 0;
-        while i < full {
-            _mm512_storeu_ps(p.add(i), _mm512_mul_ps(_mm512_loadu_ps(p.add(i)), inv));
-            i += 16;
-        }
-        if full < n {
-            let v = _mm512_maskz_loadu_ps(m, p.add(full));
-            _mm512_mask_storeu_ps(p.add(full), m, _mm512_mul_ps(v, inv));
+        // SAFETY: full-width accesses at i < full read and write 16 values of `x`
+        // (i + 16 <= full <= n); the masked accesses at `full` touch only the
+        // n - full lanes of `m`, which lie within `x`.
+        unsafe {
+            let mut mx = splat(f32::NEG_INFINITY);
+            let mut i = 0;
+            while i < full {
+                mx = _mm512_max_ps(mx, _mm512_loadu_ps(p.add(i)));
+                i += 16;
+            }
+            if full < n {
+                mx = _mm512_mask_max_ps(mx, m, mx, _mm512_maskz_loadu_ps(m, p.add(full)));
+            }
+            let mx = splat(_mm512_reduce_max_ps(mx));
+            let mut sum = _mm512_setzero_ps();
+            i = 0;
+            while i < full {
+                let e = exp(_mm512_sub_ps(_mm512_loadu_ps(p.add(i)), mx));
+                _mm512_storeu_ps(p.add(i), e);
+                sum = _mm512_add_ps(sum, e);
+                i += 16;
+            }
+            if full < n {
+                let e = exp(_mm512_sub_ps(_mm512_maskz_loadu_ps(m, p.add(full)), mx));
+                _mm512_mask_storeu_ps(p.add(full), m, e);
+                sum = _mm512_mask_add_ps(sum, m, sum, e);
+            }
+            let inv = splat(1.0 / _mm512_reduce_add_ps(sum));
+            i = 0;
+            while i < full {
+                _mm512_storeu_ps(p.add(i), _mm512_mul_ps(_mm512_loadu_ps(p.add(i)), inv));
+                i += 16;
+            }
+            if full < n {
+                let v = _mm512_maskz_loadu_ps(m, p.add(full));
+                _mm512_mask_storeu_ps(p.add(full), m, _mm512_mul_ps(v, inv));
+            }
         }
     }
 }
@@ -367,8 +377,6 @@ pub(crate) fn gelu_ref(x: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    const ISAS: [Isa; 3] = [Isa::Scalar, Isa::Avx2, Isa::Avx512];
 
     #[test]
     fn erf_and_exp_approximations_are_accurate() {
@@ -394,8 +402,7 @@ mod tests {
         let xd: Vec<f64> = x.iter().map(|&v| v as f64).collect();
         let mx = xd.iter().cloned().fold(f64::MIN, f64::max);
         let z: f64 = xd.iter().map(|v| (v - mx).exp()).sum();
-        for isa in ISAS {
-            let isa = isa.supported();
+        for isa in Isa::all_supported() {
             let mut y = x.to_vec();
             gelu(isa, &mut y);
             for (a, &v) in y.iter().zip(&xd) {
@@ -442,8 +449,7 @@ mod tests {
         // erf error 1.5e-7 times |x| <= 4, plus f32 rounding; softmax values <= 1
         // with a few ulp from exp and the sum.
         check_gelu_and_softmax(&x, 1e-6, 1e-6);
-        for isa in ISAS {
-            let isa = isa.supported();
+        for isa in Isa::all_supported() {
             let mut o = vec![0f32; n];
             layer_norm(isa, &x, &g, &b, 1e-6, &mut o);
             for i in 0..n {

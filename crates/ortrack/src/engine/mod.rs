@@ -6,26 +6,54 @@
 //! - Weights are packed once, at construction, into the GEMM microkernel's panel
 //!   layout ([`gemm`]); BatchNorm is folded into the head's convolutions; every
 //!   buffer is allocated at construction, so a forward pass does not allocate.
-//! - Kernels are chosen at run time for AVX-512, AVX2 + FMA or plain Rust
-//!   ([`cpu::Isa`]); a [`pool::Workers`] pool of `threads` threads runs the GEMMs and attention.
+//! - Kernels are chosen at run time for AVX-512, AVX2 + FMA or plain Rust through an
+//!   [`Isa`](crate::Isa) token; a fork-join pool of `threads` threads (`pool`) runs
+//!   the GEMMs and attention. The kernel modules (`gemm`, `kernels`, `pool`,
+//!   `winograd`) are private to the crate: their unsafe entry points are reachable
+//!   only from this module's code, which upholds their contracts.
+//!
+//! What safe code outside the crate cannot do (each block fails to compile):
+//!
+//! ```compile_fail,E0603
+//! // The row kernels take an `Isa` and run its instructions: not reachable.
+//! let mut row = [0f32; 16];
+//! ortrack::engine::kernels::softmax(ortrack::Isa::scalar(), &mut row);
+//! ```
+//!
+//! ```compile_fail,E0603
+//! // The fork-join pool publishes jobs through one unsynchronised slot: private.
+//! let pool = ortrack::engine::pool::Workers::new(2);
+//! ```
+//!
+//! ```compile_fail,E0277
+//! // A network owns its pool, which is not `Sync`: it cannot be shared between
+//! // threads (it can be moved to one).
+//! fn shared<T: Sync>() {}
+//! shared::<ortrack::engine::FastNetwork>();
+//! ```
+//!
+//! ```
+//! // Moving one to another thread is fine.
+//! fn sent<T: Send>() {}
+//! sent::<ortrack::engine::FastNetwork>();
+//! ```
 
 pub mod bench;
-pub mod cpu;
-pub mod gemm;
-pub mod kernels;
+mod gemm;
+mod kernel_bench;
+mod kernels;
 mod network;
 pub mod params;
-pub mod pool;
+mod pool;
 #[cfg(test)]
 mod reference;
-pub mod winograd;
+mod winograd;
 
 use std::path::Path;
 
 use crate::model::{ModelError, OrTrack, Weights, WeightsError};
 use crate::tracker::TrackingNetwork;
 
-pub use cpu::Isa;
 pub use network::{FastNetwork, Trace};
 pub use params::{inference_param_shapes, ParamSource, SyntheticWeights};
 

@@ -30,13 +30,13 @@
 
 use std::time::Instant;
 
-use super::cpu::Isa;
 use super::gemm::{Activation, Gemm, MatMul, PackedB, SendPtr};
 use super::kernels;
 use super::params::{ParamSource, BRANCHES};
 use super::pool::Workers;
 use super::winograd::{self, WinogradConv3x3, WinogradJob, WinogradScratch};
 use super::EngineError;
+use crate::isa::Isa;
 use crate::model::ModelConfig;
 use crate::tracker::network::NetworkError;
 use crate::tracker::{HeadMaps, TrackingNetwork};
@@ -313,7 +313,8 @@ impl FastNetwork {
         Self::with_isa(cfg, src, threads, Isa::detect())
     }
 
-    /// As [`FastNetwork::new`] with the instruction set capped at `isa`.
+    /// As [`FastNetwork::new`] on the instruction set `isa` (a detected token,
+    /// possibly lowered with [`Isa::capped`]).
     pub fn with_isa(
         cfg: &ModelConfig,
         src: &dyn ParamSource,
@@ -321,7 +322,6 @@ impl FastNetwork {
         isa: Isa,
     ) -> Result<Self, EngineError> {
         validate(cfg)?;
-        let isa = isa.supported();
         let threads = threads.max(1);
         let d = cfg.embed_dim;
         let t = cfg.num_tokens();
@@ -1024,7 +1024,7 @@ mod tests {
             let z = image(3 * cfg.template_size * cfg.template_size, 1);
             let x = image(3 * cfg.search_size * cfg.search_size, 2);
             let (feat, score, size, offset) = reference::forward(cfg, &w, &z, &x);
-            for isa in [Isa::Scalar, Isa::Avx2, Isa::Avx512] {
+            for isa in Isa::all_supported() {
                 for threads in [1, 2] {
                     let mut net = FastNetwork::with_isa(cfg, &w, threads, isa).unwrap();
                     let mut out = HeadMaps::default();

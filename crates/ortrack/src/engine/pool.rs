@@ -16,7 +16,8 @@
 //! after construction. Rayon remains the crate's pool for coarse work (benchmark
 //! sequences, data loading).
 
-use std::cell::UnsafeCell;
+use std::cell::{Cell, UnsafeCell};
+use std::marker::PhantomData;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
@@ -50,10 +51,17 @@ unsafe impl Sync for Shared {}
 unsafe impl Send for Shared {}
 
 /// A pool of `threads - 1` spinning worker threads plus the calling thread.
-pub struct Workers {
+///
+/// `Workers` is `Send` but not `Sync`: [`Workers::run`] publishes its job through
+/// one unsynchronised slot, which is sound only while a single thread calls `run`
+/// at a time. Not being `Sync`, a pool cannot be shared between threads, nor
+/// captured by a job (jobs must be `Sync`), so `run` is never re-entered.
+pub(crate) struct Workers {
     threads: usize,
     shared: Arc<Shared>,
     handles: Vec<JoinHandle<()>>,
+    /// `Cell` is `Send + !Sync`: opts the pool out of `Sync`.
+    _not_sync: PhantomData<Cell<()>>,
 }
 
 impl std::fmt::Debug for Workers {
@@ -65,7 +73,7 @@ impl std::fmt::Debug for Workers {
 impl Workers {
     /// A pool running jobs on `threads` threads (the caller and `threads - 1`
     /// workers named `ortrack-engine-N`); `threads <= 1` runs everything inline.
-    pub fn new(threads: usize) -> std::io::Result<Self> {
+    pub(crate) fn new(threads: usize) -> std::io::Result<Self> {
         let threads = threads.max(1);
         let shared = Arc::new(Shared {
             job: UnsafeCell::new(None),
@@ -99,24 +107,25 @@ impl Workers {
             threads,
             shared,
             handles,
+            _not_sync: PhantomData,
         })
     }
 
     /// Number of threads jobs run on.
-    pub fn threads(&self) -> usize {
+    pub(crate) fn threads(&self) -> usize {
         self.threads
     }
 
     /// Keeps the workers spinning between jobs (`true`, for the span of a forward
     /// pass) or lets them park when idle (`false`).
-    pub fn set_hot(&self, hot: bool) {
+    pub(crate) fn set_hot(&self, hot: bool) {
         self.shared.hot.store(hot, Ordering::Relaxed);
     }
 
     /// Runs `f(task, worker)` for every `task in 0..tasks`, spread over the threads
     /// (`worker < threads` identifies the thread, for per-thread scratch), and
     /// returns when all are done. A panic in a task is re-raised here.
-    pub fn run<F: Fn(usize, usize) + Sync>(&self, tasks: usize, f: F) {
+    pub(crate) fn run<F: Fn(usize, usize) + Sync>(&self, tasks: usize, f: F) {
         if self.threads <= 1 || tasks <= 1 {
             (0..tasks).for_each(|i| f(i, 0));
             return;
@@ -133,7 +142,8 @@ impl Workers {
             >(dynf)
         };
         // SAFETY: every worker finished the previous job (we waited for it), so no
-        // one reads `job` now.
+        // worker reads `job` now, and no other thread is in `run` (`Workers` is not
+        // `Sync`, so only its owner's thread can call it).
         unsafe { *sh.job.get() = Some(job) };
         sh.tasks.store(tasks, Ordering::Relaxed);
         sh.next.store(0, Ordering::Relaxed);

@@ -18,13 +18,13 @@
 //! `M = [16][tiles][cout]`; the output transform adds the bias, applies ReLU and
 //! writes `[fs*fs, cout]` at any row stride. The feature side `fs` must be even.
 
-use super::cpu::Isa;
 use super::gemm::{Activation, Gemm, MatMul, PackedB, SendPtr};
 use super::pool::Workers;
+use crate::isa::{Isa, IsaLevel};
 
 /// A 3x3 / pad 1 convolution with its filters in the Winograd domain.
 #[derive(Debug, Clone)]
-pub struct WinogradConv3x3 {
+pub(crate) struct WinogradConv3x3 {
     cin: usize,
     cout: usize,
     /// Filter element `e = 4 i + j` of every (cin, cout) pair, as a `cin x cout` operand.
@@ -35,7 +35,7 @@ pub struct WinogradConv3x3 {
 /// Scratch space of [`WinogradConv3x3::run`], allocated once for the largest
 /// convolution it will serve.
 #[derive(Debug, Clone)]
-pub struct WinogradScratch {
+pub(crate) struct WinogradScratch {
     u: Vec<f32>,
     m: Vec<f32>,
     zeros: Vec<f32>,
@@ -44,7 +44,7 @@ pub struct WinogradScratch {
 impl WinogradScratch {
     /// Scratch for convolutions on an `fs x fs` map with at most `cin` input and
     /// `cout` output channels in all (summed over the convolutions of a batch).
-    pub fn new(fs: usize, cin: usize, cout: usize) -> Self {
+    pub(crate) fn new(fs: usize, cin: usize, cout: usize) -> Self {
         let tiles = (fs / 2) * (fs / 2);
         Self {
             u: vec![0.0; 16 * tiles * cin],
@@ -57,7 +57,7 @@ impl WinogradScratch {
 impl WinogradConv3x3 {
     /// Transforms the filters `w` (`[cout, 9 cin]`, column `(ky*3 + kx)*cin + c`, the
     /// im2col order of `network::folded_conv3x3`) and keeps the bias (`cout`).
-    pub fn new(isa: Isa, w: &[f32], bias: &[f32], cin: usize, cout: usize) -> Self {
+    pub(crate) fn new(isa: Isa, w: &[f32], bias: &[f32], cin: usize, cout: usize) -> Self {
         assert_eq!(w.len(), cout * 9 * cin, "3x3 filter size");
         assert_eq!(bias.len(), cout, "bias length");
         // G = [[1, 0, 0], [1/2, 1/2, 1/2], [1/2, -1/2, 1/2], [0, 0, 1]].
@@ -99,7 +99,7 @@ impl WinogradConv3x3 {
     }
 
     /// Output channels.
-    pub fn cout(&self) -> usize {
+    pub(crate) fn cout(&self) -> usize {
         self.cout
     }
 
@@ -107,7 +107,7 @@ impl WinogradConv3x3 {
     /// at row stride `ld`, `dst` `[fs*fs, cout]` at row stride `ldc`, on the pool's
     /// threads. `fs` must be even.
     #[allow(clippy::too_many_arguments)]
-    pub fn run(
+    pub(crate) fn run(
         &self,
         gemm: &Gemm,
         pool: &Workers,
@@ -131,21 +131,21 @@ impl WinogradConv3x3 {
 }
 
 /// Most convolutions [`run_batch`] takes at once (the head's three branches).
-pub const MAX_BATCH: usize = 4;
+pub(crate) const MAX_BATCH: usize = 4;
 
 /// One convolution of a [`run_batch`]: `dst = relu?(conv(src) + bias)`, `src`
 /// `[fs*fs, cin]` at row stride `ld`, `dst` `[fs*fs, cout]` at row stride `ldc`.
-pub struct WinogradJob<'a> {
+pub(crate) struct WinogradJob<'a> {
     /// The filters.
-    pub conv: &'a WinogradConv3x3,
+    pub(crate) conv: &'a WinogradConv3x3,
     /// Input map.
-    pub src: &'a [f32],
+    pub(crate) src: &'a [f32],
     /// Row stride of `src`.
-    pub ld: usize,
+    pub(crate) ld: usize,
     /// Output map.
-    pub dst: &'a mut [f32],
+    pub(crate) dst: &'a mut [f32],
     /// Row stride of `dst`.
-    pub ldc: usize,
+    pub(crate) ldc: usize,
 }
 
 /// Up to [`MAX_BATCH`] independent convolutions on `fs x fs` maps in three parallel
@@ -154,7 +154,7 @@ pub struct WinogradJob<'a> {
 /// three synchronisations per layer instead of nine, and small convolutions
 /// (conv4 has one weight panel) still keep both threads busy. `scratch` must hold
 /// the sum of the jobs' transforms.
-pub fn run_batch(
+pub(crate) fn run_batch(
     gemm: &Gemm,
     pool: &Workers,
     fs: usize,
@@ -292,12 +292,15 @@ const LANES: usize = 16;
 /// `p` is valid for `n` reads.
 #[inline(always)]
 unsafe fn load(p: *const f32, n: usize) -> [f32; LANES] {
-    if n == LANES {
-        std::ptr::read_unaligned(p as *const [f32; LANES])
-    } else {
-        let mut v = [0f32; LANES];
-        std::ptr::copy_nonoverlapping(p, v.as_mut_ptr(), n);
-        v
+    // SAFETY: `p` is valid for `n <= LANES` reads (the caller's contract).
+    unsafe {
+        if n == LANES {
+            std::ptr::read_unaligned(p as *const [f32; LANES])
+        } else {
+            let mut v = [0f32; LANES];
+            std::ptr::copy_nonoverlapping(p, v.as_mut_ptr(), n);
+            v
+        }
     }
 }
 
@@ -308,7 +311,8 @@ unsafe fn load(p: *const f32, n: usize) -> [f32; LANES] {
 /// Every `p[4 i + j]` is valid for `off + n` reads.
 #[inline(always)]
 unsafe fn load_column(p: &[*const f32; 16], j: usize, off: usize, n: usize) -> [[f32; LANES]; 4] {
-    std::array::from_fn(|i| load(p[4 * i + j].add(off), n))
+    // SAFETY: each `p[4 i + j]` is valid for `off + n` reads (the caller's contract).
+    unsafe { std::array::from_fn(|i| load(p[4 * i + j].add(off), n)) }
 }
 
 /// The first `n <= LANES` values of `v` to `p`.
@@ -317,10 +321,13 @@ unsafe fn load_column(p: &[*const f32; 16], j: usize, off: usize, n: usize) -> [
 /// `p` is valid for `n` writes.
 #[inline(always)]
 unsafe fn store(p: *mut f32, v: &[f32; LANES], n: usize) {
-    if n == LANES {
-        std::ptr::write_unaligned(p as *mut [f32; LANES], *v);
-    } else {
-        std::ptr::copy_nonoverlapping(v.as_ptr(), p, n);
+    // SAFETY: `p` is valid for `n <= LANES` writes (the caller's contract).
+    unsafe {
+        if n == LANES {
+            std::ptr::write_unaligned(p as *mut [f32; LANES], *v);
+        } else {
+            std::ptr::copy_nonoverlapping(v.as_ptr(), p, n);
+        }
     }
 }
 
@@ -331,34 +338,38 @@ unsafe fn store(p: *mut f32, v: &[f32; LANES], n: usize) {
 /// Every pointer is valid for `c` values; the `u` rows do not overlap the inputs.
 #[inline(always)]
 unsafe fn input_body(d: &[*const f32; 16], u: &[*mut f32; 16], c: usize) {
-    let mut ch = 0;
-    while ch < c {
-        let n = LANES.min(c - ch);
-        // t = B^T d, column by column (B^T = [[1,0,-1,0],[0,1,1,0],[0,-1,1,0],[0,1,0,-1]]),
-        // so at most 16 + 4 vectors are live; then each row of t B is stored.
-        let mut t = [[[0f32; LANES]; 4]; 4];
-        for j in 0..4 {
-            let [d0, d1, d2, d3] = load_column(d, j, ch, n);
-            for l in 0..LANES {
-                t[0][j][l] = d0[l] - d2[l];
-                t[1][j][l] = d1[l] + d2[l];
-                t[2][j][l] = d2[l] - d1[l];
-                t[3][j][l] = d1[l] - d3[l];
+    // every pointer is valid for `c` values (the caller's contract) and each
+    // access below is at a channel offset `ch + n <= c`.
+    unsafe {
+        let mut ch = 0;
+        while ch < c {
+            let n = LANES.min(c - ch);
+            // t = B^T d, column by column (B^T = [[1,0,-1,0],[0,1,1,0],[0,-1,1,0],[0,1,0,-1]]),
+            // so at most 16 + 4 vectors are live; then each row of t B is stored.
+            let mut t = [[[0f32; LANES]; 4]; 4];
+            for j in 0..4 {
+                let [d0, d1, d2, d3] = load_column(d, j, ch, n);
+                for l in 0..LANES {
+                    t[0][j][l] = d0[l] - d2[l];
+                    t[1][j][l] = d1[l] + d2[l];
+                    t[2][j][l] = d2[l] - d1[l];
+                    t[3][j][l] = d1[l] - d3[l];
+                }
             }
+            for (i, r) in t.iter().enumerate() {
+                let mut v = [[0f32; LANES]; 4];
+                for l in 0..LANES {
+                    v[0][l] = r[0][l] - r[2][l];
+                    v[1][l] = r[1][l] + r[2][l];
+                    v[2][l] = r[2][l] - r[1][l];
+                    v[3][l] = r[1][l] - r[3][l];
+                }
+                for (jj, row) in v.iter().enumerate() {
+                    store(u[4 * i + jj].add(ch), row, n);
+                }
+            }
+            ch += n;
         }
-        for (i, r) in t.iter().enumerate() {
-            let mut v = [[0f32; LANES]; 4];
-            for l in 0..LANES {
-                v[0][l] = r[0][l] - r[2][l];
-                v[1][l] = r[1][l] + r[2][l];
-                v[2][l] = r[2][l] - r[1][l];
-                v[3][l] = r[1][l] - r[3][l];
-            }
-            for (jj, row) in v.iter().enumerate() {
-                store(u[4 * i + jj].add(ch), row, n);
-            }
-        }
-        ch += n;
     }
 }
 
@@ -370,35 +381,39 @@ unsafe fn input_body(d: &[*const f32; 16], u: &[*mut f32; 16], c: usize) {
 /// writes, and they do not overlap.
 #[inline(always)]
 unsafe fn output_body(m: &[*const f32; 16], y: &[*mut f32; 4], bias: &[f32], relu: bool) {
-    let c = bias.len();
-    let mut o = 0;
-    while o < c {
-        let n = LANES.min(c - o);
-        let b = load(bias[o..].as_ptr(), n);
-        // t = A^T m (2 x 4), column by column (A^T = [[1, 1, 1, 0], [0, 1, -1, -1]]);
-        // then t A.
-        let mut t = [[[0f32; LANES]; 4]; 2];
-        for j in 0..4 {
-            let [m0, m1, m2, m3] = load_column(m, j, o, n);
-            for l in 0..LANES {
-                t[0][j][l] = m0[l] + m1[l] + m2[l];
-                t[1][j][l] = m1[l] - m2[l] - m3[l];
-            }
-        }
-        for (i, r) in t.iter().enumerate() {
-            let mut v = [[0f32; LANES]; 2];
-            for l in 0..LANES {
-                v[0][l] = r[0][l] + r[1][l] + r[2][l] + b[l];
-                v[1][l] = r[1][l] - r[2][l] - r[3][l] + b[l];
-                if relu {
-                    v[0][l] = v[0][l].max(0.0);
-                    v[1][l] = v[1][l].max(0.0);
+    // every pointer is valid for `bias.len()` values (the caller's contract)
+    // and each access below is at a channel offset `o + n <= c`.
+    unsafe {
+        let c = bias.len();
+        let mut o = 0;
+        while o < c {
+            let n = LANES.min(c - o);
+            let b = load(bias[o..].as_ptr(), n);
+            // t = A^T m (2 x 4), column by column (A^T = [[1, 1, 1, 0], [0, 1, -1, -1]]);
+            // then t A.
+            let mut t = [[[0f32; LANES]; 4]; 2];
+            for j in 0..4 {
+                let [m0, m1, m2, m3] = load_column(m, j, o, n);
+                for l in 0..LANES {
+                    t[0][j][l] = m0[l] + m1[l] + m2[l];
+                    t[1][j][l] = m1[l] - m2[l] - m3[l];
                 }
             }
-            store(y[2 * i].add(o), &v[0], n);
-            store(y[2 * i + 1].add(o), &v[1], n);
+            for (i, r) in t.iter().enumerate() {
+                let mut v = [[0f32; LANES]; 2];
+                for l in 0..LANES {
+                    v[0][l] = r[0][l] + r[1][l] + r[2][l] + b[l];
+                    v[1][l] = r[1][l] - r[2][l] - r[3][l] + b[l];
+                    if relu {
+                        v[0][l] = v[0][l].max(0.0);
+                        v[1][l] = v[1][l].max(0.0);
+                    }
+                }
+                store(y[2 * i].add(o), &v[0], n);
+                store(y[2 * i + 1].add(o), &v[1], n);
+            }
+            o += n;
         }
-        o += n;
     }
 }
 
@@ -413,16 +428,26 @@ macro_rules! dispatch {
         unsafe fn $name(isa: Isa, $($arg: $ty),*) {
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
-            unsafe fn v512($($arg: $ty),*) { $body($($arg),*) }
+            unsafe fn v512($($arg: $ty),*) {
+                // SAFETY: the caller's contract, passed on.
+                unsafe { $body($($arg),*) }
+            }
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx2,fma")]
-            unsafe fn v256($($arg: $ty),*) { $body($($arg),*) }
-            match isa {
-                #[cfg(target_arch = "x86_64")]
-                Isa::Avx512 => v512($($arg),*),
-                #[cfg(target_arch = "x86_64")]
-                Isa::Avx2 => v256($($arg),*),
-                _ => $body($($arg),*),
+            unsafe fn v256($($arg: $ty),*) {
+                // SAFETY: the caller's contract, passed on.
+                unsafe { $body($($arg),*) }
+            }
+            // SAFETY: the token's level is one the CPU has every feature of (its
+            // invariant); the pointer contract is the caller's.
+            unsafe {
+                match isa.level() {
+                    #[cfg(target_arch = "x86_64")]
+                    IsaLevel::Avx512 => v512($($arg),*),
+                    #[cfg(target_arch = "x86_64")]
+                    IsaLevel::Avx2 => v256($($arg),*),
+                    _ => $body($($arg),*),
+                }
             }
         }
     };
@@ -437,17 +462,21 @@ dispatch!(output_portable, output_body, (m: &[*const f32; 16], y: &[*mut f32; 4]
 /// # Safety
 /// As [`input_body`]'s; `isa` is supported by this CPU.
 unsafe fn input_transform(isa: Isa, d: &[*const f32; 16], u: &[*mut f32; 16], c: usize) {
-    #[cfg(target_arch = "x86_64")]
-    if isa == Isa::Avx512 {
-        let done = avx512::input(d, u, c);
-        if done < c {
-            let d = d.map(|p| p.add(done));
-            let u = u.map(|p| p.add(done));
-            input_portable(isa, &d, &u, c - done);
+    // the caller's contract; an Avx512 token proves AVX-512F, and the portable
+    // rest starts `done` channels into every row.
+    unsafe {
+        #[cfg(target_arch = "x86_64")]
+        if isa.level() == IsaLevel::Avx512 {
+            let done = avx512::input(d, u, c);
+            if done < c {
+                let d = d.map(|p| p.add(done));
+                let u = u.map(|p| p.add(done));
+                input_portable(isa, &d, &u, c - done);
+            }
+            return;
         }
-        return;
+        input_portable(isa, d, u, c)
     }
-    input_portable(isa, d, u, c)
 }
 
 /// [`output_body`] for every channel: AVX-512 intrinsics on the whole 16-channel
@@ -462,17 +491,20 @@ unsafe fn output_transform(
     bias: &[f32],
     relu: bool,
 ) {
-    #[cfg(target_arch = "x86_64")]
-    if isa == Isa::Avx512 {
-        let done = avx512::output(m, y, bias, relu);
-        if done < bias.len() {
-            let m = m.map(|p| p.add(done));
-            let y = y.map(|p| p.add(done));
-            output_portable(isa, &m, &y, &bias[done..], relu);
+    // SAFETY: as in `input_transform`.
+    unsafe {
+        #[cfg(target_arch = "x86_64")]
+        if isa.level() == IsaLevel::Avx512 {
+            let done = avx512::output(m, y, bias, relu);
+            if done < bias.len() {
+                let m = m.map(|p| p.add(done));
+                let y = y.map(|p| p.add(done));
+                output_portable(isa, &m, &y, &bias[done..], relu);
+            }
+            return;
         }
-        return;
+        output_portable(isa, m, y, bias, relu)
     }
-    output_portable(isa, m, y, bias, relu)
 }
 
 /// The transforms with AVX-512 intrinsics. The portable bodies, compiled for
@@ -488,29 +520,32 @@ mod avx512 {
     /// # Safety
     /// As [`super::input_body`]'s; the CPU has AVX-512F.
     #[target_feature(enable = "avx512f")]
-    pub unsafe fn input(d: &[*const f32; 16], u: &[*mut f32; 16], c: usize) -> usize {
-        let mut ch = 0;
-        while ch + 16 <= c {
-            let mut t = [[_mm512_setzero_ps(); 4]; 4];
-            for j in 0..4 {
-                let d0 = _mm512_loadu_ps(d[j].add(ch));
-                let d1 = _mm512_loadu_ps(d[4 + j].add(ch));
-                let d2 = _mm512_loadu_ps(d[8 + j].add(ch));
-                let d3 = _mm512_loadu_ps(d[12 + j].add(ch));
-                t[0][j] = _mm512_sub_ps(d0, d2);
-                t[1][j] = _mm512_add_ps(d1, d2);
-                t[2][j] = _mm512_sub_ps(d2, d1);
-                t[3][j] = _mm512_sub_ps(d1, d3);
+    pub(super) unsafe fn input(d: &[*const f32; 16], u: &[*mut f32; 16], c: usize) -> usize {
+        // SAFETY: the caller's contract; every access is at channels `ch..ch + 16 <= c`.
+        unsafe {
+            let mut ch = 0;
+            while ch + 16 <= c {
+                let mut t = [[_mm512_setzero_ps(); 4]; 4];
+                for j in 0..4 {
+                    let d0 = _mm512_loadu_ps(d[j].add(ch));
+                    let d1 = _mm512_loadu_ps(d[4 + j].add(ch));
+                    let d2 = _mm512_loadu_ps(d[8 + j].add(ch));
+                    let d3 = _mm512_loadu_ps(d[12 + j].add(ch));
+                    t[0][j] = _mm512_sub_ps(d0, d2);
+                    t[1][j] = _mm512_add_ps(d1, d2);
+                    t[2][j] = _mm512_sub_ps(d2, d1);
+                    t[3][j] = _mm512_sub_ps(d1, d3);
+                }
+                for (i, r) in t.iter().enumerate() {
+                    _mm512_storeu_ps(u[4 * i].add(ch), _mm512_sub_ps(r[0], r[2]));
+                    _mm512_storeu_ps(u[4 * i + 1].add(ch), _mm512_add_ps(r[1], r[2]));
+                    _mm512_storeu_ps(u[4 * i + 2].add(ch), _mm512_sub_ps(r[2], r[1]));
+                    _mm512_storeu_ps(u[4 * i + 3].add(ch), _mm512_sub_ps(r[1], r[3]));
+                }
+                ch += 16;
             }
-            for (i, r) in t.iter().enumerate() {
-                _mm512_storeu_ps(u[4 * i].add(ch), _mm512_sub_ps(r[0], r[2]));
-                _mm512_storeu_ps(u[4 * i + 1].add(ch), _mm512_add_ps(r[1], r[2]));
-                _mm512_storeu_ps(u[4 * i + 2].add(ch), _mm512_sub_ps(r[2], r[1]));
-                _mm512_storeu_ps(u[4 * i + 3].add(ch), _mm512_sub_ps(r[1], r[3]));
-            }
-            ch += 16;
+            ch
         }
-        ch
     }
 
     /// `A^T m A` + bias (+ ReLU) on the whole 16-channel groups of `bias.len()`;
@@ -519,38 +554,41 @@ mod avx512 {
     /// # Safety
     /// As [`super::output_body`]'s; the CPU has AVX-512F.
     #[target_feature(enable = "avx512f")]
-    pub unsafe fn output(
+    pub(super) unsafe fn output(
         m: &[*const f32; 16],
         y: &[*mut f32; 4],
         bias: &[f32],
         relu: bool,
     ) -> usize {
-        let c = bias.len();
-        let mut o = 0;
-        while o + 16 <= c {
-            let b = _mm512_loadu_ps(bias.as_ptr().add(o));
-            let mut t = [[_mm512_setzero_ps(); 4]; 2];
-            for j in 0..4 {
-                let m0 = _mm512_loadu_ps(m[j].add(o));
-                let m1 = _mm512_loadu_ps(m[4 + j].add(o));
-                let m2 = _mm512_loadu_ps(m[8 + j].add(o));
-                let m3 = _mm512_loadu_ps(m[12 + j].add(o));
-                t[0][j] = _mm512_add_ps(_mm512_add_ps(m0, m1), m2);
-                t[1][j] = _mm512_sub_ps(_mm512_sub_ps(m1, m2), m3);
-            }
-            for (i, r) in t.iter().enumerate() {
-                let mut v0 = _mm512_add_ps(_mm512_add_ps(_mm512_add_ps(r[0], r[1]), r[2]), b);
-                let mut v1 = _mm512_add_ps(_mm512_sub_ps(_mm512_sub_ps(r[1], r[2]), r[3]), b);
-                if relu {
-                    v0 = _mm512_max_ps(v0, _mm512_setzero_ps());
-                    v1 = _mm512_max_ps(v1, _mm512_setzero_ps());
+        // SAFETY: the caller's contract; every access is at channels `o..o + 16 <= c`.
+        unsafe {
+            let c = bias.len();
+            let mut o = 0;
+            while o + 16 <= c {
+                let b = _mm512_loadu_ps(bias.as_ptr().add(o));
+                let mut t = [[_mm512_setzero_ps(); 4]; 2];
+                for j in 0..4 {
+                    let m0 = _mm512_loadu_ps(m[j].add(o));
+                    let m1 = _mm512_loadu_ps(m[4 + j].add(o));
+                    let m2 = _mm512_loadu_ps(m[8 + j].add(o));
+                    let m3 = _mm512_loadu_ps(m[12 + j].add(o));
+                    t[0][j] = _mm512_add_ps(_mm512_add_ps(m0, m1), m2);
+                    t[1][j] = _mm512_sub_ps(_mm512_sub_ps(m1, m2), m3);
                 }
-                _mm512_storeu_ps(y[2 * i].add(o), v0);
-                _mm512_storeu_ps(y[2 * i + 1].add(o), v1);
+                for (i, r) in t.iter().enumerate() {
+                    let mut v0 = _mm512_add_ps(_mm512_add_ps(_mm512_add_ps(r[0], r[1]), r[2]), b);
+                    let mut v1 = _mm512_add_ps(_mm512_sub_ps(_mm512_sub_ps(r[1], r[2]), r[3]), b);
+                    if relu {
+                        v0 = _mm512_max_ps(v0, _mm512_setzero_ps());
+                        v1 = _mm512_max_ps(v1, _mm512_setzero_ps());
+                    }
+                    _mm512_storeu_ps(y[2 * i].add(o), v0);
+                    _mm512_storeu_ps(y[2 * i + 1].add(o), v1);
+                }
+                o += 16;
             }
-            o += 16;
+            o
         }
-        o
     }
 }
 
@@ -623,8 +661,7 @@ mod tests {
             let w = rand(cout * 9 * cin, 2);
             let b = rand(cout, 3);
             let want = direct(&src, ld, fs, &w, &b, cin, cout, relu);
-            for isa in [Isa::Scalar, Isa::Avx2, Isa::Avx512] {
-                let isa = isa.supported();
+            for isa in Isa::all_supported() {
                 let conv = WinogradConv3x3::new(isa, &w, &b, cin, cout);
                 let gemm = Gemm::new(isa);
                 let mut scratch = WinogradScratch::new(fs, cin, cout);

@@ -3,6 +3,7 @@
 //! several scales) or made from a user image, and its fixed-point bilinear sampler.
 
 use super::math::{hash2, SynthRng};
+use crate::isa::{Isa, IsaLevel};
 use image::RgbImage;
 
 /// A world texture; texel `(x, y)` is `px[y * w + x]` packed as `0x00BBGGRR`.
@@ -298,18 +299,14 @@ impl Ground {
         let u0 = ((ox - 0.5) * ONE).round() as i64 + (dux + duy) / 2;
         let v0 = ((oy - 0.5) * ONE).round() as i64 + (dvx + dvy) / 2;
         let tw = self.w as i64;
-        let avx2 = cpu_has_avx2();
+        let isa = Isa::detect();
         for y in 0..height as i64 {
             // Keep u, v positive so that the shifts floor.
             let u = u0 + y * duy + (1 << 40) * tw;
             let v = v0 + y * dvy + (1 << 40) * self.h as i64;
             let row =
                 &mut out[(y as usize) * width as usize * 3..(y as usize + 1) * width as usize * 3];
-            let row_pixels = if avx2 {
-                self.sample_row_simd(row, lut, (u, v), (dux, dvx))
-            } else {
-                0
-            };
+            let row_pixels = self.sample_row_simd(isa, row, lut, (u, v), (dux, dvx));
             let (u, v) = (u + row_pixels as i64 * dux, v + row_pixels as i64 * dvx);
             self.sample_row(
                 &mut row[3 * row_pixels..],
@@ -363,25 +360,24 @@ impl Ground {
         }
     }
 
-    /// The AVX2 sampler where the CPU has it (the caller checked), else nothing
-    /// done; returns the pixels done.
+    /// The AVX2 sampler where `isa` allows it, else nothing done; returns the
+    /// pixels done.
     fn sample_row_simd(
         &self,
+        isa: Isa,
         row: &mut [u8],
         lut: &[u8; 256],
         uv: (i64, i64),
         duv: (i64, i64),
     ) -> usize {
         #[cfg(target_arch = "x86_64")]
-        {
-            // SAFETY: only called when `cpu_has_avx2()` returned true.
-            unsafe { self.sample_row_avx2(row, lut, uv, duv) }
+        if isa.level() >= IsaLevel::Avx2 {
+            // SAFETY: a token of level Avx2 or above exists only where the CPU has
+            // AVX2 (the token's invariant).
+            return unsafe { self.sample_row_avx2(row, lut, uv, duv) };
         }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            let _ = (row, lut, uv, duv);
-            0
-        }
+        let _ = (isa, row, lut, uv, duv);
+        0
     }
 
     /// [`Ground::sample_row`] eight pixels at a time with AVX2 gathers, on as
@@ -391,7 +387,7 @@ impl Ground {
     /// them exact), so the output is bit-identical to the scalar path's.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn sample_row_avx2(
+    fn sample_row_avx2(
         &self,
         row: &mut [u8],
         lut: &[u8; 256],
@@ -405,6 +401,7 @@ impl Ground {
             || !self.h.is_power_of_two()
             || self.w > 1 << 15
             || self.h > 1 << 15
+            || self.px.len() != self.w as usize * self.h as usize
         {
             return 0;
         }
@@ -430,10 +427,17 @@ impl Ground {
             let gy = _mm256_sub_epi32(full, fy);
             let r0 = _mm256_sll_epi32(iy, shift);
             let r1 = _mm256_sll_epi32(iy1, shift);
-            let a = _mm256_i32gather_epi32::<4>(tex, _mm256_add_epi32(r0, ix));
-            let b = _mm256_i32gather_epi32::<4>(tex, _mm256_add_epi32(r0, ix1));
-            let c = _mm256_i32gather_epi32::<4>(tex, _mm256_add_epi32(r1, ix));
-            let d = _mm256_i32gather_epi32::<4>(tex, _mm256_add_epi32(r1, ix1));
+            // SAFETY: every lane's index is (iy << log2 w) + ix with ix < w and
+            // iy < h (masked by w - 1, h - 1; both powers of two, checked above),
+            // so below w * h = the texture's length.
+            let (a, b, c, d) = unsafe {
+                (
+                    _mm256_i32gather_epi32::<4>(tex, _mm256_add_epi32(r0, ix)),
+                    _mm256_i32gather_epi32::<4>(tex, _mm256_add_epi32(r0, ix1)),
+                    _mm256_i32gather_epi32::<4>(tex, _mm256_add_epi32(r1, ix)),
+                    _mm256_i32gather_epi32::<4>(tex, _mm256_add_epi32(r1, ix1)),
+                )
+            };
             let mul = _mm256_mullo_epi32;
             let lerp_rb = |p: __m256i, q: __m256i, wp: __m256i, wq: __m256i| {
                 let s = _mm256_add_epi32(
@@ -452,8 +456,11 @@ impl Ground {
             let g_t = lerp_g(green(a), green(b), gx, fx);
             let g_b = lerp_g(green(c), green(d), gx, fx);
             let g = lerp_g(g_t, g_b, gy, fy);
-            _mm256_storeu_si256(rb_out.as_mut_ptr() as *mut __m256i, rb);
-            _mm256_storeu_si256(g_out.as_mut_ptr() as *mut __m256i, g);
+            // SAFETY: each array holds exactly 8 u32 = one 256-bit store.
+            unsafe {
+                _mm256_storeu_si256(rb_out.as_mut_ptr() as *mut __m256i, rb);
+                _mm256_storeu_si256(g_out.as_mut_ptr() as *mut __m256i, g);
+            }
             let o = &mut row[24 * gi..24 * gi + 24];
             for k in 0..8 {
                 o[3 * k] = lut[(rb_out[k] & 255) as usize];
@@ -464,19 +471,6 @@ impl Ground {
             vv = _mm256_add_epi32(vv, sv);
         }
         8 * groups
-    }
-}
-
-/// Whether the AVX2 sampler can run on this CPU (checked once).
-fn cpu_has_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *AVX2.get_or_init(|| std::arch::is_x86_feature_detected!("avx2"))
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
     }
 }
 
@@ -613,7 +607,8 @@ mod tests {
 
     #[test]
     fn simd_sampler_is_bit_identical_to_the_scalar_one() {
-        if !cpu_has_avx2() {
+        let isa = Isa::detect_hardware();
+        if isa.level() < IsaLevel::Avx2 {
             eprintln!("no AVX2 on this CPU: only the scalar sampler runs, nothing to compare");
             return;
         }
@@ -639,7 +634,7 @@ mod tests {
             let mut a = vec![0u8; 37 * 3];
             let mut b = vec![0u8; 37 * 3];
             g.sample_row(&mut a, &lut, start, (du, dv), mx);
-            let done = g.sample_row_simd(&mut b, &lut, start, (du, dv));
+            let done = g.sample_row_simd(isa, &mut b, &lut, start, (du, dv));
             assert_eq!(done, 32);
             let rest = (start.0 + 32 * du, start.1 + 32 * dv);
             g.sample_row(&mut b[96..], &lut, rest, (du, dv), mx);

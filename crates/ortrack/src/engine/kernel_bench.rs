@@ -1,0 +1,174 @@
+//! Micro-benchmark of the engine's kernels at the network's shapes (behind
+//! [`super::bench::kernel_report`]; the kernels themselves are private to the crate).
+
+use std::fmt::Write as _;
+use std::time::Instant;
+
+use super::gemm::{Activation, Gemm, MatMul, PackedB};
+use super::pool::Workers;
+use crate::isa::Isa;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Times the engine's packed GEMM against the `gemm` crate at the ORTrack-DeiT
+/// shapes on 1 and 2 threads, and the GELU / softmax kernels, `reps` runs each
+/// (medians); returns the report as text. Run by hand:
+/// `cargo run --release -p ortrack --example engine_gemm_shapes [-- REPS]`.
+pub fn kernel_report(reps: usize) -> String {
+    let reps = reps.max(1);
+    let mut out = String::new();
+    let isa = Isa::detect();
+    let g = Gemm::new(isa);
+    let _ = writeln!(
+        out,
+        "isa {isa}; median of {reps} runs; GFLOP/s in parentheses"
+    );
+    let _ = writeln!(
+        out,
+        "{:<22} {:>18} {:>18} {:>18} {:>18}",
+        "m x n x k", "ours 1t", "gemm 1t", "ours 2t", "gemm 2t"
+    );
+    let shapes = [
+        ("qkv", 320, 576, 192),
+        ("proj", 320, 192, 192),
+        ("fc1", 320, 768, 192),
+        ("fc2", 320, 192, 768),
+        ("attn q k^T", 32, 320, 64),
+        ("attn p v", 32, 64, 320),
+        ("head conv1", 256, 768, 1728),
+        ("head conv2", 256, 128, 2304),
+        ("patch embed", 320, 192, 768),
+    ];
+    {
+        use super::kernels;
+        let v0: Vec<f32> = (0..320 * 768)
+            .map(|i| (i % 101) as f32 * 0.05 - 2.5)
+            .collect();
+        let mut v = v0.clone();
+        let t = Instant::now();
+        for _ in 0..reps {
+            v.copy_from_slice(&v0);
+            kernels::gelu(isa, &mut v);
+        }
+        let _ = writeln!(
+            out,
+            "gelu 320x768: {:.1} us",
+            t.elapsed().as_secs_f64() * 1e6 / reps as f64
+        );
+        let t = Instant::now();
+        for _ in 0..reps {
+            v.copy_from_slice(&v0);
+            for row in v.chunks_exact_mut(768) {
+                for c in row.chunks_exact_mut(32) {
+                    kernels::gelu(isa, c);
+                }
+            }
+        }
+        let _ = writeln!(
+            out,
+            "gelu 320x768 in 32-wide tiles: {:.1} us",
+            t.elapsed().as_secs_f64() * 1e6 / reps as f64
+        );
+        let mut s: Vec<f32> = (0..960 * 320)
+            .map(|i| (i % 37) as f32 * 0.1 - 2.0)
+            .collect();
+        let t = Instant::now();
+        for _ in 0..reps {
+            for row in s.chunks_exact_mut(320) {
+                kernels::softmax(isa, row);
+            }
+        }
+        let _ = writeln!(
+            out,
+            "softmax 960 rows x 320: {:.1} us",
+            t.elapsed().as_secs_f64() * 1e6 / reps as f64
+        );
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .expect("rayon threads");
+    for (name, m, n, k) in shapes {
+        let a: Vec<f32> = (0..m * k).map(|i| (i % 17) as f32 * 0.01).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| (i % 13) as f32 * 0.01).collect();
+        let pb = PackedB::from_strided(isa, &b, k, n, n, 1);
+        let mut c = vec![0f32; m * n];
+        let flop = 2.0 * (m * n * k) as f64;
+        let mut row = Vec::new();
+        for threads in [1usize, 2] {
+            let workers = Workers::new(threads).expect("engine threads");
+            workers.set_hot(true);
+            let mm = MatMul {
+                m,
+                a: &a,
+                lda: k,
+                b: &pb,
+                ldc: n,
+                accumulate: false,
+                act: Activation::None,
+            };
+            let ours = median(
+                (0..reps)
+                    .map(|_| {
+                        let t = Instant::now();
+                        g.run_par(&mm, &mut c, &workers);
+                        t.elapsed().as_secs_f64()
+                    })
+                    .collect(),
+            );
+            let par = if threads == 1 {
+                ::gemm::Parallelism::None
+            } else {
+                ::gemm::Parallelism::Rayon(threads)
+            };
+            let theirs = median(
+                (0..reps)
+                    .map(|_| {
+                        let t = Instant::now();
+                        // SAFETY: row-major m x k, k x n, m x n buffers of the right sizes.
+                        pool.install(|| unsafe {
+                            ::gemm::gemm(
+                                m,
+                                n,
+                                k,
+                                c.as_mut_ptr(),
+                                1,
+                                n as isize,
+                                false,
+                                a.as_ptr(),
+                                1,
+                                k as isize,
+                                b.as_ptr(),
+                                1,
+                                n as isize,
+                                0.0,
+                                1.0,
+                                false,
+                                false,
+                                false,
+                                par,
+                            )
+                        });
+                        t.elapsed().as_secs_f64()
+                    })
+                    .collect(),
+            );
+            row.push((ours, flop / ours / 1e9));
+            row.push((theirs, flop / theirs / 1e9));
+        }
+        let cell = |(s, gf): (f64, f64)| format!("{:7.1} us ({:5.1})", s * 1e6, gf);
+        let _ = writeln!(
+            out,
+            "{:<22} {:>18} {:>18} {:>18} {:>18}",
+            format!("{name} {m}x{n}x{k}"),
+            cell(row[0]),
+            cell(row[1]),
+            cell(row[2]),
+            cell(row[3])
+        );
+    }
+    out
+}
