@@ -5,9 +5,10 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use ortrack::engine::EngineKind;
-use ortrack::model::Weights;
-use ortrack::tracker::{TrackerParams, TrackingNetwork};
+use ortrack::backend::EngineKind;
+use ortrack::checkpoint::Weights;
+use ortrack::network::TrackingNetwork;
+use ortrack::tracker::TrackerParams;
 
 /// Where the bundled model lives in the repository.
 pub const MODEL_PATH: &str = "models/demo/ortrack_demo.safetensors";
@@ -59,6 +60,6 @@ pub fn network(
     kind: EngineKind,
     threads: usize,
 ) -> Result<Box<dyn TrackingNetwork>> {
-    ortrack::engine::network_from_weights(weights, kind, threads)
+    ortrack::backend::network_from_weights(weights, kind, threads)
         .with_context(|| format!("building the {kind} network from {}", weights.source()))
 }

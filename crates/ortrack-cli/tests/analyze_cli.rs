@@ -10,7 +10,7 @@ use serde_json::Value;
 const TOL_PCT: f64 = 1e-4;
 
 fn analyze(protocol: &str, extra: &[&str]) -> Value {
-    let m = ortrack::fixtures::require_fixtures().join("metrics/uav_tiny");
+    let m = ortrack_testing::fixtures().join("metrics/uav_tiny");
     let out = Command::new(env!("CARGO_BIN_EXE_ortrack"))
         .arg("analyze")
         .arg("--anno")
@@ -32,9 +32,7 @@ fn analyze(protocol: &str, extra: &[&str]) -> Value {
 }
 
 fn expected(name: &str) -> Value {
-    let p = ortrack::fixtures::require_fixtures()
-        .join("metrics")
-        .join(name);
+    let p = ortrack_testing::fixtures().join("metrics").join(name);
     serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
 }
 

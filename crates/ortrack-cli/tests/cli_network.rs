@@ -2,7 +2,7 @@
 
 use std::process::Command;
 
-use ortrack::model::Weights;
+use ortrack::checkpoint::Weights;
 
 fn ortrack() -> Command {
     Command::new(env!("CARGO_BIN_EXE_ortrack"))
@@ -10,7 +10,12 @@ fn ortrack() -> Command {
 
 #[test]
 fn forward_on_the_fixture_inputs_matches_the_reference() {
-    let fx = ortrack::fixtures::require_fixtures();
+    let Some(_) = ortrack_testing::full_fixtures(
+        "cli_network::forward_on_the_fixture_inputs_matches_the_reference",
+    ) else {
+        return;
+    };
+    let fx = ortrack_testing::fixtures();
     let dir = tempfile::tempdir().unwrap();
     // Convert first, and run forward on the converted file: checks both commands.
     let st = dir.path().join("d.safetensors");
@@ -62,7 +67,12 @@ fn forward_on_the_fixture_inputs_matches_the_reference() {
 
 #[test]
 fn profile_json_counts_the_inference_network() {
-    let fx = ortrack::fixtures::require_fixtures();
+    let Some(_) =
+        ortrack_testing::full_fixtures("cli_network::profile_json_counts_the_inference_network")
+    else {
+        return;
+    };
+    let fx = ortrack_testing::fixtures();
     let out = ortrack()
         .args(["profile", "--json", "--checkpoint"])
         .arg(fx.join("checkpoints/ortrack_deit.pth.tar"))
@@ -82,6 +92,11 @@ fn profile_json_counts_the_inference_network() {
 
 #[test]
 fn a_broken_checkpoint_is_a_clear_error() {
+    let Some(_) =
+        ortrack_testing::full_fixtures("cli_network::a_broken_checkpoint_is_a_clear_error")
+    else {
+        return;
+    };
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("junk.pth.tar");
     std::fs::write(&p, b"PK\x03\x04 definitely not a zip").unwrap();

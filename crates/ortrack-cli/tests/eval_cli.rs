@@ -10,7 +10,12 @@ fn ortrack() -> Command {
 
 #[test]
 fn eval_runs_a_generated_benchmark_and_resumes() {
-    let fixtures = ortrack::fixtures::require_fixtures();
+    let Some(_) =
+        ortrack_testing::full_fixtures("eval_cli::eval_runs_a_generated_benchmark_and_resumes")
+    else {
+        return;
+    };
+    let fixtures = ortrack_testing::fixtures();
     let ckpt: PathBuf = fixtures.join("checkpoints/ortrack_d_deit.pth.tar");
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("synth");
@@ -89,6 +94,10 @@ fn eval_runs_a_generated_benchmark_and_resumes() {
 
 #[test]
 fn eval_names_a_missing_checkpoint() {
+    let Some(_) = ortrack_testing::full_fixtures("eval_cli::eval_names_a_missing_checkpoint")
+    else {
+        return;
+    };
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("synth");
     assert!(ortrack()

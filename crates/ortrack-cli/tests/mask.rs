@@ -3,9 +3,7 @@
 use std::process::Command;
 
 fn ortrack() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_ortrack"));
-    c.env("ORTRACK_FIXTURES", ortrack::fixtures::require_fixtures());
-    c
+    Command::new(env!("CARGO_BIN_EXE_ortrack"))
 }
 
 #[test]

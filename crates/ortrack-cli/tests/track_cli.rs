@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn fixtures() -> PathBuf {
-    ortrack::fixtures::require_fixtures()
+    ortrack_testing::fixtures()
 }
 
 fn seq_dir() -> PathBuf {
@@ -18,7 +18,7 @@ fn ckpt() -> PathBuf {
 }
 
 fn reference_boxes() -> Vec<[f64; 4]> {
-    ortrack::fixtures::reference_track("deit6").boxes
+    ortrack_testing::reference_track(&ortrack_testing::fixtures(), "deit6").boxes
 }
 
 fn track(frames: &Path, init: &str, out: &Path, extra: &[&str]) -> Output {
@@ -63,6 +63,11 @@ const INIT: &str = "237,191,46,31";
 
 #[test]
 fn tracks_the_fixture_sequence_like_the_reference() {
+    let Some(_) =
+        ortrack_testing::full_fixtures("track_cli::tracks_the_fixture_sequence_like_the_reference")
+    else {
+        return;
+    };
     let out = tempfile::tempdir().unwrap();
     let boxes = out.path().join("boxes.txt");
     let times = out.path().join("times.txt");
@@ -117,6 +122,11 @@ fn tracks_the_fixture_sequence_like_the_reference() {
 
 #[test]
 fn a_corrupt_frame_stops_with_the_earlier_output_complete() {
+    let Some(_) = ortrack_testing::full_fixtures(
+        "track_cli::a_corrupt_frame_stops_with_the_earlier_output_complete",
+    ) else {
+        return;
+    };
     let d = copy_frames(8);
     std::fs::write(d.path().join("000006.png"), b"\x89PNG garbage").unwrap();
     let out = tempfile::tempdir().unwrap();
@@ -145,6 +155,11 @@ fn a_corrupt_frame_stops_with_the_earlier_output_complete() {
 
 #[test]
 fn frames_of_another_size_stop_with_a_clear_error() {
+    let Some(_) =
+        ortrack_testing::full_fixtures("track_cli::frames_of_another_size_stop_with_a_clear_error")
+    else {
+        return;
+    };
     let d = copy_frames(4);
     image::RgbImage::new(320, 180)
         .save(d.path().join("000005.png"))
@@ -160,6 +175,11 @@ fn frames_of_another_size_stop_with_a_clear_error() {
 
 #[test]
 fn bad_boxes_and_missing_frames_are_errors() {
+    let Some(_) =
+        ortrack_testing::full_fixtures("track_cli::bad_boxes_and_missing_frames_are_errors")
+    else {
+        return;
+    };
     let d = copy_frames(2);
     let out = tempfile::tempdir().unwrap();
     let boxes = out.path().join("b.txt");

@@ -7,9 +7,10 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use ortrack::data::FrameBuf;
-use ortrack::model::ModelConfig;
+use ortrack::network::ModelConfig;
+use ortrack::network::{HeadMaps, NetworkError, TrackingNetwork};
 use ortrack::preprocess::{CropSampler, Normalizer};
-use ortrack::tracker::{HeadMaps, NetworkError, Tracker, TrackerParams, TrackingNetwork};
+use ortrack::tracker::{Tracker, TrackerParams};
 use std::hint::black_box;
 use std::time::Duration;
 

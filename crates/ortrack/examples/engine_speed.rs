@@ -4,8 +4,8 @@
 use std::time::Instant;
 
 use ortrack::engine::{FastNetwork, SyntheticWeights};
-use ortrack::model::ModelConfig;
-use ortrack::tracker::{HeadMaps, TrackingNetwork};
+use ortrack::network::ModelConfig;
+use ortrack::network::{HeadMaps, TrackingNetwork};
 
 fn main() {
     let arg = |i: usize, d: usize| {

@@ -19,12 +19,13 @@ use image::codecs::gif::{GifEncoder, Repeat};
 use image::{Delay, Frame as GifFrame, RgbImage, RgbaImage};
 use serde::Serialize;
 
+use crate::backend::LoadError;
 use crate::data::draw::{draw_box, draw_label};
 use crate::data::synth::{self, OcclusionLevel, SynthConfig, SynthError, SynthFrame};
 use crate::data::{Frame, FrameBuf};
-use crate::engine::EngineError;
 use crate::eval::metrics::{self, BBox, MetricsError, Protocol, Scores};
-use crate::tracker::{Tracker, TrackerError, TrackerParams, TrackingNetwork};
+use crate::network::TrackingNetwork;
+use crate::tracker::{Tracker, TrackerError, TrackerParams};
 
 /// Seed of the demo sequence (disjoint from the bundled model's training seed
 /// and from the benchmark preset's 20250611).
@@ -54,7 +55,7 @@ pub enum DemoError {
     },
     /// The network could not be built.
     #[error("building the network: {0}")]
-    Network(#[from] EngineError),
+    Network(#[from] LoadError),
     /// The first frame has no ground truth (the target is not seen).
     #[error(
         "sequence {0}: the target is not visible in the first frame, nothing to initialise on"
@@ -237,7 +238,7 @@ pub fn score(seqs: &[TrackedSequence]) -> Result<DemoScores, DemoError> {
 pub fn track_synth(
     config: &SynthConfig,
     params: TrackerParams,
-    mut make_network: impl FnMut() -> Result<Box<dyn TrackingNetwork>, EngineError>,
+    mut make_network: impl FnMut() -> Result<Box<dyn TrackingNetwork>, LoadError>,
     mut on_sequence: impl FnMut(&TrackedSequence),
 ) -> Result<Vec<TrackedSequence>, DemoError> {
     let assets = synth::SynthAssets::load(config)?;

@@ -6,31 +6,61 @@
 //! training with occlusion-robust representations (ORR) and adaptive feature-based
 //! knowledge distillation (AFKD).
 //!
-//! The modules follow the data flow a user sees:
+//! Tracking a sequence takes a network and a tracker:
+//!
+//! ```no_run
+//! use ortrack::{load_network, EngineKind, FrameDir, Tracker, TrackerParams};
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let net = load_network("ORTrack-DeiT.pth.tar", EngineKind::Fast, 1)?;
+//! let mut tracker = Tracker::new(net, TrackerParams::default())?;
+//! let frames = FrameDir::open("sequence/img")?;
+//! tracker.initialize(&frames.load(0)?.view(), [237.0, 191.0, 46.0, 31.0])?;
+//! for i in 1..frames.len() {
+//!     let p = tracker.track(&frames.load(i)?.view())?;
+//!     println!("{:?} {:.3}", p.bbox, p.score);
+//! }
+//! # Ok(()) }
+//! ```
+//!
+//! The modules follow the data flow; the contract every implementation of the
+//! network shares is a leaf ([`network`]), its two implementations ([`model`],
+//! [`engine`]) depend on it and not on each other, and [`backend`] picks one.
 //!
 //! | module | what it holds |
 //! | --- | --- |
 //! | [`data`] | frames and boxes in: images, sequences, the synthetic benchmark |
 //! | [`preprocess`] | crops (`sample_target`), OpenCV-exact resizing, normalisation |
-//! | [`model`] | the network on candle: config, backbone, center head, weights |
-//! | [`engine`] | the fast CPU inference path of the same network |
+//! | [`network`] | the contract: `ModelConfig`, the parameter schema, `TrackingNetwork`, `HeadMaps`, profile |
+//! | [`checkpoint`] | reading and writing weights: `.pth` / `.pth.tar`, safetensors, `.npz` |
+//! | [`model`] | the network on candle (training, GPU, reference) |
+//! | [`engine`] | the fast CPU inference engine of the same network |
+//! | [`backend`] | choosing one of the two (`EngineKind`, `load_network`) |
+//! | [`isa`] | the CPU instruction-set token every SIMD path dispatches on |
 //! | [`tracker`] | the online tracker |
 //! | [`eval`] | benchmark readers, metrics, analysis, plots |
 //! | [`train`] | sampling, augmentation, masking, losses, training loops |
+//! | [`demo`] | the synthetic demo sequence and its scores |
 
 #![deny(unsafe_op_in_unsafe_fn)]
 #![deny(clippy::undocumented_unsafe_blocks)]
 
+pub mod backend;
+pub mod checkpoint;
 pub mod data;
 pub mod demo;
 pub mod engine;
 pub mod eval;
 pub mod files;
-pub mod fixtures;
 pub mod isa;
 pub mod model;
+pub mod network;
 pub mod preprocess;
 pub mod tracker;
 pub mod train;
 
+pub use backend::{load_network, network_from_weights, EngineKind, LoadError};
+pub use checkpoint::{Weights, WeightsError};
+pub use data::{Frame, FrameBuf, FrameDir};
 pub use isa::{Isa, IsaLevel};
+pub use network::{HeadMaps, ModelConfig, TrackingNetwork};
+pub use tracker::{Prediction, Tracker, TrackerError, TrackerParams};

@@ -18,7 +18,7 @@ use serde_json::Value;
 const TOL_PCT: f64 = 1e-4;
 
 fn metrics_dir() -> PathBuf {
-    ortrack::fixtures::require_fixtures().join("metrics")
+    ortrack_testing::fixtures().join("metrics")
 }
 
 fn run(protocol: Protocol) -> Analysis {

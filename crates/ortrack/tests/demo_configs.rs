@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use ortrack::model::ModelConfig;
+use ortrack::network::ModelConfig;
 use ortrack::train::config::RunConfig;
 
 fn load(name: &str) -> RunConfig {
@@ -73,7 +73,7 @@ fn bundled_model_is_the_demo_student() {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/demo/ortrack_demo.safetensors");
     let size = std::fs::metadata(&path).unwrap().len();
     assert!(size <= 10_000_000, "{} is {size} bytes", path.display());
-    let w = ortrack::model::Weights::load(&path).unwrap();
+    let w = ortrack::checkpoint::Weights::load(&path).unwrap();
     let student = load("demo_student.yaml");
     assert_eq!(w.config().unwrap(), student.model_config().unwrap());
     ortrack::model::OrTrack::from_weights(&w, &candle_core::Device::Cpu).unwrap();

@@ -10,8 +10,8 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use ortrack::engine::{FastNetwork, SyntheticWeights};
-use ortrack::model::ModelConfig;
-use ortrack::tracker::{HeadMaps, TrackingNetwork};
+use ortrack::network::ModelConfig;
+use ortrack::network::{HeadMaps, TrackingNetwork};
 
 struct Counting;
 

@@ -3,10 +3,9 @@
 
 use std::path::Path;
 
+use ortrack::checkpoint::Weights;
 use ortrack::engine::FastNetwork;
-use ortrack::fixtures::require_fixtures;
-use ortrack::model::Weights;
-use ortrack::tracker::{HeadMaps, TrackingNetwork};
+use ortrack::network::{argmax_first, HeadMaps, TrackingNetwork};
 use ortrack::{Isa, IsaLevel};
 use safetensors::{Dtype, SafeTensors};
 
@@ -21,35 +20,8 @@ fn f32s(st: &SafeTensors<'_>, name: &str) -> Vec<f32> {
         .collect()
 }
 
-fn max_abs(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
-}
-
-/// `CenterPredictor.cal_bbox`: first argmax of `score`, then (cx, cy, w, h).
-fn decode(maps: &HeadMaps, score: &[f32]) -> [f32; 4] {
-    let n = maps.feat_size * maps.feat_size;
-    let mut k = 0;
-    for i in 1..n {
-        if score[i] > score[k] {
-            k = i;
-        }
-    }
-    let fs = maps.feat_size as f32;
-    let (row, col) = ((k / maps.feat_size) as f32, (k % maps.feat_size) as f32);
-    [
-        (col + maps.offset[k]) / fs,
-        (row + maps.offset[n + k]) / fs,
-        maps.size[k],
-        maps.size[n + k],
-    ]
-}
-
 fn check(model: &str, ckpt: &Path, full_trace: bool) {
-    let dir = require_fixtures();
+    let dir = ortrack_testing::fixtures();
     let bytes = std::fs::read(dir.join("forward/forward.safetensors")).unwrap();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     let z = f32s(&st, "input.template");
@@ -70,7 +42,7 @@ fn check(model: &str, ckpt: &Path, full_trace: bool) {
         // Tolerances: fixtures README section 12 (f32 vs f64 of the reference differ by
         // ~1e-5, so 1e-4 on maps and 1e-3 on backbone_feat leave room for another
         // summation order; pred_boxes are normalised coordinates, 1e-5).
-        let feat = max_abs(&tr.backbone_feat, &g("backbone_feat"));
+        let feat = ortrack_testing::max_abs_diff(&tr.backbone_feat, &g("backbone_feat"));
         assert!(feat < 1e-3, "{tag} backbone_feat {feat}");
         if full_trace {
             for (name, ours) in [
@@ -78,7 +50,7 @@ fn check(model: &str, ckpt: &Path, full_trace: bool) {
                 ("block0_out", &tr.block0_out),
                 ("block_last_out", &tr.block_last_out),
             ] {
-                let d = max_abs(ours, &g(name));
+                let d = ortrack_testing::max_abs_diff(ours, &g(name));
                 // Same 1e-4 as backbone_feat/block outputs in README section 12.
                 assert!(d < 1e-4, "{tag} {name} {d}");
             }
@@ -88,15 +60,15 @@ fn check(model: &str, ckpt: &Path, full_trace: bool) {
             ("size_map", &out.size),
             ("offset_map", &out.offset),
         ] {
-            let d = max_abs(ours, &g(name));
+            let d = ortrack_testing::max_abs_diff(ours, &g(name));
             assert!(d < 1e-4, "{tag} {name} {d}");
         }
-        let boxes = decode(&out, &out.score);
-        let d = max_abs(&boxes, &g("pred_boxes"));
+        let boxes = out.box_at(argmax_first(&out.score));
+        let d = ortrack_testing::max_abs_diff(&boxes, &g("pred_boxes"));
         assert!(d < 1e-5, "{tag} pred_boxes {d}: {boxes:?}");
         let windowed: Vec<f32> = out.score.iter().zip(&hann).map(|(a, b)| a * b).collect();
-        let boxes = decode(&out, &windowed);
-        let d = max_abs(&boxes, &g("pred_boxes_hann"));
+        let boxes = out.box_at(argmax_first(&windowed));
+        let d = ortrack_testing::max_abs_diff(&boxes, &g("pred_boxes_hann"));
         assert!(d < 1e-5, "{tag} pred_boxes_hann {d}: {boxes:?}");
         // The tracking pass skips the last block's template rows (the head never
         // reads them); every search row is computed exactly as in the traced pass.
@@ -110,7 +82,12 @@ fn check(model: &str, ckpt: &Path, full_trace: bool) {
 
 #[test]
 fn ortrack_deit_matches_reference_forward() {
-    let dir = require_fixtures();
+    let Some(_) =
+        ortrack_testing::full_fixtures("engine_parity::ortrack_deit_matches_reference_forward")
+    else {
+        return;
+    };
+    let dir = ortrack_testing::fixtures();
     check(
         "deit12",
         &dir.join("checkpoints/ortrack_deit.pth.tar"),
@@ -120,7 +97,12 @@ fn ortrack_deit_matches_reference_forward() {
 
 #[test]
 fn ortrack_d_deit_matches_reference_forward() {
-    let dir = require_fixtures();
+    let Some(_) =
+        ortrack_testing::full_fixtures("engine_parity::ortrack_d_deit_matches_reference_forward")
+    else {
+        return;
+    };
+    let dir = ortrack_testing::fixtures();
     check(
         "deit6",
         &dir.join("checkpoints/ortrack_d_deit.pth.tar"),

@@ -5,7 +5,8 @@
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
-use ortrack::model::{parameter_specs, ModelConfig, OrTrack, OrTrackOutput, ParamKind};
+use ortrack::model::{OrTrack, OrTrackOutput};
+use ortrack::network::{parameter_specs, ModelConfig, ParamKind};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 

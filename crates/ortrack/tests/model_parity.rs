@@ -2,8 +2,10 @@
 //! and 6): both checkpoints, batch 1 and batch 3, every stored intermediate.
 
 use candle_core::{Device, Tensor};
-use ortrack::model::{decode_box, OrTrack, Weights};
-use ortrack::tracker::{HeadMaps, TrackingNetwork};
+use ortrack::checkpoint::Weights;
+use ortrack::model::OrTrack;
+use ortrack::network::argmax_first;
+use ortrack::network::{HeadMaps, TrackingNetwork};
 
 struct Fixture {
     weights: Weights,
@@ -12,7 +14,7 @@ struct Fixture {
 
 impl Fixture {
     fn load() -> Self {
-        let dir = ortrack::fixtures::require_fixtures().join("forward");
+        let dir = ortrack_testing::fixtures().join("forward");
         let path = dir.join("forward.safetensors");
         Self {
             weights: Weights::load(&path).unwrap(),
@@ -61,13 +63,7 @@ impl Fixture {
 fn max_abs_diff(ours: &Tensor, expected: &[f32], what: &str) -> f32 {
     let o = ours.flatten_all().unwrap().to_vec1::<f32>().unwrap();
     assert_eq!(o.len(), expected.len(), "{what}: element count");
-    o.iter()
-        .zip(expected)
-        .map(|(a, b)| (a - b).abs())
-        .fold(
-            0.0f32,
-            |m, d| if d.is_nan() { f32::INFINITY } else { m.max(d) },
-        )
+    ortrack_testing::max_abs_diff(&o, expected)
 }
 
 fn check(ours: &Tensor, fx: &Fixture, name: &str, tol: f32) {
@@ -98,9 +94,7 @@ const TOL_OFFSET: f32 = 1e-4;
 const TOL_BOXES: f32 = 1e-5;
 
 fn run_model(tag: &str, ckpt: &str, fx: &Fixture) {
-    let path = ortrack::fixtures::require_fixtures()
-        .join("checkpoints")
-        .join(ckpt);
+    let path = ortrack_testing::fixtures().join("checkpoints").join(ckpt);
     let mut model = OrTrack::load(&path, &Device::Cpu).unwrap();
 
     // Our normalisation of the uint8 crops reproduces the stored inputs bit for bit.
@@ -166,7 +160,7 @@ fn run_model(tag: &str, ckpt: &str, fx: &Fixture) {
     check(&o.offset_map, fx, &format!("{p}.offset_map"), TOL_OFFSET);
     check(&o.pred_boxes, fx, &format!("{p}.pred_boxes"), TOL_BOXES);
 
-    // The TrackingNetwork interface gives the same maps; decode_box on the Hann-windowed
+    // The TrackingNetwork interface gives the same maps; the box at the Hann-windowed
     // score reproduces the tracker's box.
     let mut maps = HeadMaps::default();
     TrackingNetwork::forward(
@@ -182,9 +176,9 @@ fn run_model(tag: &str, ckpt: &str, fx: &Fixture) {
     );
     let hann = fx.get("hann").1;
     let windowed: Vec<f32> = maps.score.iter().zip(&hann).map(|(s, h)| s * h).collect();
-    let b = decode_box(&windowed, &maps.size, &maps.offset, maps.feat_size);
+    let b = maps.box_at(argmax_first(&windowed));
     let expected = fx.get(&format!("{p}.pred_boxes_hann")).1;
-    for (ours, exp) in [b.cx, b.cy, b.w, b.h].iter().zip(&expected) {
+    for (ours, exp) in b.iter().zip(&expected) {
         assert!(
             (ours - exp).abs() <= TOL_BOXES,
             "{p}.pred_boxes_hann: {ours} vs {exp}"
@@ -207,10 +201,20 @@ fn run_model(tag: &str, ckpt: &str, fx: &Fixture) {
 
 #[test]
 fn ortrack_deit_matches_the_reference() {
+    let Some(_) =
+        ortrack_testing::full_fixtures("model_parity::ortrack_deit_matches_the_reference")
+    else {
+        return;
+    };
     run_model("deit12", "ortrack_deit.pth.tar", &Fixture::load());
 }
 
 #[test]
 fn ortrack_d_deit_matches_the_reference() {
+    let Some(_) =
+        ortrack_testing::full_fixtures("model_parity::ortrack_d_deit_matches_the_reference")
+    else {
+        return;
+    };
     run_model("deit6", "ortrack_d_deit.pth.tar", &Fixture::load());
 }

@@ -4,16 +4,20 @@
 use std::io::Write;
 use std::path::PathBuf;
 
-use ortrack::model::{ModelConfig, Weights, WeightsError};
+use ortrack::checkpoint::{Weights, WeightsError};
+use ortrack::network::ModelConfig;
 
 fn ckpt(name: &str) -> PathBuf {
-    ortrack::fixtures::require_fixtures()
-        .join("checkpoints")
-        .join(name)
+    ortrack_testing::fixtures().join("checkpoints").join(name)
 }
 
 #[test]
 fn official_checkpoints_load_with_their_keys_and_config() {
+    let Some(_) = ortrack_testing::full_fixtures(
+        "model_weights::official_checkpoints_load_with_their_keys_and_config",
+    ) else {
+        return;
+    };
     let w = Weights::load(ckpt("ortrack_deit.pth.tar")).unwrap();
     // 242 state-dict entries minus 12 int64 `num_batches_tracked` (fixtures README section 5).
     assert_eq!(w.len(), 242 - 12);
@@ -44,6 +48,11 @@ fn official_checkpoints_load_with_their_keys_and_config() {
 
 #[test]
 fn pos_embed_matches_the_reference_safetensors() {
+    let Some(_) = ortrack_testing::full_fixtures(
+        "model_weights::pos_embed_matches_the_reference_safetensors",
+    ) else {
+        return;
+    };
     let w = Weights::load(ckpt("ortrack_deit.pth.tar")).unwrap();
     let p = Weights::load(ckpt("deit_pos_embed.safetensors")).unwrap();
     assert_eq!(
@@ -56,6 +65,11 @@ fn pos_embed_matches_the_reference_safetensors() {
 
 #[test]
 fn converted_safetensors_round_trip_with_config() {
+    let Some(_) = ortrack_testing::full_fixtures(
+        "model_weights::converted_safetensors_round_trip_with_config",
+    ) else {
+        return;
+    };
     let dir = tempfile::tempdir().unwrap();
     let w = Weights::load(ckpt("ortrack_d_deit.pth.tar")).unwrap();
     // A reduced-heads config that inference could not guess: it must come back from metadata.
@@ -83,6 +97,11 @@ fn converted_safetensors_round_trip_with_config() {
 
 #[test]
 fn truncated_and_foreign_files_are_clear_errors() {
+    let Some(_) = ortrack_testing::full_fixtures(
+        "model_weights::truncated_and_foreign_files_are_clear_errors",
+    ) else {
+        return;
+    };
     let dir = tempfile::tempdir().unwrap();
     let bytes = std::fs::read(ckpt("ortrack_d_deit.pth.tar")).unwrap();
     for cut in [bytes.len() / 2, bytes.len() - 100, 10] {
@@ -112,6 +131,9 @@ fn truncated_and_foreign_files_are_clear_errors() {
 
 #[test]
 fn missing_key_is_named() {
+    let Some(_) = ortrack_testing::full_fixtures("model_weights::missing_key_is_named") else {
+        return;
+    };
     let mut w = Weights::load(ckpt("ortrack_d_deit.pth.tar")).unwrap();
     w.remove("backbone.blocks.3.mlp.fc2.weight");
     let e = w
@@ -139,6 +161,11 @@ fn write_torch_zip(path: &std::path::Path, pkl: &[u8]) {
 
 #[test]
 fn pickle_calling_an_arbitrary_global_is_refused() {
+    let Some(_) = ortrack_testing::full_fixtures(
+        "model_weights::pickle_calling_an_arbitrary_global_is_refused",
+    ) else {
+        return;
+    };
     let dir = tempfile::tempdir().unwrap();
     let marker = dir.path().join("pwned");
     // {'net': os.system('touch <marker>')}: GLOBAL 'os system', a string argument, REDUCE.

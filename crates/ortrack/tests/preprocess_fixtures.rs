@@ -13,7 +13,7 @@ struct Fixture {
 }
 
 fn load() -> Fixture {
-    let dir = ortrack::fixtures::require_fixtures().join("preprocess");
+    let dir = ortrack_testing::fixtures().join("preprocess");
     let frame = FrameBuf::load(dir.join("frame.png")).unwrap();
     let json: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.join("preprocess.json")).unwrap()).unwrap();
@@ -40,6 +40,11 @@ fn f32s(bytes: &[u8]) -> Vec<f32> {
 
 #[test]
 fn crops_masks_and_geometry_are_identical_to_the_reference() {
+    let Some(_) = ortrack_testing::full_fixtures(
+        "preprocess_fixtures::crops_masks_and_geometry_are_identical_to_the_reference",
+    ) else {
+        return;
+    };
     let fx = load();
     let st = SafeTensors::deserialize(&fx.tensors).unwrap();
     let frame = fx.frame.view();
@@ -152,6 +157,11 @@ fn crops_masks_and_geometry_are_identical_to_the_reference() {
 
 #[test]
 fn normalisation_is_bit_exact_on_every_level() {
+    let Some(_) = ortrack_testing::full_fixtures(
+        "preprocess_fixtures::normalisation_is_bit_exact_on_every_level",
+    ) else {
+        return;
+    };
     let fx = load();
     let st = SafeTensors::deserialize(&fx.tensors).unwrap();
     let lut_crop = tensor(&st, "lut.crop");

@@ -10,13 +10,14 @@ use std::path::PathBuf;
 
 use ortrack::data::{FrameBuf, FrameDir};
 use ortrack::engine::FastNetwork;
-use ortrack::tracker::{Tracker, TrackerParams, TrackingNetwork};
+use ortrack::network::TrackingNetwork;
+use ortrack::tracker::{Tracker, TrackerParams};
 
 /// Per-frame tolerance in pixels (see the module comment).
 const TOL_PX: f64 = 1e-2;
 
 fn fixtures() -> PathBuf {
-    ortrack::fixtures::require_fixtures()
+    ortrack_testing::fixtures()
 }
 
 fn frames() -> Vec<FrameBuf> {
@@ -26,7 +27,7 @@ fn frames() -> Vec<FrameBuf> {
 }
 
 fn reference(model: &str) -> (Vec<[f64; 4]>, Vec<f64>) {
-    let r = ortrack::fixtures::reference_track(model);
+    let r = ortrack_testing::reference_track(&ortrack_testing::fixtures(), model);
     (r.boxes, r.hann_response_rel_margin)
 }
 
@@ -104,20 +105,37 @@ fn stepwise(model: &str) {
 
 #[test]
 fn end_to_end_12_blocks() {
+    let Some(_) = ortrack_testing::full_fixtures("tracking_end_to_end::end_to_end_12_blocks")
+    else {
+        return;
+    };
     full_run("deit12");
 }
 
 #[test]
 fn end_to_end_6_blocks() {
+    let Some(_) = ortrack_testing::full_fixtures("tracking_end_to_end::end_to_end_6_blocks") else {
+        return;
+    };
     full_run("deit6");
 }
 
 #[test]
 fn each_frame_from_the_reference_state_12_blocks() {
+    let Some(_) = ortrack_testing::full_fixtures(
+        "tracking_end_to_end::each_frame_from_the_reference_state_12_blocks",
+    ) else {
+        return;
+    };
     stepwise("deit12");
 }
 
 #[test]
 fn each_frame_from_the_reference_state_6_blocks() {
+    let Some(_) = ortrack_testing::full_fixtures(
+        "tracking_end_to_end::each_frame_from_the_reference_state_6_blocks",
+    ) else {
+        return;
+    };
     stepwise("deit6");
 }

@@ -7,9 +7,10 @@
 use std::path::PathBuf;
 
 use ortrack::data::{FrameBuf, FrameDir};
-use ortrack::model::ModelConfig;
+use ortrack::network::ModelConfig;
+use ortrack::network::{HeadMaps, NetworkError, TrackingNetwork};
 use ortrack::tracker::decode::decode_windowed;
-use ortrack::tracker::{HeadMaps, NetworkError, Tracker, TrackerParams, TrackingNetwork};
+use ortrack::tracker::{Tracker, TrackerParams};
 use safetensors::SafeTensors;
 
 fn f32s(bytes: &[u8]) -> Vec<f32> {
@@ -51,7 +52,7 @@ impl TrackingNetwork for Replay {
 }
 
 fn tracking_dir() -> PathBuf {
-    ortrack::fixtures::require_fixtures().join("tracking")
+    ortrack_testing::fixtures().join("tracking")
 }
 
 fn frames() -> Vec<FrameBuf> {
@@ -135,19 +136,33 @@ fn check_trajectory(model: &str) {
 
 #[test]
 fn replayed_maps_give_the_reference_trajectory_12_blocks() {
+    let Some(_) = ortrack_testing::full_fixtures(
+        "tracking_replay::replayed_maps_give_the_reference_trajectory_12_blocks",
+    ) else {
+        return;
+    };
     check_trajectory("deit12");
 }
 
 #[test]
 fn replayed_maps_give_the_reference_trajectory_6_blocks() {
+    let Some(_) = ortrack_testing::full_fixtures(
+        "tracking_replay::replayed_maps_give_the_reference_trajectory_6_blocks",
+    ) else {
+        return;
+    };
     check_trajectory("deit6");
 }
 
 #[test]
 fn hann_window_and_windowed_decode_match_the_reference() {
+    let Some(_) = ortrack_testing::full_fixtures(
+        "tracking_replay::hann_window_and_windowed_decode_match_the_reference",
+    ) else {
+        return;
+    };
     let bytes =
-        std::fs::read(ortrack::fixtures::require_fixtures().join("forward/forward.safetensors"))
-            .unwrap();
+        std::fs::read(ortrack_testing::fixtures().join("forward/forward.safetensors")).unwrap();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     let get = |n: &str| f32s(st.tensor(n).unwrap().data());
     let want = get("hann");

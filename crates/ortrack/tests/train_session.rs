@@ -5,7 +5,8 @@
 use std::path::Path;
 
 use candle_core::Device;
-use ortrack::model::{OrTrack, Weights};
+use ortrack::checkpoint::Weights;
+use ortrack::model::OrTrack;
 use ortrack::train::config::RunConfig;
 use ortrack::train::session::{self, SessionOptions, StudentInit};
 use ortrack::train::trainer::RunOptions;

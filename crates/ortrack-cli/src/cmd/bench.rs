@@ -3,9 +3,11 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
+use ortrack::backend::{network_from_weights, EngineKind};
 use ortrack::engine::bench::{peak_rss_mb, time_forward, Latency};
-use ortrack::engine::{network_from_weights, EngineKind, FastNetwork};
-use ortrack::tracker::{TrackerParams, TrackingNetwork};
+use ortrack::engine::FastNetwork;
+use ortrack::network::TrackingNetwork;
+use ortrack::tracker::TrackerParams;
 
 /// Arguments of `ortrack bench`.
 #[derive(clap::Args)]

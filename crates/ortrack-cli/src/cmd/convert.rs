@@ -1,7 +1,8 @@
 //! `ortrack convert`: a checkpoint to our self-describing safetensors format.
 
 use anyhow::{Context, Result};
-use ortrack::model::{parameter_specs, Weights};
+use ortrack::checkpoint::Weights;
+use ortrack::network::parameter_specs;
 
 /// Arguments of `ortrack convert`.
 #[derive(clap::Args)]

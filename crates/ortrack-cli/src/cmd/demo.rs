@@ -5,9 +5,9 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
+use ortrack::backend::EngineKind;
 use ortrack::data::synth::{self, Preset, SynthConfig};
 use ortrack::demo::{self, AnnotatedGif};
-use ortrack::engine::EngineKind;
 use ortrack::eval::results::{format_boxes, write_atomic};
 
 /// Arguments of `ortrack demo`.
@@ -84,7 +84,7 @@ pub fn run(a: Args) -> Result<()> {
         demo::track_synth(
             &cfg,
             params,
-            || ortrack::engine::network_from_weights(&weights, a.engine, threads),
+            || ortrack::backend::network_from_weights(&weights, a.engine, threads),
             |s| bar.inc(s.boxes.len() as u64),
         )?
     } else {

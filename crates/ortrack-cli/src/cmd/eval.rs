@@ -5,12 +5,13 @@ use std::path::PathBuf;
 
 use anyhow::{anyhow, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
+use ortrack::backend::EngineKind;
 use ortrack::data::Frame;
-use ortrack::engine::EngineKind;
 use ortrack::eval::datasets::{self, same_sequence, BenchmarkKind, LoadOptions};
 use ortrack::eval::metrics::BBox;
 use ortrack::eval::runner::{run_benchmark, SequenceTracker, TrackError};
-use ortrack::tracker::{Tracker, TrackingNetwork};
+use ortrack::network::TrackingNetwork;
+use ortrack::tracker::Tracker;
 
 /// Arguments of `ortrack eval`.
 #[derive(clap::Args)]
@@ -107,7 +108,7 @@ pub fn run(args: Args) -> Result<()> {
         &args.output,
         jobs,
         || -> Result<EvalTracker, TrackError> {
-            let net = ortrack::engine::network_from_weights(&weights, engine, threads)?;
+            let net = ortrack::backend::network_from_weights(&weights, engine, threads)?;
             Ok(EvalTracker(Tracker::new(net, params)?))
         },
         Some(&bar),

@@ -4,10 +4,13 @@
 
 use anyhow::{bail, Context, Result};
 use candle_core::{Device, Tensor};
-use ortrack::engine::{EngineKind, FastNetwork};
-use ortrack::model::{ModelConfig, OrTrack, WeightTensor, Weights};
+use ortrack::backend::EngineKind;
+use ortrack::checkpoint::{WeightTensor, Weights};
+use ortrack::engine::FastNetwork;
+use ortrack::model::OrTrack;
+use ortrack::network::HeadMaps;
+use ortrack::network::ModelConfig;
 use ortrack::tracker::decode::decode_windowed;
-use ortrack::tracker::HeadMaps;
 
 /// Arguments of `ortrack forward`.
 #[derive(clap::Args)]

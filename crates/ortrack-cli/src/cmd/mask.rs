@@ -8,9 +8,6 @@ use ortrack::train::masking::{render_masked_templates, MaskStats, Masking, Maski
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-/// The fixture frame's default target (the patterned square with the yellow disc).
-const DEFAULT_BOX: [f64; 4] = [152.0, 87.0, 72.0, 49.0];
-
 /// Arguments of `ortrack mask`.
 #[derive(clap::Args)]
 pub struct Args {
@@ -36,7 +33,8 @@ pub struct Args {
     /// Number of masked examples in the grid.
     #[arg(long, default_value_t = 11)]
     pub examples: usize,
-    /// Image to cut the template from (default: the fixtures' `preprocess/frame.png`).
+    /// Image to cut the template from (default: the first frame of the demo
+    /// sequence, with its target as the box).
     #[arg(long)]
     pub image: Option<PathBuf>,
     /// Target box `x,y,w,h` in the image (required with `--image`).
@@ -84,20 +82,28 @@ pub fn run(a: Args) -> Result<()> {
         }
     }
     if let Some(out) = &a.out {
-        let (path, bbox) = match (&a.image, &a.bbox) {
-            (Some(p), Some(b)) => (p.clone(), [b[0], b[1], b[2], b[3]]),
+        let (frame, bbox) = match (&a.image, &a.bbox) {
+            (Some(p), Some(b)) => (
+                ortrack::data::FrameBuf::load(p)
+                    .with_context(|| format!("reading {}", p.display()))?,
+                [b[0], b[1], b[2], b[3]],
+            ),
             (Some(_), None) => bail!("--image needs --bbox x,y,w,h"),
             (None, b) => {
-                let dir = ortrack::fixtures::fixtures_dir().context(
-                    "no --image given and the fixtures (preprocess/frame.png) were not found; \
-                     set ORTRACK_FIXTURES or pass --image and --bbox",
-                )?;
-                let b = b.as_ref().map_or(DEFAULT_BOX, |b| [b[0], b[1], b[2], b[3]]);
-                (dir.join("preprocess/frame.png"), b)
+                // The first frame of the demo sequence (rendered in memory) and
+                // its target, unless a box is given.
+                let cfg = ortrack::demo::demo_synth_config();
+                let assets = ortrack::data::synth::SynthAssets::load(&cfg)?;
+                let f = ortrack::data::synth::SequenceRenderer::new(&cfg, &assets, 0)?.render(0);
+                let gt = ortrack::demo::gt_box(&f);
+                let b = b.as_ref().map_or(gt, |b| [b[0], b[1], b[2], b[3]]);
+                let (w, h) = f.image.dimensions();
+                (
+                    ortrack::data::FrameBuf::from_raw(f.image.into_raw(), w as usize, h as usize)?,
+                    b,
+                )
             }
         };
-        let frame = ortrack::data::FrameBuf::load(&path)
-            .with_context(|| format!("reading {}", path.display()))?;
         let crop = sample_target(&frame.view(), bbox, 2.0, a.template_size)
             .with_context(|| format!("cropping the template around {bbox:?}"))?;
         let template = Normalizer::imagenet().normalize(&crop.image);

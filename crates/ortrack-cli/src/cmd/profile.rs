@@ -1,8 +1,9 @@
 //! `ortrack profile`: exact parameter count and multiply-accumulates of a network.
 
 use anyhow::{Context, Result};
-use ortrack::model::profile::profile;
-use ortrack::model::{parameter_specs, ModelConfig, Weights};
+use ortrack::checkpoint::Weights;
+use ortrack::network::profile::profile;
+use ortrack::network::{parameter_specs, ModelConfig};
 
 /// Arguments of `ortrack profile`.
 #[derive(clap::Args)]

@@ -10,10 +10,11 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+use ortrack::backend::EngineKind;
 use ortrack::data::draw::{draw_box, draw_label};
 use ortrack::data::{FrameBuf, FrameDir};
-use ortrack::engine::EngineKind;
-use ortrack::tracker::{Tracker, TrackingNetwork};
+use ortrack::network::TrackingNetwork;
+use ortrack::tracker::Tracker;
 
 /// Arguments of `ortrack track`.
 #[derive(clap::Args, Debug)]

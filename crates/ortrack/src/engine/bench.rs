@@ -5,8 +5,8 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::tracker::network::NetworkError;
-use crate::tracker::{HeadMaps, TrackingNetwork};
+use crate::network::NetworkError;
+use crate::network::{HeadMaps, TrackingNetwork};
 
 /// Latency statistics over timed forward passes, in milliseconds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

@@ -1,8 +1,8 @@
-//! The fast CPU inference engine: the same network as [`crate::model`], built for
-//! batch-1 latency.
+//! The fast CPU inference engine: the ORTrack network of [`crate::network`] (the
+//! same as the candle model's), built for batch-1 latency.
 //!
-//! - [`FastNetwork`] implements [`crate::tracker::TrackingNetwork`]; build it from
-//!   any [`ParamSource`] (official key names) for any [`crate::model::ModelConfig`].
+//! - [`FastNetwork`] implements [`crate::network::TrackingNetwork`]; build it from
+//!   any [`ParamSource`] (official key names) for any [`crate::network::ModelConfig`].
 //! - Weights are packed once, at construction, into the GEMM microkernel's panel
 //!   layout ([`gemm`]); BatchNorm is folded into the head's convolutions; every
 //!   buffer is allocated at construction, so a forward pass does not allocate.
@@ -51,11 +51,10 @@ mod winograd;
 
 use std::path::Path;
 
-use crate::model::{ModelError, OrTrack, Weights, WeightsError};
-use crate::tracker::TrackingNetwork;
+use crate::checkpoint::{Weights, WeightsError};
 
 pub use network::{FastNetwork, Trace};
-pub use params::{inference_param_shapes, ParamSource, SyntheticWeights};
+pub use params::{ParamSource, SyntheticWeights};
 
 /// Failure to build the engine.
 #[derive(Debug, thiserror::Error)]
@@ -85,64 +84,11 @@ pub enum EngineError {
     /// The checkpoint could not be read.
     #[error(transparent)]
     Weights(#[from] WeightsError),
-    /// The candle network could not be built.
-    #[error(transparent)]
-    Model(#[from] ModelError),
 }
 
 impl ParamSource for Weights {
     fn param(&self, name: &str, shape: &[usize]) -> Result<&[f32], EngineError> {
         Ok(&self.require(name, shape)?.data)
-    }
-}
-
-/// Which implementation of the ORTrack network runs the forward passes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum EngineKind {
-    /// [`FastNetwork`], this module's engine (the default).
-    #[default]
-    Fast,
-    /// The candle network of [`crate::model`] on the CPU (the reference
-    /// implementation; its thread count is candle's own, not `threads`).
-    Candle,
-}
-
-impl std::fmt::Display for EngineKind {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            EngineKind::Fast => "fast",
-            EngineKind::Candle => "candle",
-        })
-    }
-}
-
-impl std::str::FromStr for EngineKind {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "fast" => Ok(EngineKind::Fast),
-            "candle" => Ok(EngineKind::Candle),
-            other => Err(format!(
-                "unknown engine {other:?} (available: fast, candle)"
-            )),
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn engine_kind_round_trips_through_its_name() {
-        for k in [EngineKind::Fast, EngineKind::Candle] {
-            assert_eq!(k.to_string().parse::<EngineKind>(), Ok(k));
-        }
-        assert!("onnx"
-            .parse::<EngineKind>()
-            .unwrap_err()
-            .contains("fast, candle"));
     }
 }
 
@@ -153,35 +99,5 @@ impl FastNetwork {
         let w = Weights::load(path)?;
         let cfg = w.config()?;
         Self::new(&cfg, &w, threads)
-    }
-}
-
-/// The network the tracker, `track`, `eval`, `forward` and `bench` run: the
-/// checkpoint at `path` on engine `kind` with `threads` threads (the fast engine's
-/// pool size; candle sizes its own pool from the machine or `RAYON_NUM_THREADS`).
-pub fn load_network(
-    path: impl AsRef<Path>,
-    kind: EngineKind,
-    threads: usize,
-) -> Result<Box<dyn TrackingNetwork>, EngineError> {
-    network_from_weights(&Weights::load(path)?, kind, threads)
-}
-
-/// [`load_network`] for weights already in memory (a bundled model, a checkpoint
-/// read once and shared by several trackers).
-pub fn network_from_weights(
-    weights: &Weights,
-    kind: EngineKind,
-    threads: usize,
-) -> Result<Box<dyn TrackingNetwork>, EngineError> {
-    match kind {
-        EngineKind::Fast => {
-            let cfg = weights.config()?;
-            Ok(Box::new(FastNetwork::new(&cfg, weights, threads)?))
-        }
-        EngineKind::Candle => Ok(Box::new(OrTrack::from_weights(
-            weights,
-            &candle_core::Device::Cpu,
-        )?)),
     }
 }

@@ -32,14 +32,13 @@ use std::time::Instant;
 
 use super::gemm::{Activation, Gemm, MatMul, PackedB, SendPtr};
 use super::kernels;
-use super::params::{ParamSource, BRANCHES};
+use super::params::ParamSource;
 use super::pool::Workers;
 use super::winograd::{self, WinogradConv3x3, WinogradJob, WinogradScratch};
 use super::EngineError;
 use crate::isa::Isa;
-use crate::model::ModelConfig;
-use crate::tracker::network::NetworkError;
-use crate::tracker::{HeadMaps, TrackingNetwork};
+use crate::network::schema::HEAD_BRANCHES;
+use crate::network::{check_inputs, HeadMaps, ModelConfig, NetworkError, TrackingNetwork};
 
 /// LayerNorm epsilon of the ViT blocks and final norm.
 const LN_EPS: f32 = 1e-6;
@@ -391,7 +390,7 @@ impl FastNetwork {
         let mut conv1_b: Vec<f32> = Vec::with_capacity(3 * widths[0]);
         let mut convs = Vec::with_capacity(3);
         let mut out = Vec::with_capacity(3);
-        for br in BRANCHES {
+        for br in HEAD_BRANCHES {
             let mut cin = d;
             let mut rest = Vec::with_capacity(3);
             for (l, &cout) in widths.iter().enumerate() {
@@ -503,22 +502,7 @@ impl FastNetwork {
         out: &mut HeadMaps,
         trace: Option<&mut Trace>,
     ) -> Result<(), NetworkError> {
-        let zl = 3 * self.cfg.template_size * self.cfg.template_size;
-        let sl = 3 * self.cfg.search_size * self.cfg.search_size;
-        if template.len() != zl {
-            return Err(NetworkError::InputSize {
-                what: "template",
-                got: template.len(),
-                expected: zl,
-            });
-        }
-        if search.len() != sl {
-            return Err(NetworkError::InputSize {
-                what: "search",
-                got: search.len(),
-                expected: sl,
-            });
-        }
+        check_inputs(&self.cfg, template, search)?;
         // Workers spin between the pass's ~100 parallel regions, park after it.
         self.workers.set_hot(true);
         self.forward_impl(template, search, out, trace);

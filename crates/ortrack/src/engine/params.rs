@@ -1,5 +1,6 @@
 //! Where the engine's parameters come from: any name -> tensor source with the
-//! official PyTorch key names (SPEC section 3).
+//! official PyTorch key names
+//! ([`crate::network::schema`]).
 
 use std::collections::HashMap;
 
@@ -7,68 +8,12 @@ use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
 use super::EngineError;
-use crate::model::ModelConfig;
+use crate::network::{parameter_specs, ModelConfig, ParamSpec};
 
 /// A source of named float32 tensors with the official ORTrack key names.
 pub trait ParamSource {
     /// The values of tensor `name`, which must have exactly `shape`.
     fn param(&self, name: &str, shape: &[usize]) -> Result<&[f32], EngineError>;
-}
-
-/// The head branches, in the official key suffixes: score (`ctr`), offset, size.
-pub const BRANCHES: [&str; 3] = ["ctr", "offset", "size"];
-
-/// Every tensor the inference network reads, with its shape, for `cfg`.
-pub fn inference_param_shapes(cfg: &ModelConfig) -> Vec<(String, Vec<usize>)> {
-    let d = cfg.embed_dim;
-    let p = cfg.patch_size;
-    let h = cfg.mlp_ratio * d;
-    let mut v: Vec<(String, Vec<usize>)> = vec![
-        ("backbone.patch_embed.proj.weight".into(), vec![d, 3, p, p]),
-        ("backbone.patch_embed.proj.bias".into(), vec![d]),
-        (
-            "backbone.pos_embed_z".into(),
-            vec![1, cfg.num_template_tokens(), d],
-        ),
-        (
-            "backbone.pos_embed_x".into(),
-            vec![1, cfg.num_search_tokens(), d],
-        ),
-    ];
-    for i in 0..cfg.depth {
-        let b = format!("backbone.blocks.{i}");
-        v.push((format!("{b}.norm1.weight"), vec![d]));
-        v.push((format!("{b}.norm1.bias"), vec![d]));
-        v.push((format!("{b}.attn.qkv.weight"), vec![3 * d, d]));
-        v.push((format!("{b}.attn.qkv.bias"), vec![3 * d]));
-        v.push((format!("{b}.attn.proj.weight"), vec![d, d]));
-        v.push((format!("{b}.attn.proj.bias"), vec![d]));
-        v.push((format!("{b}.norm2.weight"), vec![d]));
-        v.push((format!("{b}.norm2.bias"), vec![d]));
-        v.push((format!("{b}.mlp.fc1.weight"), vec![h, d]));
-        v.push((format!("{b}.mlp.fc1.bias"), vec![h]));
-        v.push((format!("{b}.mlp.fc2.weight"), vec![d, h]));
-        v.push((format!("{b}.mlp.fc2.bias"), vec![d]));
-    }
-    v.push(("backbone.norm.weight".into(), vec![d]));
-    v.push(("backbone.norm.bias".into(), vec![d]));
-    let w = cfg.head_widths();
-    for br in BRANCHES {
-        let mut cin = d;
-        for (l, &cout) in w.iter().enumerate() {
-            let n = format!("box_head.conv{}_{br}", l + 1);
-            v.push((format!("{n}.0.weight"), vec![cout, cin, 3, 3]));
-            v.push((format!("{n}.0.bias"), vec![cout]));
-            for s in ["weight", "bias", "running_mean", "running_var"] {
-                v.push((format!("{n}.1.{s}"), vec![cout]));
-            }
-            cin = cout;
-        }
-        let c = if br == "ctr" { 1 } else { 2 };
-        v.push((format!("box_head.conv5_{br}.weight"), vec![c, cin, 1, 1]));
-        v.push((format!("box_head.conv5_{br}.bias"), vec![c]));
-    }
-    v
 }
 
 /// Random parameters of the right names and shapes (seeded), scaled so activations
@@ -85,7 +30,7 @@ impl SyntheticWeights {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let n01 = Normal::new(0.0f32, 1.0).expect("unit normal");
         let mut tensors = HashMap::new();
-        for (name, shape) in inference_param_shapes(cfg) {
+        for ParamSpec { name, shape, .. } in parameter_specs(cfg) {
             let len: usize = shape.iter().product();
             let fan_in: usize = shape[1..].iter().product::<usize>().max(1);
             let mut draw = |scale: f32, offset: f32| -> Vec<f32> {

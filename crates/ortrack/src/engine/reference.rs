@@ -2,8 +2,9 @@
 //! (NCHW convolutions, explicit loops), to test [`super::FastNetwork`] on
 //! configurations the fixtures do not cover.
 
-use super::params::{ParamSource, BRANCHES};
-use crate::model::ModelConfig;
+use super::params::ParamSource;
+use crate::network::schema::HEAD_BRANCHES;
+use crate::network::ModelConfig;
 
 fn p64(src: &dyn ParamSource, name: &str, shape: &[usize]) -> Vec<f64> {
     src.param(name, shape)
@@ -172,7 +173,7 @@ pub(crate) fn forward(
     let s = fs * fs;
     let tz = cfg.num_template_tokens();
     let mut maps = Vec::new();
-    for br in BRANCHES {
+    for br in HEAD_BRANCHES {
         let mut cin = d;
         // chw[c][pos]
         let mut f: Vec<f64> = (0..d)

@@ -5,8 +5,9 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use super::layers::{BatchNorm2d, Conv2d};
-use super::params::{branch_out_channels, HEAD_BRANCHES};
 use super::ModelConfig;
+use crate::network::argmax_first;
+use crate::network::schema::{branch_out_channels, HEAD_BRANCHES};
 
 /// Lower clamp of the score and size maps (upper: `1 - SIGMOID_CLAMP`).
 pub const SIGMOID_CLAMP: f64 = 1e-4;
@@ -102,55 +103,6 @@ impl CenterHead {
             size_map: size,
             offset_map: offset,
         })
-    }
-}
-
-/// A box decoded from the head's maps (SPEC section 2, "box decode").
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct DecodedBox {
-    /// Row-major index of the argmax cell.
-    pub index: usize,
-    /// Centre x, normalised to the search crop.
-    pub cx: f32,
-    /// Centre y, normalised to the search crop.
-    pub cy: f32,
-    /// Width, normalised to the search crop.
-    pub w: f32,
-    /// Height, normalised to the search crop.
-    pub h: f32,
-}
-
-/// Index of the first maximum of `score` (`torch.max` semantics: the first maximal
-/// element wins; NaNs never win).
-pub fn argmax_first(score: &[f32]) -> usize {
-    let mut best = 0;
-    let mut best_v = f32::NEG_INFINITY;
-    for (i, &v) in score.iter().enumerate() {
-        if v > best_v {
-            best = i;
-            best_v = v;
-        }
-    }
-    best
-}
-
-/// Decodes one box from row-major maps of side `feat_size`: `score` (`F*F`, raw or
-/// Hann-windowed), `size` and `offset` (`2*F*F`, channel-major). The argmax cell
-/// `k` (first maximum) gives `(col, row) = (k % F, k / F)` and the box
-/// `((col + off_x[k]) / F, (row + off_y[k]) / F, w[k], h[k])`, in float32 like the
-/// reference.
-pub fn decode_box(score: &[f32], size: &[f32], offset: &[f32], feat_size: usize) -> DecodedBox {
-    let n = feat_size * feat_size;
-    debug_assert!(score.len() == n && size.len() == 2 * n && offset.len() == 2 * n);
-    let k = argmax_first(&score[..n]);
-    let f = feat_size as f32;
-    let (col, row) = ((k % feat_size) as f32, (k / feat_size) as f32);
-    DecodedBox {
-        index: k,
-        cx: (col + offset[k]) / f,
-        cy: (row + offset[n + k]) / f,
-        w: size[k],
-        h: size[n + k],
     }
 }
 

@@ -8,14 +8,8 @@
 //! depth is active.
 
 pub mod backbone;
-pub mod config;
 pub mod head;
 pub mod layers;
-pub mod npz;
-pub mod params;
-mod pickle;
-pub mod profile;
-pub mod weights;
 
 use std::collections::{HashMap, HashSet};
 
@@ -24,14 +18,12 @@ use candle_nn::VarBuilder;
 use rand::RngCore;
 
 pub use backbone::{Backbone, BackboneOutput};
-pub use config::ModelConfig;
-pub use head::{decode_box, decode_boxes, CenterHead, DecodedBox, HeadOutput};
-pub use params::{parameter_specs, ParamKind, ParamSpec};
-pub use pickle::PickleError;
-pub use weights::{WeightTensor, Weights, WeightsError};
+pub use head::{decode_boxes, CenterHead, HeadOutput};
 
-use crate::tracker::network::NetworkError;
-use crate::tracker::{HeadMaps, TrackingNetwork};
+use crate::checkpoint::{Weights, WeightsError};
+use crate::network::{
+    check_inputs, parameter_specs, HeadMaps, ModelConfig, NetworkError, TrackingNetwork,
+};
 
 /// Failure to build or run the candle model.
 #[derive(Debug, thiserror::Error)]
@@ -221,19 +213,8 @@ impl TrackingNetwork for OrTrack {
         out: &mut HeadMaps,
     ) -> Result<(), NetworkError> {
         let c = &self.config;
+        check_inputs(c, template, search)?;
         let (ts, ss) = (c.template_size, c.search_size);
-        for (what, got, expected) in [
-            ("template", template.len(), 3 * ts * ts),
-            ("search", search.len(), 3 * ss * ss),
-        ] {
-            if got != expected {
-                return Err(NetworkError::InputSize {
-                    what,
-                    got,
-                    expected,
-                });
-            }
-        }
         let backend = |e: candle_core::Error| NetworkError::Backend(e.to_string());
         let z = Tensor::from_slice(template, (1, 3, ts, ts), &self.device).map_err(backend)?;
         let x = Tensor::from_slice(search, (1, 3, ss, ss), &self.device).map_err(backend)?;

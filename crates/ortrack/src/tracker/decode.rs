@@ -2,7 +2,7 @@
 //! torch computes it), then `map_box_back` and `clip_box` (float64, as the
 //! reference's Python does). Fixtures README section 8 and section 11 items 3-7.
 
-use super::network::HeadMaps;
+use crate::network::{argmax_first, HeadMaps};
 
 /// The box decoded from one set of head maps.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -22,30 +22,13 @@ pub struct Decoded {
 /// The maps must hold `feat_size^2` (score) and `2 * feat_size^2` (size,
 /// offset) values and `window` `feat_size^2`; callers check this.
 pub fn decode_windowed(maps: &HeadMaps, window: &[f32], response: &mut Vec<f32>) -> Decoded {
-    let fs = maps.feat_size;
-    let n = fs * fs;
     response.clear();
     response.extend(window.iter().zip(&maps.score).map(|(&w, &s)| w * s));
-    let mut cell = 0;
-    let mut best = response[0];
-    for (k, &v) in response.iter().enumerate().skip(1) {
-        // Strictly greater: the first maximum wins, as torch.max does.
-        if v > best {
-            best = v;
-            cell = k;
-        }
-    }
-    let (row, col) = (cell / fs, cell % fs);
-    let f = fs as f32;
+    let cell = argmax_first(response);
     Decoded {
         cell,
-        score: best,
-        box_cxcywh: [
-            (col as f32 + maps.offset[cell]) / f,
-            (row as f32 + maps.offset[n + cell]) / f,
-            maps.size[cell],
-            maps.size[n + cell],
-        ],
+        score: response[cell],
+        box_cxcywh: maps.box_at(cell),
     }
 }
 

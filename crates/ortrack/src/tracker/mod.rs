@@ -15,7 +15,8 @@
 //! the per-frame size change. See [`TrackerParams::hold_below`].
 //!
 //! ```no_run
-//! # use ortrack::tracker::{Tracker, TrackerParams, TrackingNetwork};
+//! # use ortrack::tracker::{Tracker, TrackerParams};
+//! # use ortrack::network::TrackingNetwork;
 //! # use ortrack::data::FrameBuf;
 //! # fn demo(network: Box<dyn TrackingNetwork>, frames: &[FrameBuf]) -> Result<(), Box<dyn std::error::Error>> {
 //! let mut tracker = Tracker::new(network, TrackerParams::default())?;
@@ -29,18 +30,16 @@
 
 pub mod decode;
 pub mod hann;
-pub mod network;
 
 use std::time::{Duration, Instant};
 
-pub use network::{HeadMaps, NetworkError, TrackingNetwork};
-
 use crate::data::Frame;
+use crate::network::{HeadMaps, NetworkError, TrackingNetwork};
 use crate::preprocess::{CropError, CropGeometry, CropSampler, Normalizer};
 use decode::{box_in_crop_pixels, clip_box, decode_windowed, map_box_back};
 
 /// Tracking parameters (the reference's `lib/test/parameter/ostrack.py`).
-/// Crop sizes come from the network's [`crate::model::ModelConfig`].
+/// Crop sizes come from the network's [`crate::network::ModelConfig`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrackerParams {
     /// Template area factor (2.0): the template crop side is
@@ -496,7 +495,7 @@ impl<N: TrackingNetwork> Tracker<N> {
 mod tests {
     use super::*;
     use crate::data::FrameBuf;
-    use crate::model::ModelConfig;
+    use crate::network::ModelConfig;
 
     /// A network whose score peaks at a fixed cell with a fixed box.
     struct Fixed {

@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use crate::model::ModelConfig;
+use crate::network::ModelConfig;
 
 /// Metadata key holding the model config (JSON of [`ModelConfig`]) in our weight files.
 pub const MODEL_CONFIG_KEY: &str = "ortrack.config";

@@ -29,7 +29,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use crate::model::ModelConfig;
+use crate::network::ModelConfig;
 
 /// Errors of configuration loading.
 #[derive(Debug, thiserror::Error)]
@@ -540,7 +540,7 @@ mod tests {
 
     #[test]
     fn reference_configs_parse_with_their_values() {
-        let dir = crate::fixtures::require_fixtures();
+        let dir = ortrack_testing::fixtures();
         let c = RunConfig::load(&dir.join("config/ortrack_deit.yaml"), &[]).unwrap();
         assert_eq!(c.model_config().unwrap(), ModelConfig::ortrack_deit());
         assert_eq!(c.train.drop_path_rate, 0.0);

@@ -7,7 +7,7 @@
 //! the student (the reference code loses that gradient). This module checks that a
 //! student and a teacher can be paired and builds the [`Distillation`].
 
-use crate::model::ModelConfig;
+use crate::network::ModelConfig;
 use crate::train::config::RunConfig;
 use crate::train::losses::Afkd;
 use crate::train::trainer::{Distillation, TrainableNetwork};

@@ -18,7 +18,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-use crate::model::{WeightTensor, Weights};
+use crate::checkpoint::{WeightTensor, Weights};
 
 /// Errors of initialisation.
 #[derive(Debug, thiserror::Error)]
@@ -291,16 +291,18 @@ mod tests {
     use super::*;
     use candle_core::{DType, Device};
 
-    fn deit() -> Weights {
-        let dir = crate::fixtures::require_fixtures();
-        Weights::load(dir.join("checkpoints/deit_tiny_patch16_224_random.pth")).unwrap()
+    fn deit() -> Option<Weights> {
+        let dir = ortrack_testing::full_fixtures("train::init::tests")?;
+        Some(Weights::load(dir.join("checkpoints/deit_tiny_patch16_224_random.pth")).unwrap())
     }
 
     #[test]
     fn pos_embed_resize_matches_finetune_track() {
-        let dir = crate::fixtures::require_fixtures();
+        let Some(dir) = ortrack_testing::full_fixtures("train::init::tests") else {
+            return;
+        };
         let want = Weights::load(dir.join("checkpoints/deit_pos_embed.safetensors")).unwrap();
-        let w = deit();
+        let Some(w) = deit() else { return };
         for (key, side) in [("pos_embed_z", 8), ("pos_embed_x", 16)] {
             let got = resize_pos_embed(w.get("pos_embed").unwrap(), side).unwrap();
             let exp = &want.get(key).unwrap().data;
@@ -321,7 +323,7 @@ mod tests {
 
     #[test]
     fn imagenet_init_copies_the_backbone_and_only_the_model_blocks() {
-        let w = deit();
+        let Some(w) = deit() else { return };
         let vars = vec![
             (
                 "backbone.patch_embed.proj.weight".to_string(),

@@ -346,14 +346,14 @@ mod tests {
     }
 
     fn json() -> serde_json::Value {
-        let dir = crate::fixtures::require_fixtures();
+        let dir = ortrack_testing::fixtures();
         serde_json::from_str(&std::fs::read_to_string(dir.join("losses/losses.json")).unwrap())
             .unwrap()
     }
 
     #[test]
     fn prediction_loss_matches_the_reference_actor() {
-        let dir = crate::fixtures::require_fixtures();
+        let dir = ortrack_testing::fixtures();
         let t = load(&dir.join("losses/losses.safetensors"));
         let js = json();
         for case in ["caseA", "caseB"] {
@@ -409,7 +409,7 @@ mod tests {
     #[test]
     fn focal_loss_without_positives_is_the_unnormalised_negative_part() {
         // caseB target 1 has no positive pixel (centre rounds to column 16).
-        let dir = crate::fixtures::require_fixtures();
+        let dir = ortrack_testing::fixtures();
         let t = load(&dir.join("losses/losses.safetensors"));
         let pred = t["caseB.score_map"].narrow(0, 1, 1).unwrap();
         let target = t["caseB.heatmap"]
@@ -449,14 +449,14 @@ mod tests {
         assert!((scalar(&ok.iou.mean_all().unwrap()) - 1.0).abs() < 1e-7);
     }
 
-    fn orr_afkd() -> HashMap<String, Tensor> {
-        let dir = crate::fixtures::require_fixtures();
-        load(&dir.join("losses/orr_afkd_losses.safetensors"))
+    fn orr_afkd() -> Option<HashMap<String, Tensor>> {
+        let dir = ortrack_testing::full_fixtures("train::losses::tests (ORR / AFKD)")?;
+        Some(load(&dir.join("losses/orr_afkd_losses.safetensors")))
     }
 
     #[test]
     fn orr_loss_and_gradient_match_the_reference() {
-        let t = orr_afkd();
+        let Some(t) = orr_afkd() else { return };
         let clean = Var::from_tensor(&t["clean_feat"]).unwrap();
         let masked = Var::from_tensor(&t["masked_feat"]).unwrap();
         let loss = OrrLoss::default().loss(&clean, &masked, 64).unwrap();
@@ -485,7 +485,7 @@ mod tests {
 
     #[test]
     fn afkd_loss_and_student_gradient_match_the_reference() {
-        let t = orr_afkd();
+        let Some(t) = orr_afkd() else { return };
         let student = Var::from_tensor(&t["student_feat"]).unwrap();
         let teacher = Var::from_tensor(&t["teacher_feat"]).unwrap();
         let g = (1.0 - &t["giou"]).unwrap();
@@ -524,7 +524,7 @@ mod tests {
 
     #[test]
     fn afkd_with_rho_zero_is_plain_feature_distillation() {
-        let t = orr_afkd();
+        let Some(t) = orr_afkd() else { return };
         let kd = Afkd {
             rho: 0.0,
             ..Afkd::default()

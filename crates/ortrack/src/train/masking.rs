@@ -680,13 +680,13 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     fn stats_fixture() -> serde_json::Value {
-        let dir = crate::fixtures::require_fixtures();
+        let dir = ortrack_testing::fixtures();
         let text = std::fs::read_to_string(dir.join("masking/masking_stats.json")).unwrap();
         serde_json::from_str(&text).unwrap()
     }
 
     fn f64_tensor(name: &str) -> (Vec<usize>, Vec<f64>) {
-        let dir = crate::fixtures::require_fixtures();
+        let dir = ortrack_testing::fixtures();
         let bytes = std::fs::read(dir.join("masking/cox_intensity.safetensors")).unwrap();
         let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
         let t = st.tensor(name).unwrap();

@@ -11,7 +11,9 @@ use candle_nn::{VarBuilder, VarMap};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::model::{ModelConfig, OrTrack, Weights};
+use crate::checkpoint::Weights;
+use crate::model::OrTrack;
+use crate::network::ModelConfig;
 use crate::train::config::RunConfig;
 use crate::train::data::loader::{BatchStream, LoaderConfig, PairSource};
 use crate::train::data::processing::{Processing, ProcessingConfig};

@@ -23,7 +23,7 @@ use candle_nn::VarMap;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::model::ModelConfig;
+use crate::network::ModelConfig;
 use crate::train::checkpoint::{self, CheckpointError, TrainState, TRAIN_STATE_KEY};
 use crate::train::config::RunConfig;
 use crate::train::logging::{EventWriter, MetricsLog};

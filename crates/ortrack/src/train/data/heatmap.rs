@@ -138,7 +138,7 @@ mod tests {
 
     #[test]
     fn heatmaps_match_reference_exactly() {
-        let dir = crate::fixtures::require_fixtures();
+        let dir = ortrack_testing::fixtures();
         let bytes = std::fs::read(dir.join("losses/losses.safetensors")).unwrap();
         let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
         let mut saw_lost_peak = false;

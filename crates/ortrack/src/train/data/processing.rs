@@ -25,7 +25,7 @@ use rand_distr::StandardNormal;
 
 use super::heatmap::generate_heatmap;
 use super::{BoxXywh, DataError, RgbFrame};
-use crate::model::ModelConfig;
+use crate::network::ModelConfig;
 use crate::preprocess::{sample_target, Crop};
 
 pub use crate::preprocess::{IMAGENET_MEAN, IMAGENET_STD};

@@ -5,7 +5,12 @@
 //! [`crate::model`] and the fast CPU engine in [`crate::engine`]) implement
 //! [`TrackingNetwork`], so the tracker, `track`, `eval` and `demo` can run on either.
 
-use crate::model::ModelConfig;
+pub mod config;
+pub mod profile;
+pub mod schema;
+
+pub use config::ModelConfig;
+pub use schema::{parameter_specs, ParamKind, ParamSpec};
 
 /// The center head's outputs for one search crop (batch 1), row-major over the
 /// `feat_size x feat_size` grid (token `k` is row `k / feat_size`, column `k % feat_size`).
@@ -24,6 +29,23 @@ pub struct HeadMaps {
 }
 
 impl HeadMaps {
+    /// The box at `cell` (row-major index `row * feat_size + col`): `((col + off_x)
+    /// / F, (row + off_y) / F, w, h)` with `F = feat_size`, i.e. `(cx, cy, w, h)`
+    /// normalised to the search crop, in float32 like the reference's `cal_bbox`.
+    /// `cell` must be below `feat_size^2`.
+    pub fn box_at(&self, cell: usize) -> [f32; 4] {
+        let fs = self.feat_size;
+        let n = fs * fs;
+        let f = fs as f32;
+        let (row, col) = ((cell / fs) as f32, (cell % fs) as f32);
+        [
+            (col + self.offset[cell]) / f,
+            (row + self.offset[n + cell]) / f,
+            self.size[cell],
+            self.size[n + cell],
+        ]
+    }
+
     /// Maps of side `feat_size`, zero-filled, ready to be written by a network.
     pub fn zeros(feat_size: usize) -> Self {
         let n = feat_size * feat_size;
@@ -89,4 +111,41 @@ pub enum NetworkError {
     /// The backend failed (candle error, device error, ...).
     #[error("network backend: {0}")]
     Backend(String),
+}
+
+/// Index of the first maximum of `values` (`torch.max` semantics: the first
+/// maximal element wins); NaNs never win; 0 for an empty or all-NaN slice.
+pub fn argmax_first(values: &[f32]) -> usize {
+    let mut best = 0;
+    let mut best_v = f32::NEG_INFINITY;
+    for (i, &v) in values.iter().enumerate() {
+        if v > best_v {
+            best = i;
+            best_v = v;
+        }
+    }
+    best
+}
+
+/// Checks that `template` and `search` hold the `3 * size^2` values of one
+/// normalised CHW crop each for `cfg` (what [`TrackingNetwork::forward`] takes).
+pub fn check_inputs(
+    cfg: &ModelConfig,
+    template: &[f32],
+    search: &[f32],
+) -> Result<(), NetworkError> {
+    let (ts, ss) = (cfg.template_size, cfg.search_size);
+    for (what, got, expected) in [
+        ("template", template.len(), 3 * ts * ts),
+        ("search", search.len(), 3 * ss * ss),
+    ] {
+        if got != expected {
+            return Err(NetworkError::InputSize {
+                what,
+                got,
+                expected,
+            });
+        }
+    }
+    Ok(())
 }

@@ -3,7 +3,7 @@
 //! - PyTorch zip checkpoints (`*.pth.tar`, `*.pth`): the ORTrack/OSTrack training
 //!   format `{'net': state_dict, 'epoch': ..}`, the DeiT release format
 //!   `{'model': state_dict}` and bare state dicts. They are read through the restricted
-//!   unpickler of [`super::pickle`], which builds tensors and plain containers only and
+//!   unpickler of `pickle`, which builds tensors and plain containers only and
 //!   refuses every other global, so loading a checkpoint never runs code.
 //! - safetensors, with the [`ModelConfig`] as JSON in the metadata (key
 //!   [`CONFIG_METADATA_KEY`]) for our own files, so a file is self-describing.
@@ -16,8 +16,13 @@ use std::collections::{BTreeMap, HashMap};
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
-use super::pickle::{self, PickleError, StorageDtype, TensorRef, Value};
-use super::ModelConfig;
+pub mod npz;
+mod pickle;
+
+pub use pickle::PickleError;
+
+use crate::network::ModelConfig;
+use pickle::{StorageDtype, TensorRef, Value};
 
 /// safetensors metadata key under which our files store the [`ModelConfig`] as JSON.
 pub const CONFIG_METADATA_KEY: &str = "ortrack.config";
@@ -125,7 +130,7 @@ impl Weights {
 
     /// Loads a checkpoint: a PyTorch zip pickle (`.pth.tar` / `.pth`: `{'net': sd}`,
     /// `{'model': sd}` or a bare state dict), a safetensors file, or a ViT `.npz` in
-    /// the AugReg / big_vision layout (read under timm's names, see [`super::npz`]). The format is
+    /// the AugReg / big_vision layout (read under timm's names, see [`npz`]). The format is
     /// recognised from the content, not the file name.
     pub fn load(path: impl AsRef<Path>) -> Result<Weights, WeightsError> {
         let path = path.as_ref();
@@ -142,7 +147,7 @@ impl Weights {
         let path = path.as_ref();
         let w = if bytes.starts_with(b"PK\x03\x04") {
             if zip_is_npz(bytes) {
-                super::npz::load_npz(path, bytes)?
+                npz::load_npz(path, bytes)?
             } else {
                 load_torch_zip(path, bytes)?
             }
@@ -485,7 +490,7 @@ fn zip_is_npz(bytes: &[u8]) -> bool {
             .file_names()
             .filter_map(|n| n.ok().map(|n| n.into_owned()))
             .collect();
-        super::npz::is_npz(names.iter().map(String::as_str))
+        npz::is_npz(names.iter().map(String::as_str))
     })
 }
 

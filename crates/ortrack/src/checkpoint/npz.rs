@@ -30,7 +30,7 @@ use std::collections::HashMap;
 use std::io::Read;
 use std::path::Path;
 
-use super::weights::{WeightTensor, Weights, WeightsError};
+use super::{WeightTensor, Weights, WeightsError};
 
 /// Whether a zip archive with these entry names is an `.npz` (arrays only, no
 /// PyTorch `data.pkl`).
@@ -508,7 +508,9 @@ mod tests {
     /// twelve blocks and three heads of 64.
     #[test]
     fn deit_fixture_in_the_augreg_layout_reads_back_exactly() {
-        let dir = crate::fixtures::require_fixtures();
+        let Some(dir) = ortrack_testing::full_fixtures("checkpoint::npz::tests") else {
+            return;
+        };
         let w = Weights::load(dir.join("checkpoints/deit_tiny_patch16_224_random.pth")).unwrap();
         let (d, h, hd) = (192usize, 3usize, 64usize);
         let mut arrays: Vec<(String, Vec<usize>, Vec<f32>)> = Vec::new();

@@ -16,7 +16,7 @@
 //! counted**; parameters are those of leaf modules, so the backbone's own
 //! `nn.Parameter`s `pos_embed_z` / `pos_embed_x` are not counted either.
 
-use super::params::{branch_out_channels, parameter_specs, ParamKind, HEAD_BRANCHES};
+use super::schema::{branch_out_channels, parameter_specs, ParamKind, HEAD_BRANCHES};
 use super::ModelConfig;
 
 /// Counts for one component.

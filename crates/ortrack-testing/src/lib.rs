@@ -1,0 +1,150 @@
+//! Test support shared by ortrack's test suites: where the reference fixtures are,
+//! the reference tracker's recorded run, and float comparisons. A dev-dependency of
+//! the `ortrack` and `ortrack-cli` crates; nothing here is shipped.
+//!
+//! Two fixture sets:
+//! - the **small set** (metrics, masking statistics, losses, configurations) is
+//!   committed in the repository's `fixtures/`, so its tests always run;
+//! - the **full set** (checkpoints, forward passes, crops, the tracking sequence) is
+//!   found at `$ORTRACK_FIXTURES` or `<repository>/../shared/fixtures`. A test that
+//!   needs it calls [`full_fixtures`], which without it prints a skip line that names
+//!   the test (straight to the standard error, past the test harness's capture) and
+//!   returns `None`; with `CI` set in the environment it panics instead, so CI
+//!   cannot pass by skipping.
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// Environment variable that points at the full fixture set.
+pub const FIXTURES_ENV: &str = "ORTRACK_FIXTURES";
+
+/// The repository root (this crate sits at `crates/ortrack-testing`).
+pub fn repo_root() -> PathBuf {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    p.canonicalize().unwrap_or(p)
+}
+
+/// The full fixture set, if present: `$ORTRACK_FIXTURES` (if set, it must be a
+/// folder), else `<repository>/../shared/fixtures`.
+pub fn full_fixtures_dir() -> Option<PathBuf> {
+    if let Some(p) = std::env::var_os(FIXTURES_ENV) {
+        let p = PathBuf::from(p);
+        return p.is_dir().then_some(p);
+    }
+    let p = repo_root().join("../shared/fixtures");
+    p.is_dir().then(|| p.canonicalize().unwrap_or(p))
+}
+
+/// A folder holding at least the small fixture set: the full set when present (it
+/// is the source of truth, and may be another seed's), else the committed copy.
+pub fn fixtures() -> PathBuf {
+    full_fixtures_dir().unwrap_or_else(|| repo_root().join("fixtures"))
+}
+
+/// Tests skipped so far in this test binary for want of the full set.
+static SKIPPED: AtomicUsize = AtomicUsize::new(0);
+
+/// The full fixture set for `test`, or `None` after a loud skip line; a panic
+/// instead when `CI` is set (CI has the fixtures and must not skip).
+pub fn full_fixtures(test: &str) -> Option<PathBuf> {
+    if let Some(p) = full_fixtures_dir() {
+        return Some(p);
+    }
+    if std::env::var_os("CI").is_some() {
+        panic!(
+            "{test}: the full reference fixtures were not found (${FIXTURES_ENV} or \
+             <repo>/../shared/fixtures), and CI must not skip parity tests"
+        );
+    }
+    let n = SKIPPED.fetch_add(1, Ordering::Relaxed) + 1;
+    // Straight to the file descriptor: the harness captures `eprintln!`.
+    let _ = writeln!(
+        std::io::stderr(),
+        "ortrack-testing: SKIPPED {test} (skip #{n} in this test binary): it needs the full \
+         reference fixtures; set {FIXTURES_ENV} to their folder or put them at \
+         <repo>/../shared/fixtures"
+    );
+    None
+}
+
+/// `max |a_i - b_i|` of two equally long slices (NaN if either side has a NaN
+/// where the other does not, so a comparison against a bound fails).
+pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len(), "compared slices differ in length");
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, |m, d| if d.is_nan() || d > m { d } else { m })
+}
+
+/// The reference tracker's run on the fixture sequence, as recorded in
+/// `tracking/tracking.json` for one model.
+#[derive(Debug, Clone)]
+pub struct ReferenceTrack {
+    /// `boxes_xywh`: the box of every frame (frame 0: the initial box).
+    pub boxes: Vec<[f64; 4]>,
+    /// `hann_response_rel_margin`: per frame, how far the windowed score maximum
+    /// stands above the runner-up, relative (`NaN` where the file has `null`).
+    pub hann_response_rel_margin: Vec<f64>,
+}
+
+/// [`ReferenceTrack`] of `model` (`deit12` or `deit6`) from the fixture folder
+/// `dir`; a missing file or key is a panic naming it.
+pub fn reference_track(dir: &Path, model: &str) -> ReferenceTrack {
+    let path = dir.join("tracking/tracking.json");
+    let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let j: serde_json::Value =
+        serde_json::from_slice(&bytes).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let array = |key: &str| {
+        j[model][key]
+            .as_array()
+            .unwrap_or_else(|| panic!("{}: no array {model}.{key}", path.display()))
+            .clone()
+    };
+    let boxes = array("boxes_xywh")
+        .iter()
+        .map(|b| {
+            let v: Vec<f64> = b
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(|x| x.as_f64())
+                .collect();
+            v.try_into()
+                .unwrap_or_else(|v| panic!("{}: box {v:?} is not 4 numbers", path.display()))
+        })
+        .collect();
+    let hann_response_rel_margin = array("hann_response_rel_margin")
+        .iter()
+        .map(|m| m.as_f64().unwrap_or(f64::NAN))
+        .collect();
+    ReferenceTrack {
+        boxes,
+        hann_response_rel_margin,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_committed_small_set_is_there() {
+        let d = repo_root().join("fixtures");
+        for f in [
+            "metrics/expected_pytracking.json",
+            "masking/masking_stats.json",
+            "losses/losses.json",
+            "config/ortrack_deit.yaml",
+        ] {
+            assert!(d.join(f).is_file(), "{} missing", d.join(f).display());
+        }
+    }
+
+    #[test]
+    fn max_abs_diff_sees_nan() {
+        assert_eq!(max_abs_diff(&[1.0, 2.0], &[1.5, 2.0]), 0.5);
+        assert!(max_abs_diff(&[1.0, f32::NAN], &[1.0, 2.0]).is_nan());
+    }
+}
