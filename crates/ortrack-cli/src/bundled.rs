@@ -1,6 +1,5 @@
-//! The bundled demo model (`models/demo/ortrack_demo.safetensors`, see its
-//! `MODEL_CARD.md`), embedded in the binary so that `demo`, `track` and `eval`
-//! work without a download or a path.
+//! The bundled demo model ([`ortrack::bundled`]) as the CLI's commands load it:
+//! `demo`, `track` and `eval` work without a download or a path.
 
 use std::path::Path;
 
@@ -10,32 +9,17 @@ use ortrack::model::Weights;
 use ortrack::tracker::{TrackerParams, TrackingNetwork};
 
 /// Where the bundled model lives in the repository.
-pub const MODEL_PATH: &str = "models/demo/ortrack_demo.safetensors";
+pub use ortrack::bundled::MODEL_PATH;
 
-/// The bundled model's safetensors bytes (config in the metadata).
-const MODEL_BYTES: &[u8] = include_bytes!(concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../../models/demo/ortrack_demo.safetensors"
-));
-
-/// The tracker parameters the bundled model runs with: the reference's crop
-/// factors, plus the three state-update guards at the values chosen for it on
-/// validation scenes (bench preset, seeds 101 and 202; see the model card).
-/// Its confidence drops below 0.3 when the target is hidden, and its size
-/// output is unreliable below 0.5.
+/// The tracker parameters the bundled model runs with
+/// ([`ortrack::bundled::tracker_params`]).
 pub fn tracker_params() -> TrackerParams {
-    TrackerParams {
-        hold_below: 0.3,
-        keep_size_below: 0.5,
-        max_size_step: 1.03,
-        ..TrackerParams::default()
-    }
+    ortrack::bundled::tracker_params()
 }
 
 /// The bundled model's weights.
 pub fn weights() -> Result<Weights> {
-    Weights::from_bytes(MODEL_PATH, MODEL_BYTES)
-        .context("the bundled demo model is not a valid checkpoint")
+    ortrack::bundled::weights().context("the bundled demo model is not a valid checkpoint")
 }
 
 /// The weights of `checkpoint`, or the bundled model's when it is `None` (and

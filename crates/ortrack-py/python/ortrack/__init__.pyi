@@ -1,0 +1,6 @@
+from ._ortrack import BUNDLED_MODEL as BUNDLED_MODEL
+from ._ortrack import Tracker as Tracker
+from ._ortrack import analyze as analyze
+from ._ortrack import synth as synth
+
+__all__ = ["BUNDLED_MODEL", "Tracker", "analyze", "synth"]

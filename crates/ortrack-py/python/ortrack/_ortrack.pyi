@@ -1,0 +1,96 @@
+"""Type stubs of the native module (re-exported by ``ortrack``)."""
+
+import os
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import numpy.typing as npt
+
+Box = Tuple[float, float, float, float]
+BoxLike = Union[Sequence[float], npt.NDArray[Any]]
+PathLike = Union[str, "os.PathLike[str]"]
+
+#: The repository path of the bundled demo model (its name in messages).
+BUNDLED_MODEL: str
+
+class Tracker:
+    """ORTrack on numpy frames.
+
+    Without ``checkpoint``: the bundled demo model with its tuned state-update
+    guards (as ``ortrack track`` without ``--checkpoint``); with one: the
+    reference tracker (guards off). ``threads=0`` uses every core. Frames are
+    ``uint8`` arrays of shape ``(H, W, 3)``, RGB, or BGR with ``bgr=True``.
+
+    Raises ``FileNotFoundError`` for a missing checkpoint and ``ValueError`` for
+    an unreadable one or a bad parameter.
+    """
+
+    def __init__(
+        self,
+        checkpoint: Optional[PathLike] = None,
+        engine: str = "fast",
+        threads: int = 1,
+        hold_below: Optional[float] = None,
+        keep_size_below: Optional[float] = None,
+        max_size_step: Optional[float] = None,
+        reference_tracker: bool = False,
+        bgr: bool = False,
+    ) -> None: ...
+    def initialize(self, frame: npt.NDArray[np.uint8], box: BoxLike) -> None:
+        """Starts tracking the target in ``box`` (``[x, y, w, h]`` pixels).
+
+        Raises ``TypeError`` (not a uint8 array) or ``ValueError`` (shape not
+        ``(H, W, 3)``, box with NaN or zero size, box outside the frame).
+        """
+    def track(self, frame: npt.NDArray[np.uint8]) -> Tuple[Box, float]:
+        """Tracks into ``frame``: ``((x, y, w, h), score)``.
+
+        Raises ``ValueError`` before ``initialize``, or for a frame of another
+        size than the first, and as ``initialize`` for bad frames.
+        """
+    @property
+    def state(self) -> Optional[Box]:
+        """The current box, or None before ``initialize``."""
+    @property
+    def last_timing(self) -> Dict[str, float]:
+        """Seconds of the last step: preprocess, network, postprocess, total."""
+    @property
+    def params(self) -> Dict[str, float]:
+        """Crop factors and the three guards in use."""
+    @property
+    def model(self) -> str:
+        """The checkpoint path, or the bundled model's name."""
+    @property
+    def engine(self) -> str: ...
+    @property
+    def threads(self) -> int: ...
+    @property
+    def bgr(self) -> bool: ...
+
+def analyze(
+    results: Union[PathLike, Sequence[PathLike], Mapping[str, PathLike]],
+    *,
+    benchmark: Optional[str] = None,
+    root: Optional[PathLike] = None,
+    anno: Optional[PathLike] = None,
+    protocol: str = "ortrack",
+    attributes: Union[None, str, List[str]] = None,
+    skip_missing: bool = False,
+) -> Dict[str, Any]:
+    """The document of ``ortrack analyze --json`` as a dict."""
+
+def synth(
+    out: PathLike,
+    *,
+    preset: Optional[str] = None,
+    sequences: Optional[int] = None,
+    frames: Optional[int] = None,
+    seed: Optional[int] = None,
+    layout: Optional[str] = None,
+    size: Optional[str] = None,
+    occlusion: Optional[str] = None,
+    motion_blur: bool = False,
+    out_of_view: bool = True,
+    quality: Optional[int] = None,
+) -> Dict[str, Any]:
+    """Writes the synthetic benchmark into ``out``; returns its summary."""

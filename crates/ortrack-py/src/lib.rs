@@ -1,0 +1,627 @@
+//! `ortrack._ortrack`: the native half of the Python package `ortrack`.
+//!
+//! It binds the library, not the CLI: [`PyTracker`] holds an
+//! [`ortrack::tracker::Tracker`] over the network the CLI's `track` would build
+//! (the bundled demo model with its guards when no checkpoint is given), and
+//! `analyze` / `synth` call the library functions behind `ortrack analyze --json`
+//! and `ortrack synth`.
+//!
+//! Frames are numpy `uint8` arrays of shape `(H, W, 3)`. An RGB array whose
+//! pixels are packed (channel stride 1, pixel stride 3: any C-contiguous array,
+//! and any row or column slice of one) is passed to the tracker without a copy,
+//! with its row stride; anything else (BGR, a channel-reversed view, a
+//! Fortran-ordered array) is packed into a buffer the tracker keeps and reuses.
+//! The GIL is released for the whole step, so trackers in different Python
+//! threads run in parallel.
+
+use std::path::PathBuf;
+use std::sync::{Mutex, MutexGuard};
+
+use numpy::ndarray::{ArrayView3, Axis};
+use numpy::{PyArray3, PyArrayDescrMethods, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
+use pyo3::exceptions::{PyFileNotFoundError, PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList, PyString, PyTuple};
+
+use ortrack::data::Frame;
+use ortrack::engine::EngineKind;
+use ortrack::eval::analysis::TrackerResults;
+use ortrack::tracker::{Tracker, TrackerError, TrackerParams, TrackingNetwork};
+
+/// A `ValueError` with `msg`.
+fn value_err(msg: impl std::fmt::Display) -> PyErr {
+    PyValueError::new_err(msg.to_string())
+}
+
+/// The Python exception for a tracker error: `ValueError` for what the caller
+/// passed (frames, boxes, parameters, call order), `RuntimeError` for a failure
+/// of the network itself.
+fn tracker_err(e: TrackerError) -> PyErr {
+    match e {
+        TrackerError::Network(_) | TrackerError::BadMaps(_) => {
+            PyRuntimeError::new_err(e.to_string())
+        }
+        _ => value_err(e),
+    }
+}
+
+/// A `[x, y, w, h]` box from any sequence of four real numbers, refusing
+/// non-finite values and empty sizes with a message naming `what`.
+fn extract_box(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<[f64; 4]> {
+    if obj.is_instance_of::<PyString>() {
+        return Err(PyTypeError::new_err(format!(
+            "{what} must be 4 numbers [x, y, w, h], got a str"
+        )));
+    }
+    let v: Vec<f64> = obj.extract().map_err(|_| {
+        PyTypeError::new_err(format!(
+            "{what} must be a sequence of 4 numbers [x, y, w, h], got {}",
+            type_name(obj)
+        ))
+    })?;
+    let b: [f64; 4] = v.try_into().map_err(|v: Vec<f64>| {
+        value_err(format!(
+            "{what} must have 4 values [x, y, w, h], got {}",
+            v.len()
+        ))
+    })?;
+    if !b.iter().all(|x| x.is_finite()) {
+        return Err(value_err(format!(
+            "{what} {b:?} has a NaN or infinite value"
+        )));
+    }
+    if b[2] <= 0.0 || b[3] <= 0.0 {
+        return Err(value_err(format!(
+            "{what} {b:?} has zero or negative width/height"
+        )));
+    }
+    Ok(b)
+}
+
+/// The Python type name of `obj`, for messages.
+fn type_name(obj: &Bound<'_, PyAny>) -> String {
+    obj.get_type()
+        .name()
+        .map(|n| n.to_string())
+        .unwrap_or_else(|_| "?".into())
+}
+
+/// Checks that `obj` is a `uint8` array of shape `(H, W, 3)` and returns it as
+/// such; every other input gets a `TypeError` (not an array, another dtype) or a
+/// `ValueError` (another shape) that says what was expected.
+fn frame_array<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray3<u8>>> {
+    let arr = obj.cast::<PyUntypedArray>().map_err(|_| {
+        PyTypeError::new_err(format!(
+            "frame must be a numpy.ndarray of dtype uint8 and shape (H, W, 3), got {} \
+             (convert with numpy.asarray(image))",
+            type_name(obj)
+        ))
+    })?;
+    let py = obj.py();
+    if !arr.dtype().is_equiv_to(&numpy::dtype::<u8>(py)) {
+        return Err(PyTypeError::new_err(format!(
+            "frame must have dtype uint8, got {} (scale and convert, e.g. \
+             (frame * 255).astype(numpy.uint8))",
+            arr.dtype()
+        )));
+    }
+    let shape = arr.shape();
+    let grey = "grayscale frames are not supported: the network takes colour; \
+                stack the channel (numpy.dstack([f, f, f])) or convert to RGB";
+    match shape {
+        [_, _] => Err(value_err(format!("frame has shape {shape:?}: {grey}"))),
+        [_, _, 1] => Err(value_err(format!("frame has shape {shape:?}: {grey}"))),
+        [_, _, 4] => Err(value_err(format!(
+            "frame has shape {shape:?}: RGBA/BGRA frames are not supported; drop the alpha \
+             channel (frame[..., :3])"
+        ))),
+        [_, _, 3] => Ok(arr.cast::<PyArray3<u8>>()?.clone()),
+        _ => Err(value_err(format!(
+            "frame must have shape (H, W, 3), got {shape:?}"
+        ))),
+    }
+}
+
+/// The row stride in bytes when `view`'s pixels are packed RGB (channel stride
+/// 1, pixel stride 3, rows at a positive stride of at least one row), so the
+/// tracker can read it in place.
+fn packed_row_stride(view: &ArrayView3<'_, u8>) -> Option<usize> {
+    let (h, w) = (view.shape()[0], view.shape()[1]);
+    let s = view.strides();
+    let packed_pixels = (w == 1 || s[1] == 3) && s[2] == 1;
+    if !packed_pixels {
+        return None;
+    }
+    if h == 1 {
+        return Some(3 * w);
+    }
+    usize::try_from(s[0]).ok().filter(|&r| r >= 3 * w)
+}
+
+/// Packs `view` into `buf` as RGB rows (`bgr`: swapping the first and third
+/// channel).
+fn pack_rgb(view: &ArrayView3<'_, u8>, bgr: bool, buf: &mut Vec<u8>) {
+    let (h, w) = (view.shape()[0], view.shape()[1]);
+    buf.clear();
+    buf.reserve(3 * w * h);
+    for row in view.axis_iter(Axis(0)) {
+        match row.as_slice() {
+            Some(px) if bgr => {
+                for p in px.chunks_exact(3) {
+                    buf.extend_from_slice(&[p[2], p[1], p[0]]);
+                }
+            }
+            Some(px) => buf.extend_from_slice(px),
+            None => {
+                for p in row.axis_iter(Axis(0)) {
+                    let (r, g, b) = (p[0], p[1], p[2]);
+                    if bgr {
+                        buf.extend_from_slice(&[b, g, r]);
+                    } else {
+                        buf.extend_from_slice(&[r, g, b]);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The tracker and the buffer it packs frames into when they cannot be read in
+/// place.
+struct State {
+    tracker: Tracker<Box<dyn TrackingNetwork>>,
+    packed: Vec<u8>,
+}
+
+/// ORTrack on numpy frames.
+///
+/// ``Tracker(checkpoint=None, engine="fast", threads=1, hold_below=None,
+/// keep_size_below=None, max_size_step=None, reference_tracker=False, bgr=False)``
+///
+/// Without a checkpoint it runs the bundled demo model (trained on synthetic
+/// scenes only) with the state-update guards tuned for it, exactly as
+/// ``ortrack track`` does without ``--checkpoint``; with one (official
+/// ``.pth.tar`` / ``.pth`` or ortrack ``.safetensors``) the guards are off, which
+/// is the reference tracker. ``hold_below``, ``keep_size_below`` and
+/// ``max_size_step`` override single guards; ``reference_tracker=True`` turns
+/// all three off. ``threads`` is the engine's thread count (0: every core).
+///
+/// Frames are numpy ``uint8`` arrays of shape ``(H, W, 3)``, RGB, or BGR (as
+/// OpenCV reads them) with ``bgr=True``. Packed RGB arrays, slices included,
+/// are read in place; the GIL is released while a frame is tracked, so do not
+/// write to a frame from another thread during ``track``.
+#[pyclass(name = "Tracker", module = "ortrack", frozen)]
+struct PyTracker {
+    state: Mutex<State>,
+    model: String,
+    engine: EngineKind,
+    threads: usize,
+    params: TrackerParams,
+    bgr: bool,
+}
+
+impl PyTracker {
+    fn lock(&self) -> MutexGuard<'_, State> {
+        // A panic inside the library would have been reported already; the
+        // tracker's state is rewritten by the next `initialize`.
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Runs `step` on `frame` with the GIL released: in place when its pixels
+    /// are packed RGB, else from the packed buffer.
+    fn with_frame<T: Send>(
+        &self,
+        py: Python<'_>,
+        frame: &Bound<'_, PyAny>,
+        step: impl FnOnce(&mut Tracker<Box<dyn TrackingNetwork>>, &Frame<'_>) -> Result<T, TrackerError>
+            + Send,
+    ) -> PyResult<T> {
+        let arr = frame_array(frame)?;
+        let ro = arr
+            .try_readonly()
+            .map_err(|e| value_err(format!("frame cannot be read: {e}")))?;
+        let view = ro.as_array();
+        let (h, w) = (view.shape()[0], view.shape()[1]);
+        if h == 0 || w == 0 {
+            return Err(value_err(format!("frame of {w}x{h} pixels is empty")));
+        }
+        let in_place = if self.bgr {
+            None
+        } else {
+            packed_row_stride(&view)
+        };
+        match in_place {
+            Some(stride) => {
+                let len = stride * (h - 1) + 3 * w;
+                // SAFETY: the array's pixels are packed RGB rows `stride` bytes
+                // apart (checked above), so the `len` bytes from its first
+                // element are inside its buffer; `ro` keeps the array alive and
+                // borrowed read-only (no Rust writer) until we return.
+                let data = unsafe { std::slice::from_raw_parts(view.as_ptr(), len) };
+                let f = Frame::new(data, w, h, stride).map_err(value_err)?;
+                py.detach(|| step(&mut self.lock().tracker, &f))
+                    .map_err(tracker_err)
+            }
+            None => {
+                let mut st = self.lock();
+                let mut buf = std::mem::take(&mut st.packed);
+                drop(st);
+                pack_rgb(&view, self.bgr, &mut buf);
+                let r = py.detach(|| {
+                    let mut st = self.lock();
+                    let r = Frame::packed(&buf, w, h)
+                        .map_err(|e| TrackerError::Config(e.to_string()))
+                        .and_then(|f| step(&mut st.tracker, &f));
+                    st.packed = buf;
+                    r
+                });
+                r.map_err(tracker_err)
+            }
+        }
+    }
+}
+
+#[pymethods]
+impl PyTracker {
+    #[new]
+    #[pyo3(signature = (checkpoint=None, engine="fast", threads=1, hold_below=None,
+                        keep_size_below=None, max_size_step=None, reference_tracker=false,
+                        bgr=false))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        checkpoint: Option<PathBuf>,
+        engine: &str,
+        threads: i64,
+        hold_below: Option<f32>,
+        keep_size_below: Option<f32>,
+        max_size_step: Option<f64>,
+        reference_tracker: bool,
+        bgr: bool,
+    ) -> PyResult<Self> {
+        let kind: EngineKind = engine.parse().map_err(value_err)?;
+        let threads = usize::try_from(threads).map_err(|_| {
+            value_err(format!(
+                "threads must be >= 0 (0: every core), got {threads}"
+            ))
+        })?;
+        let threads = if threads == 0 {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        } else {
+            threads
+        };
+        if let Some(p) = &checkpoint {
+            if !p.exists() {
+                return Err(PyFileNotFoundError::new_err(format!(
+                    "checkpoint {} not found",
+                    p.display()
+                )));
+            }
+        }
+        let mut params = if checkpoint.is_none() && !reference_tracker {
+            ortrack::bundled::tracker_params()
+        } else {
+            TrackerParams::default()
+        };
+        if reference_tracker
+            && (hold_below.is_some() || keep_size_below.is_some() || max_size_step.is_some())
+        {
+            return Err(value_err(
+                "reference_tracker=True turns every guard off; do not also set hold_below, \
+                 keep_size_below or max_size_step",
+            ));
+        }
+        if let Some(v) = hold_below {
+            params.hold_below = v;
+        }
+        if let Some(v) = keep_size_below {
+            params.keep_size_below = v;
+        }
+        if let Some(v) = max_size_step {
+            params.max_size_step = v;
+        }
+        let ckpt = checkpoint.clone();
+        let (network, model) = py
+            .detach(move || -> Result<_, String> {
+                let weights = match &ckpt {
+                    Some(p) => ortrack::model::Weights::load(p)
+                        .map_err(|e| format!("loading checkpoint: {e}"))?,
+                    None => ortrack::bundled::weights()
+                        .map_err(|e| format!("the bundled demo model: {e}"))?,
+                };
+                let net = ortrack::engine::network_from_weights(&weights, kind, threads).map_err(
+                    |e| format!("building the {kind} network from {}: {e}", weights.source()),
+                )?;
+                Ok((net, weights.source().to_string()))
+            })
+            .map_err(value_err)?;
+        let tracker = Tracker::new(network, params).map_err(tracker_err)?;
+        Ok(Self {
+            state: Mutex::new(State {
+                tracker,
+                packed: Vec::new(),
+            }),
+            model,
+            engine: kind,
+            threads,
+            params,
+            bgr,
+        })
+    }
+
+    /// Starts tracking the target in ``box`` (``[x, y, w, h]`` in pixels,
+    /// top-left corner) of ``frame``. The frame's size becomes the sequence's.
+    #[pyo3(signature = (frame, r#box))]
+    fn initialize(
+        &self,
+        py: Python<'_>,
+        frame: &Bound<'_, PyAny>,
+        r#box: &Bound<'_, PyAny>,
+    ) -> PyResult<()> {
+        let b = extract_box(r#box, "box")?;
+        self.with_frame(py, frame, |t, f| t.initialize(f, b))
+    }
+
+    /// Tracks the target into ``frame``: returns ``((x, y, w, h), score)``, the
+    /// new box in pixels and the confidence in (0, 1).
+    fn track(
+        &self,
+        py: Python<'_>,
+        frame: &Bound<'_, PyAny>,
+    ) -> PyResult<((f64, f64, f64, f64), f32)> {
+        let p = self.with_frame(py, frame, |t, f| t.track(f))?;
+        let [x, y, w, h] = p.bbox;
+        Ok(((x, y, w, h), p.score))
+    }
+
+    /// The current box ``(x, y, w, h)``, or None before ``initialize``.
+    #[getter]
+    fn state(&self) -> Option<(f64, f64, f64, f64)> {
+        self.lock().tracker.state().map(|[x, y, w, h]| (x, y, w, h))
+    }
+
+    /// Seconds the library spent in the last ``track`` call:
+    /// ``{"preprocess", "network", "postprocess", "total"}``.
+    #[getter]
+    fn last_timing<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let t = self.lock().tracker.last_timing();
+        let d = PyDict::new(py);
+        d.set_item("preprocess", t.preprocess.as_secs_f64())?;
+        d.set_item("network", t.network.as_secs_f64())?;
+        d.set_item("postprocess", t.postprocess.as_secs_f64())?;
+        d.set_item("total", t.total().as_secs_f64())?;
+        Ok(d)
+    }
+
+    /// The tracker parameters in use (crop factors and the three guards).
+    #[getter]
+    fn params<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let p = &self.params;
+        let d = PyDict::new(py);
+        d.set_item("template_factor", p.template_factor)?;
+        d.set_item("search_factor", p.search_factor)?;
+        d.set_item("clip_margin", p.clip_margin)?;
+        d.set_item("hold_below", p.hold_below)?;
+        d.set_item("keep_size_below", p.keep_size_below)?;
+        d.set_item("max_size_step", p.max_size_step)?;
+        Ok(d)
+    }
+
+    /// Where the weights came from (a path, or the bundled model's name).
+    #[getter]
+    fn model(&self) -> &str {
+        &self.model
+    }
+
+    /// The engine's name (``"fast"`` or ``"candle"``).
+    #[getter]
+    fn engine(&self) -> String {
+        self.engine.to_string()
+    }
+
+    /// The engine's thread count.
+    #[getter]
+    fn threads(&self) -> usize {
+        self.threads
+    }
+
+    /// Whether frames are read as BGR.
+    #[getter]
+    fn bgr(&self) -> bool {
+        self.bgr
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "ortrack.Tracker(model={:?}, engine={:?}, threads={}, bgr={})",
+            self.model,
+            self.engine.to_string(),
+            self.threads,
+            if self.bgr { "True" } else { "False" }
+        )
+    }
+}
+
+/// A `serde_json` value as the Python object `json.loads` makes of it.
+fn json_to_py<'py>(py: Python<'py>, v: &serde_json::Value) -> PyResult<Bound<'py, PyAny>> {
+    let s = serde_json::to_string(v).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+    py.import("json")?.call_method1("loads", (s,))
+}
+
+/// The results folders of `results`: a path (``DIR`` or ``DIR=NAME``), a list
+/// of them, or a dict ``{name: dir}``.
+fn tracker_results(results: &Bound<'_, PyAny>) -> PyResult<Vec<TrackerResults>> {
+    let spec = |o: &Bound<'_, PyAny>| -> PyResult<TrackerResults> {
+        let p: PathBuf = o.extract().map_err(|_| {
+            PyTypeError::new_err(format!(
+                "results entries must be paths (DIR or DIR=NAME), got {}",
+                type_name(o)
+            ))
+        })?;
+        Ok(TrackerResults::parse(&p.to_string_lossy()))
+    };
+    if let Ok(d) = results.cast::<PyDict>() {
+        return d
+            .iter()
+            .map(|(k, v)| {
+                Ok(TrackerResults {
+                    name: k.extract::<String>().map_err(|_| {
+                        PyTypeError::new_err("results dict keys must be tracker names (str)")
+                    })?,
+                    dir: v.extract::<PathBuf>().map_err(|_| {
+                        PyTypeError::new_err("results dict values must be results folders (paths)")
+                    })?,
+                })
+            })
+            .collect();
+    }
+    if results.is_instance_of::<PyList>() || results.is_instance_of::<PyTuple>() {
+        return results.try_iter()?.map(|o| spec(&o?)).collect();
+    }
+    Ok(vec![spec(results)?])
+}
+
+/// Scores raw tracking results on a benchmark, as ``ortrack analyze --json``.
+///
+/// ``results``: a results folder (``<seq>.txt`` per sequence; ``"DIR=NAME"``
+/// names the tracker), a list of them, or a dict ``{name: folder}``. The
+/// ground truth comes from ``benchmark`` (e.g. ``"uav123"``) under ``root``, or
+/// from ``anno``, a folder of ``<seq>.txt`` files. ``protocol``: ``"ortrack"``,
+/// ``"pytracking-uav"`` or ``"got10k"``. ``attributes``: attribute subsets to
+/// report (a list, a comma-separated str, or ``"all"``). Returns the JSON
+/// document as a dict.
+#[pyfunction]
+#[pyo3(signature = (results, *, benchmark=None, root=None, anno=None, protocol="ortrack",
+                    attributes=None, skip_missing=false))]
+#[allow(clippy::too_many_arguments)]
+fn analyze<'py>(
+    py: Python<'py>,
+    results: &Bound<'py, PyAny>,
+    benchmark: Option<String>,
+    root: Option<PathBuf>,
+    anno: Option<PathBuf>,
+    protocol: &str,
+    attributes: Option<&Bound<'py, PyAny>>,
+    skip_missing: bool,
+) -> PyResult<Bound<'py, PyAny>> {
+    use ortrack::eval::datasets::{self, BenchmarkKind, LoadOptions};
+    let protocol: ortrack::eval::metrics::Protocol = protocol.parse().map_err(value_err)?;
+    let trackers = tracker_results(results)?;
+    let attributes: Vec<String> = match attributes {
+        None => Vec::new(),
+        Some(a) if a.is_instance_of::<PyString>() => a
+            .extract::<String>()?
+            .split(',')
+            .map(|s| s.trim().to_string())
+            .filter(|s| !s.is_empty())
+            .collect(),
+        Some(a) => a.extract().map_err(|_| {
+            PyTypeError::new_err(
+                "attributes must be a list of names, a comma-separated str or \"all\"",
+            )
+        })?,
+    };
+    let doc = py
+        .detach(move || -> Result<serde_json::Value, String> {
+            let sequences = match (&benchmark, &anno) {
+                (Some(_), Some(_)) => {
+                    return Err("give benchmark= with root=, or anno=, not both".into())
+                }
+                (Some(b), None) => {
+                    let kind: BenchmarkKind = b.parse().map_err(|e| format!("{e}"))?;
+                    let root = root
+                        .as_ref()
+                        .ok_or("benchmark= needs root=, the benchmark's folder")?;
+                    datasets::load(kind, root, &LoadOptions::annotations_only())
+                        .map_err(|e| e.to_string())?
+                        .sequences
+                }
+                (None, Some(a)) => datasets::read_anno_dir(a).map_err(|e| e.to_string())?,
+                (None, None) => return Err("give benchmark= and root=, or anno=".into()),
+            };
+            let analysis =
+                ortrack::eval::analysis::analyze(&sequences, &trackers, protocol, skip_missing)
+                    .map_err(|e| e.to_string())?;
+            let attributes = if attributes.iter().any(|a| a == "all") {
+                analysis.attribute_names()
+            } else {
+                attributes
+            };
+            Ok(analysis.to_json(&attributes))
+        })
+        .map_err(value_err)?;
+    json_to_py(py, &doc)
+}
+
+/// Writes the synthetic occlusion benchmark into ``out``, as ``ortrack synth``:
+/// returns its summary (sequences, frames, occlusion counts) as a dict.
+///
+/// ``preset``: ``"tiny"`` or ``"bench"`` (other arguments override its values);
+/// ``layout``: ``"uav123"`` or ``"got10k"``; ``size``: ``"WIDTHxHEIGHT"``;
+/// ``occlusion``: ``"none"``, ``"light"``, ``"moderate"``, ``"heavy"`` or
+/// ``"mixed"``.
+#[pyfunction]
+#[pyo3(signature = (out, *, preset=None, sequences=None, frames=None, seed=None, layout=None,
+                    size=None, occlusion=None, motion_blur=false, out_of_view=true, quality=None))]
+#[allow(clippy::too_many_arguments)]
+fn synth<'py>(
+    py: Python<'py>,
+    out: PathBuf,
+    preset: Option<&str>,
+    sequences: Option<usize>,
+    frames: Option<usize>,
+    seed: Option<u64>,
+    layout: Option<&str>,
+    size: Option<&str>,
+    occlusion: Option<&str>,
+    motion_blur: bool,
+    out_of_view: bool,
+    quality: Option<u8>,
+) -> PyResult<Bound<'py, PyAny>> {
+    use ortrack::data::synth::{self, SynthConfig};
+    let mut cfg = match preset {
+        Some(p) => SynthConfig::preset(p.parse().map_err(value_err)?),
+        None => SynthConfig::default(),
+    };
+    if let Some(v) = sequences {
+        cfg.sequences = v;
+    }
+    if let Some(v) = frames {
+        cfg.frames = v;
+    }
+    if let Some(v) = seed {
+        cfg.seed = v;
+    }
+    if let Some(v) = layout {
+        cfg.layout = v.parse().map_err(value_err)?;
+    }
+    if let Some(s) = size {
+        (cfg.width, cfg.height) = synth::parse_size(s).map_err(value_err)?;
+    }
+    if let Some(v) = occlusion {
+        cfg.occlusion = v.parse().map_err(value_err)?;
+    }
+    cfg.motion_blur |= motion_blur;
+    if !out_of_view {
+        cfg.out_of_view = false;
+    }
+    if let Some(q) = quality {
+        cfg.jpeg_quality = q;
+    }
+    cfg.validate().map_err(value_err)?;
+    let summary = py
+        .detach(|| synth::generate(&cfg, &out))
+        .map_err(|e| value_err(format!("generating into {}: {e}", out.display())))?;
+    let v = serde_json::to_value(&summary).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+    json_to_py(py, &v)
+}
+
+/// The native module; `ortrack/__init__.py` re-exports it.
+#[pymodule]
+fn _ortrack(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyTracker>()?;
+    m.add_function(wrap_pyfunction!(analyze, m)?)?;
+    m.add_function(wrap_pyfunction!(synth, m)?)?;
+    m.add("BUNDLED_MODEL", ortrack::bundled::MODEL_PATH)?;
+    Ok(())
+}
