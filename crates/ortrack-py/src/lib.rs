@@ -143,23 +143,21 @@ fn packed_row_stride(view: &ArrayView3<'_, u8>) -> Option<usize> {
 fn pack_rgb(view: &ArrayView3<'_, u8>, bgr: bool, buf: &mut Vec<u8>) {
     let (h, w) = (view.shape()[0], view.shape()[1]);
     buf.clear();
-    buf.reserve(3 * w * h);
-    for row in view.axis_iter(Axis(0)) {
+    buf.resize(3 * w * h, 0);
+    for (row, dst) in view.axis_iter(Axis(0)).zip(buf.chunks_exact_mut(3 * w)) {
         match row.as_slice() {
-            Some(px) if bgr => {
-                for p in px.chunks_exact(3) {
-                    buf.extend_from_slice(&[p[2], p[1], p[0]]);
+            Some(src) if bgr => {
+                for (d, s) in dst.chunks_exact_mut(3).zip(src.chunks_exact(3)) {
+                    d[0] = s[2];
+                    d[1] = s[1];
+                    d[2] = s[0];
                 }
             }
-            Some(px) => buf.extend_from_slice(px),
+            Some(src) => dst.copy_from_slice(src),
             None => {
-                for p in row.axis_iter(Axis(0)) {
+                for (d, p) in dst.chunks_exact_mut(3).zip(row.axis_iter(Axis(0))) {
                     let (r, g, b) = (p[0], p[1], p[2]);
-                    if bgr {
-                        buf.extend_from_slice(&[b, g, r]);
-                    } else {
-                        buf.extend_from_slice(&[r, g, b]);
-                    }
+                    d.copy_from_slice(&if bgr { [b, g, r] } else { [r, g, b] });
                 }
             }
         }

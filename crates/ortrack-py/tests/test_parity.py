@@ -69,6 +69,9 @@ def test_layouts_give_the_same_boxes(frames):
 
     assert python_boxes(ortrack.Tracker(), frames[:n], embedded) == want
     assert python_boxes(ortrack.Tracker(), frames[:n], np.asfortranarray) == want
+    # Rows at a negative stride (a vertically flipped view of a flipped copy).
+    upside_down = lambda f: np.ascontiguousarray(f[::-1])[::-1]  # noqa: E731
+    assert python_boxes(ortrack.Tracker(), frames[:n], upside_down) == want
 
     def read_only(f):
         g = f.copy()

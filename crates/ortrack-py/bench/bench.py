@@ -1,0 +1,124 @@
+"""Benchmarks of the Python package (not a test: prints measurements).
+
+1. Per-frame overhead of the Python call over the library: the wall time of
+   ``Tracker.track`` seen from Python minus the library's own timing of the
+   step (``last_timing["total"]``: crop, resize, normalisation, network,
+   decoding), for RGB frames read in place and for BGR frames (packed into the
+   tracker's buffer first).
+2. Two-thread speed-up: two trackers (one engine thread each) on two
+   sequences, one after the other and then in two Python threads.
+
+    python crates/ortrack-py/bench/bench.py \
+        --checkpoint ../shared/fixtures/checkpoints/ortrack_d_deit.pth.tar
+
+Frames: the fixture sequence (``--frames-dir``, PNG), looped to ``--steps``.
+"""
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+import ortrack
+
+REPO = Path(__file__).resolve().parents[3]
+DEFAULT_FRAMES = REPO.parent / "shared/fixtures/tracking/data_seq/UAV123/synth_public"
+INIT = [237.0, 191.0, 46.0, 31.0]
+
+
+def run(tracker, frames, steps, convert=lambda f: f):
+    """Tracks ``steps`` frames (the sequence looped, re-initialised at each
+    pass); returns per-step (python wall, library total) seconds."""
+    conv = [convert(f) for f in frames]
+    out = []
+    while len(out) < steps:
+        tracker.initialize(conv[0], INIT)
+        for f in conv[1:]:
+            t0 = time.perf_counter()
+            tracker.track(f)
+            wall = time.perf_counter() - t0
+            out.append((wall, tracker.last_timing["total"]))
+            if len(out) == steps:
+                break
+    return out
+
+
+def overhead(args, frames, bgr):
+    t = ortrack.Tracker(args.checkpoint, threads=1, bgr=bgr)
+    conv = (lambda f: np.ascontiguousarray(f[..., ::-1])) if bgr else (lambda f: f)
+    run(t, frames, 10, conv)  # warm up
+    s = run(t, frames, args.steps, conv)
+    walls = [w for w, _ in s]
+    libs = [l for _, l in s]
+    extra = [w - l for w, l in s]
+    return {
+        "frames": len(s),
+        "python_ms_per_frame": 1e3 * statistics.mean(walls),
+        "library_ms_per_frame": 1e3 * statistics.mean(libs),
+        "overhead_us_per_frame_mean": 1e6 * statistics.mean(extra),
+        "overhead_us_per_frame_median": 1e6 * statistics.median(extra),
+        "overhead_percent_of_step": 100 * statistics.mean(extra) / statistics.mean(libs),
+    }
+
+
+def two_threads(args, frames):
+    seqs = [frames, frames[::-1]]
+    trackers = [ortrack.Tracker(args.checkpoint, threads=1) for _ in seqs]
+    for t, s in zip(trackers, seqs):
+        run(t, s, 5)  # warm up
+    n = args.steps // 2
+
+    best_seq, best_par = float("inf"), float("inf")
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        for t, s in zip(trackers, seqs):
+            run(t, s, n)
+        best_seq = min(best_seq, time.perf_counter() - t0)
+
+        threads = [threading.Thread(target=run, args=(t, s, n)) for t, s in zip(trackers, seqs)]
+        t0 = time.perf_counter()
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+        best_par = min(best_par, time.perf_counter() - t0)
+    return {
+        "frames_per_tracker": n,
+        "sequential_s": best_seq,
+        "two_threads_s": best_par,
+        "speedup": best_seq / best_par,
+    }
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--checkpoint", default=None, help="default: the bundled demo model")
+    p.add_argument("--frames-dir", default=str(DEFAULT_FRAMES))
+    p.add_argument("--steps", type=int, default=200, help="tracked frames per measurement")
+    p.add_argument("--repeats", type=int, default=3, help="two-thread runs (best of)")
+    args = p.parse_args()
+    files = sorted(Path(args.frames_dir).glob("*.png"))
+    if not files:
+        raise SystemExit("no PNG frames in %s" % args.frames_dir)
+    frames = [np.asarray(Image.open(f).convert("RGB")) for f in files]
+    doc = {
+        "host": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+        "model": args.checkpoint or ortrack.BUNDLED_MODEL,
+        "frame_size": list(frames[0].shape),
+        "overhead_rgb": overhead(args, frames, bgr=False),
+        "overhead_bgr": overhead(args, frames, bgr=True),
+        "two_threads": two_threads(args, frames),
+    }
+    print(json.dumps(doc, indent=2))
+
+
+if __name__ == "__main__":
+    main()
