@@ -7,6 +7,7 @@
    tracker's buffer first).
 2. Two-thread speed-up: two trackers (one engine thread each) on two
    sequences, one after the other and then in two Python threads.
+3. How long a second Python thread waits for the GIL while one tracks.
 
     python crates/ortrack-py/bench/bench.py \
         --checkpoint ../shared/fixtures/checkpoints/ortrack_d_deit.pth.tar
@@ -75,26 +76,71 @@ def two_threads(args, frames):
         run(t, s, 5)  # warm up
     n = args.steps // 2
 
-    best_seq, best_par = float("inf"), float("inf")
+    # Best of `repeats` (wall seconds, process CPU seconds / wall seconds): a
+    # CPU/wall ratio above 1 means the two steps did run at the same time.
+    best_seq, best_par = (float("inf"), 0.0), (float("inf"), 0.0)
     for _ in range(args.repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for t, s in zip(trackers, seqs):
             run(t, s, n)
-        best_seq = min(best_seq, time.perf_counter() - t0)
+        wall = time.perf_counter() - t0
+        best_seq = min(best_seq, (wall, (time.process_time() - c0) / wall))
 
         threads = [threading.Thread(target=run, args=(t, s, n)) for t, s in zip(trackers, seqs)]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for th in threads:
             th.start()
         for th in threads:
             th.join()
-        best_par = min(best_par, time.perf_counter() - t0)
+        wall = time.perf_counter() - t0
+        best_par = min(best_par, (wall, (time.process_time() - c0) / wall))
     return {
         "frames_per_tracker": n,
-        "sequential_s": best_seq,
-        "two_threads_s": best_par,
-        "speedup": best_seq / best_par,
+        "sequential_s": best_seq[0],
+        "sequential_cpu_per_wall": best_seq[1],
+        "two_threads_s": best_par[0],
+        "two_threads_cpu_per_wall": best_par[1],
+        "speedup": best_seq[0] / best_par[0],
     }
+
+
+def python_stalls(args, frames):
+    """How long another Python thread is kept from running while one thread
+    tracks: it sleeps 0.5 ms at a time and records the gaps between its
+    wake-ups. With the GIL held through a step the longest gaps would be a
+    whole step; released, they are the scheduler's."""
+    t = ortrack.Tracker(args.checkpoint, threads=1)
+    run(t, frames, 5)
+    stop = threading.Event()
+    stamps = []
+
+    def ticker():
+        while not stop.is_set():
+            stamps.append(time.perf_counter())
+            time.sleep(0.0005)
+
+    th = threading.Thread(target=ticker)
+    th.start()
+    steps = run(t, frames, args.steps // 3)
+    stop.set()
+    th.join()
+    gaps = sorted(b - a for a, b in zip(stamps, stamps[1:]))
+    return {
+        "step_ms_median": 1e3 * statistics.median(w for w, _ in steps),
+        "other_thread_gap_ms_median": 1e3 * statistics.median(gaps),
+        "other_thread_gap_ms_p99": 1e3 * gaps[int(0.99 * (len(gaps) - 1))],
+        "other_thread_wakeups": len(stamps),
+    }
+
+
+def cpu_model():
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def main():
@@ -109,13 +155,15 @@ def main():
         raise SystemExit("no PNG frames in %s" % args.frames_dir)
     frames = [np.asarray(Image.open(f).convert("RGB")) for f in files]
     doc = {
-        "host": platform.processor() or platform.machine(),
+        "host": cpu_model(),
+        "load_average_1min": os.getloadavg()[0],
         "cpus": os.cpu_count(),
         "model": args.checkpoint or ortrack.BUNDLED_MODEL,
         "frame_size": list(frames[0].shape),
         "overhead_rgb": overhead(args, frames, bgr=False),
         "overhead_bgr": overhead(args, frames, bgr=True),
         "two_threads": two_threads(args, frames),
+        "python_stalls": python_stalls(args, frames),
     }
     print(json.dumps(doc, indent=2))
 
