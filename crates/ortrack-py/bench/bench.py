@@ -34,9 +34,10 @@ DEFAULT_FRAMES = REPO.parent / "shared/fixtures/tracking/data_seq/UAV123/synth_p
 INIT = [237.0, 191.0, 46.0, 31.0]
 
 
-def run(tracker, frames, steps, convert=lambda f: f):
+def run(tracker, frames, steps, convert=lambda f: f, intervals=None):
     """Tracks ``steps`` frames (the sequence looped, re-initialised at each
-    pass); returns per-step (python wall, library total) seconds."""
+    pass); returns per-step (python wall, library total) seconds, and appends
+    each step's (start, end) to ``intervals`` if given."""
     conv = [convert(f) for f in frames]
     out = []
     while len(out) < steps:
@@ -44,7 +45,10 @@ def run(tracker, frames, steps, convert=lambda f: f):
         for f in conv[1:]:
             t0 = time.perf_counter()
             tracker.track(f)
-            wall = time.perf_counter() - t0
+            t1 = time.perf_counter()
+            wall = t1 - t0
+            if intervals is not None:
+                intervals.append((t0, t1))
             out.append((wall, tracker.last_timing["total"]))
             if len(out) == steps:
                 break
@@ -78,7 +82,10 @@ def two_threads(args, frames):
 
     # Best of `repeats` (wall seconds, process CPU seconds / wall seconds): a
     # CPU/wall ratio above 1 means the two steps did run at the same time.
+    # `overlap`: the share of the threaded run during which both threads were
+    # inside a step at once (0 if the GIL were held through a step).
     best_seq, best_par = (float("inf"), 0.0), (float("inf"), 0.0)
+    overlap = 0.0
     for _ in range(args.repeats):
         t0, c0 = time.perf_counter(), time.process_time()
         for t, s in zip(trackers, seqs):
@@ -86,7 +93,11 @@ def two_threads(args, frames):
         wall = time.perf_counter() - t0
         best_seq = min(best_seq, (wall, (time.process_time() - c0) / wall))
 
-        threads = [threading.Thread(target=run, args=(t, s, n)) for t, s in zip(trackers, seqs)]
+        spans = [[], []]
+        threads = [
+            threading.Thread(target=run, args=(t, s, n), kwargs={"intervals": spans[i]})
+            for i, (t, s) in enumerate(zip(trackers, seqs))
+        ]
         t0, c0 = time.perf_counter(), time.process_time()
         for th in threads:
             th.start()
@@ -94,6 +105,7 @@ def two_threads(args, frames):
             th.join()
         wall = time.perf_counter() - t0
         best_par = min(best_par, (wall, (time.process_time() - c0) / wall))
+        overlap = max(overlap, both_inside(*spans) / wall)
     return {
         "frames_per_tracker": n,
         "sequential_s": best_seq[0],
@@ -101,7 +113,22 @@ def two_threads(args, frames):
         "two_threads_s": best_par[0],
         "two_threads_cpu_per_wall": best_par[1],
         "speedup": best_seq[0] / best_par[0],
+        "both_threads_in_a_step_fraction": overlap,
     }
+
+
+def both_inside(a, b):
+    """Total length of the intersection of two sorted lists of disjoint intervals."""
+    i = j = 0
+    total = 0.0
+    while i < len(a) and j < len(b):
+        lo, hi = max(a[i][0], b[j][0]), min(a[i][1], b[j][1])
+        total += max(0.0, hi - lo)
+        if a[i][1] < b[j][1]:
+            i += 1
+        else:
+            j += 1
+    return total
 
 
 def python_stalls(args, frames):
