@@ -39,12 +39,14 @@
 //! | [`tracker`] | the online tracker |
 //! | [`eval`] | benchmark readers, metrics, analysis, plots |
 //! | [`train`] | sampling, augmentation, masking, losses, training loops |
+//! | [`bundled`] | the bundled demo model and its tracker parameters |
 //! | [`demo`] | the synthetic demo sequence and its scores |
 
 #![deny(unsafe_op_in_unsafe_fn)]
 #![deny(clippy::undocumented_unsafe_blocks)]
 
 pub mod backend;
+pub mod bundled;
 pub mod checkpoint;
 pub mod data;
 pub mod demo;
