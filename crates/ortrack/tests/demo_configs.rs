@@ -1,4 +1,4 @@
-//! The demo model's training configs (`configs/demo_*.yaml`, issue 9) parse and
+//! The demo model's training configs (`configs/demo_*.yaml`) parse and
 //! describe the reduced architecture the tracker can run.
 
 use std::path::Path;

@@ -1,6 +1,6 @@
 //! The synthetic occlusion benchmark, end to end on the tiny preset: determinism
 //! across runs and thread counts, both layouts read back by a reader that follows
-//! SPEC section 6 / the GOT-10k layout literally, and ground truth against the
+//! docs/spec.md, section 6 / the GOT-10k layout literally, and ground truth against the
 //! per-pixel record of what was drawn.
 
 use std::collections::BTreeMap;
@@ -95,7 +95,7 @@ fn same_arguments_give_identical_bytes_for_any_thread_count() {
     assert_ne!(tree(a.path())[f], tree(b.path())[f]);
 }
 
-/// A box `x,y,w,h` or `None` for a `NaN` line, read as SPEC section 6 describes
+/// A box `x,y,w,h` or `None` for a `NaN` line, read as docs/spec.md, section 6 describes
 /// UAV123 annotations (comma-separated, NaN where the target is absent).
 type GtLine = Option<[f64; 4]>;
 

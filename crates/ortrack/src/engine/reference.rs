@@ -1,4 +1,4 @@
-//! A deliberately naive f64 forward pass written straight from SPEC section 2
+//! A deliberately naive f64 forward pass written straight from docs/spec.md, section 2
 //! (NCHW convolutions, explicit loops), to test [`super::FastNetwork`] on
 //! configurations the fixtures do not cover.
 

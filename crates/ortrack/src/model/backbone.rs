@@ -1,5 +1,5 @@
 //! The ViT backbone: patch embedding, position embeddings, pre-norm blocks, final norm
-//! (SPEC section 2), on the joint template + search token sequence.
+//! (docs/spec.md, section 2), on the joint template + search token sequence.
 
 use candle_core::{Module, Result, Tensor};
 use candle_nn::{Init, VarBuilder};

@@ -1,4 +1,4 @@
-//! The center head (SPEC section 2): three convolutional branches (score, offset,
+//! The center head (docs/spec.md, section 2): three convolutional branches (score, offset,
 //! size) on the search tokens, and box decoding.
 
 use candle_core::{Module, Result, Tensor};

@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Architecture of an ORTrack network (SPEC section 2).
+/// Architecture of an ORTrack network (docs/spec.md, section 2).
 ///
 /// The same struct describes the teachers (ORTrack-DeiT / -ViT, 12 blocks), the
 /// students (ORTrack-D-*, 6 blocks) and reduced models such as the bundled demo model.

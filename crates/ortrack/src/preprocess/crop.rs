@@ -1,5 +1,5 @@
 //! `sample_target`: the square, zero-padded crop around a box that both the
-//! template and the search region are cut with (SPEC section 4, fixtures README
+//! template and the search region are cut with (docs/spec.md, section 4, fixtures README
 //! sections 7 and 11).
 //!
 //! The reference (OSTrack's `processing_utils.sample_target`) crops

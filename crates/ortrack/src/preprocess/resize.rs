@@ -6,7 +6,7 @@
 //! score-map argmax on most frames and the trajectories diverge by hundreds of
 //! pixels). The maintained crate that claims this contract, kornia-imgproc 0.2
 //! (`resize_opencv_u8`), was measured exact on downscales but off by one level on
-//! 2 to 202 bytes of every upscaling fixture crop (SPEC section 4), so it cannot be
+//! 2 to 202 bytes of every upscaling fixture crop (docs/spec.md, section 4), so it cannot be
 //! used as released. The arithmetic below is OpenCV's fixed-point path as the
 //! fixture README (section 7) states it:
 //!

@@ -1,4 +1,4 @@
-//! The online tracker (one-pass evaluation protocol, SPEC section 4).
+//! The online tracker (one-pass evaluation protocol, docs/spec.md, section 4).
 //!
 //! [`Tracker::initialize`] cuts the template (factor 2, 128 px) around the
 //! given box once; every [`Tracker::track`] cuts a search region (factor 4,

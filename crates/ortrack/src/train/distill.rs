@@ -1,4 +1,4 @@
-//! Adaptive feature-based knowledge distillation of a student (SPEC section 5, AFKD).
+//! Adaptive feature-based knowledge distillation of a student (docs/spec.md, section 5, AFKD).
 //!
 //! The loop is [`crate::train::trainer::run`] with a [`Distillation`]: the teacher
 //! runs in eval mode and its features are detached, the student's prediction loss

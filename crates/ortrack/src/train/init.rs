@@ -1,4 +1,4 @@
-//! Initialisation of a network before training (SPEC sections 3 and 5).
+//! Initialisation of a network before training (docs/spec.md, sections 3 and 5).
 //!
 //! - [`init_fresh`]: every parameter from a seeded generator with the reference's
 //!   initialisers (candle's own draw from an unseeded generator, which would make

@@ -1,4 +1,4 @@
-//! Training losses on candle tensors, all differentiable (SPEC section 5).
+//! Training losses on candle tensors, all differentiable (docs/spec.md, section 5).
 //!
 //! - the prediction loss of the OSTrack actor: `L_pred = L_focal + 2 L_giou + 5 L_l1`
 //!   ([`prediction_loss`]), with the CornerNet focal loss on the score map
@@ -216,7 +216,7 @@ pub fn prediction_loss(
     })
 }
 
-/// The occlusion-robust representation loss of the teacher (SPEC section 5, ORR).
+/// The occlusion-robust representation loss of the teacher (docs/spec.md, section 5, ORR).
 ///
 /// `L_orr = MSE(t_Z(Z, X), stopgrad(t_Z(Z', X)))`: the mean squared difference over
 /// the template tokens x channels x batch of `backbone_feat`, with the masked
@@ -248,7 +248,7 @@ impl OrrLoss {
     }
 }
 
-/// Adaptive feature-based knowledge distillation (SPEC section 5, AFKD).
+/// Adaptive feature-based knowledge distillation (docs/spec.md, section 5, AFKD).
 ///
 /// Per sample `d_i` = mean over all tokens x channels of `(teacher - student)^2` of
 /// `backbone_feat`, `w_i = kd * (tau0 + rho * (g_i - mean g))` with `g_i` the student's

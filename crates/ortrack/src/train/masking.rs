@@ -1,7 +1,7 @@
 //! Template masking operators of occlusion-robust representation learning (ORR).
 //!
 //! The teacher is trained to give the same template tokens for a template `Z` and a
-//! masked copy `Z' = m(Z)` (SPEC section 5). A mask lives on the template's grid of
+//! masked copy `Z' = m(Z)` (docs/spec.md, section 5). A mask lives on the template's grid of
 //! patch-size blocks (8x8 for a 128 px template and 16 px patches); a masked block is
 //! zeroed in every channel of the *normalised* template.
 //!
@@ -206,7 +206,7 @@ fn check_ratio(ratio: f64) -> Result<(), MaskingError> {
 /// standard deviation of half the template side on each axis (64 px for 128 px).
 ///
 /// The reference builds the covariance as `64 * side/2`, which equals `(side/2)^2`
-/// at its only size, 128 px; for other template sizes ortrack keeps the SPEC's
+/// at its only size, 128 px; for other template sizes ortrack keeps docs/spec.md's
 /// "half the side" so the block-grid distribution does not depend on resolution.
 /// Row-major `height x width`, float64.
 pub fn cox_pixel_intensity(height: usize, width: usize) -> Vec<f64> {

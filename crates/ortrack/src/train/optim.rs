@@ -1,5 +1,5 @@
 //! AdamW with parameter groups, global-norm gradient clipping and the step
-//! learning-rate schedule of the reference trainer (SPEC section 5, optimisation).
+//! learning-rate schedule of the reference trainer (docs/spec.md, section 5, optimisation).
 //!
 //! `candle_nn::AdamW` has neither parameter groups nor a way to save its moments,
 //! both of which training needs (the backbone learns at 0.1x the rate, and

@@ -1,5 +1,5 @@
-//! Benchmark readers: the on-disk layouts of the UAV benchmarks (SPEC section
-//! 6) and of the generic layouts (OTB, LaSOT, GOT-10k), read into
+//! Benchmark readers: the on-disk layouts of the UAV benchmarks (docs/spec.md,
+//! section 6) and of the generic layouts (OTB, LaSOT, GOT-10k), read into
 //! [`Sequence`]s of frame paths, ground-truth boxes and attribute flags.
 //!
 //! NaN rows and absent targets are normal data. A stray folder, a missing

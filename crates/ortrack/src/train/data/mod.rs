@@ -1,5 +1,5 @@
 //! Training data: dataset readers, the pair sampler, processing (jitter, crops,
-//! augmentation, targets) and the prefetching loader (SPEC section 5).
+//! augmentation, targets) and the prefetching loader (docs/spec.md, section 5).
 //!
 //! The rooms follow pytracking's `lib/train/data` and `lib/train/dataset`:
 //!

@@ -1,5 +1,5 @@
 //! Training-pair processing, as OSTrack's `STARKProcessing` and transforms do it
-//! (SPEC section 5):
+//! (docs/spec.md, section 5):
 //!
 //! 1. **Joint augmentation on the full frames** (one draw shared by template and
 //!    search): grayscale with p 0.05 (OpenCV's fixed-point `RGB2GRAY`, then back to
@@ -223,7 +223,7 @@ fn all_padding(mask: &[u8], size: usize, stride: usize) -> bool {
     (0..g).all(|i| (0..g).all(|j| mask[i * stride * size + j * stride] != 0))
 }
 
-/// The processing of SPEC section 5.
+/// The processing of docs/spec.md, section 5.
 #[derive(Debug, Clone)]
 pub struct Processing {
     config: ProcessingConfig,
