@@ -26,7 +26,7 @@ fn read_boxes(p: &Path) -> Vec<[f64; 4]> {
         .lines()
         .map(|l| {
             let v: Vec<f64> = l
-                .split(|c| c == '\t' || c == ',')
+                .split(['\t', ','])
                 .map(|x| x.trim().parse().unwrap())
                 .collect();
             [v[0], v[1], v[2], v[3]]

@@ -58,7 +58,7 @@ fn bench(c: &mut Criterion) {
         let mut maps = HeadMaps::zeros(16);
         maps.score.iter_mut().for_each(|s| *s = 0.1);
         maps.score[8 * 16 + 8] = 0.9;
-        let crop = ((w * h) as f64).sqrt() * 4.0;
+        let crop = (w * h).sqrt() * 4.0;
         maps.size[8 * 16 + 8] = (w / crop) as f32;
         maps.size[256 + 8 * 16 + 8] = (h / crop) as f32;
         let net = FixedMaps {

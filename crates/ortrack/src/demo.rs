@@ -332,7 +332,7 @@ impl AnnotatedGif {
 
     /// Adds frame `f` with the tracker's box `b` (if it is a kept frame).
     pub fn add(&mut self, f: &SynthFrame, b: &BBox) -> Result<(), DemoError> {
-        if f.index % self.stride != 0 {
+        if !f.index.is_multiple_of(self.stride) {
             return Ok(());
         }
         let mut img = half_size(&f.image);

@@ -52,6 +52,8 @@ impl Checker {
             self.exact += 1;
         }
         self.worst = self.worst.max(d);
+        // Negated so that a NaN difference fails too.
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
         if !(d <= TOL_PCT) {
             self.failures
                 .push(format!("{what}: got {got}, expected {want} (diff {d:e})"));

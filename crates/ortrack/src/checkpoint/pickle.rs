@@ -291,7 +291,7 @@ impl Unpickler<'_> {
     }
 
     fn set_items(&mut self, items: Vec<Value>, at: usize) -> Result<(), PickleError> {
-        if items.len() % 2 != 0 {
+        if !items.len().is_multiple_of(2) {
             return Err(malformed(at, "odd number of SETITEMS values"));
         }
         let Value::Dict(d) = self.top_mut(at)? else {

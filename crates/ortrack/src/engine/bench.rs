@@ -87,6 +87,8 @@ pub fn peak_rss_mb() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
+pub use super::kernel_bench::kernel_report;
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -106,5 +108,3 @@ mod tests {
         assert!(mb > 0.1 && mb < 1e6, "{mb}");
     }
 }
-
-pub use super::kernel_bench::kernel_report;

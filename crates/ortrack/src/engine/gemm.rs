@@ -390,7 +390,8 @@ impl Gemm {
             return self.run(mm, c);
         }
         let cp = SendPtr(c.as_mut_ptr());
-        let by_panels = panels >= threads && (panels % threads == 0 || panels >= 4 * threads);
+        let by_panels =
+            panels >= threads && (panels.is_multiple_of(threads) || panels >= 4 * threads);
         pool.run(threads, |t, _| {
             let (rows, pans) = if by_panels {
                 (0..mm.m, split(panels, threads, t, 1))
@@ -446,7 +447,7 @@ impl Gemm {
         panels: std::ops::Range<usize>,
         next: Option<&PackedB>,
     ) {
-        // the caller vouches for C's rows and panels; `check` bounded A (rows
+        // SAFETY: the caller vouches for C's rows and panels; `check` bounded A (rows
         // `rows`, depth k) and B's panels are its own; the kernels are this Gemm's,
         // whose token proves the CPU runs them; `gelu_rows` gets the tile just stored.
         unsafe {
@@ -564,7 +565,7 @@ unsafe fn kscalar<const MR: usize>(
     relu: bool,
     _pf: *const f32,
 ) {
-    // the caller's contract: an MR x 16 tile of C, MR rows of A and a 16-wide
+    // SAFETY: the caller's contract: an MR x 16 tile of C, MR rows of A and a 16-wide
     // panel of B over depth k, all valid.
     unsafe {
         const NR: usize = 16;
@@ -780,6 +781,7 @@ mod tests {
         ((*seed >> 40) as f32 / (1u64 << 24) as f32) - 0.5
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn naive(
         m: usize,
         k: usize,

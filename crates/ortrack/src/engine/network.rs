@@ -156,7 +156,7 @@ enum Conv3x3 {
 impl Conv3x3 {
     /// From the folded `[cout, 9 cin]` filters (im2col column order) and bias.
     fn new(isa: Isa, fs: usize, w: &[f32], b: &[f32], cin: usize, cout: usize) -> Self {
-        if fs % 2 == 0 {
+        if fs.is_multiple_of(2) {
             Conv3x3::Winograd(WinogradConv3x3::new(isa, w, b, cin, cout))
         } else {
             Conv3x3::Im2col {
@@ -433,7 +433,7 @@ impl FastNetwork {
             // The largest Winograd batches: conv1 (d in, 3 w0 out) and the three
             // branches' conv2 (3 w0 in, 3 w1 out).
             winograd: WinogradScratch::new(
-                if fs % 2 == 0 { fs } else { 0 },
+                if fs.is_multiple_of(2) { fs } else { 0 },
                 d.max(3 * widths[0]),
                 3 * widths[0],
             ),
@@ -705,7 +705,7 @@ impl FastNetwork {
                 accumulate: true,
                 act: Activation::None,
             };
-            // SAFETY (of the pointer offsets below): r0 <= t rows of `[T, d]` buffers.
+            // SAFETY: r0 <= t rows of the `[T, d]` buffer behind `hp`.
             let hp_r0 = SendPtr(unsafe { hp.get().add(r0 * d) });
             g.run_par_rows(
                 &mm,
@@ -771,7 +771,7 @@ impl FastNetwork {
                 );
             }
         }
-        if let Some(tr) = trace.as_deref_mut() {
+        if let Some(tr) = trace {
             tr.backbone_feat = feat.clone();
         }
 
@@ -878,22 +878,22 @@ fn stage_name(i: usize, depth: usize) -> String {
 /// Checks that `cfg` has shapes the engine (and the network) can represent.
 fn validate(cfg: &ModelConfig) -> Result<(), EngineError> {
     let bad = |what: String| Err(EngineError::Config(what));
-    if cfg.embed_dim == 0 || cfg.num_heads == 0 || cfg.embed_dim % cfg.num_heads != 0 {
+    if cfg.embed_dim == 0 || cfg.num_heads == 0 || !cfg.embed_dim.is_multiple_of(cfg.num_heads) {
         return bad(format!(
             "embed_dim {} is not a positive multiple of num_heads {}",
             cfg.embed_dim, cfg.num_heads
         ));
     }
     if cfg.patch_size == 0
-        || cfg.template_size % cfg.patch_size != 0
-        || cfg.search_size % cfg.patch_size != 0
+        || !cfg.template_size.is_multiple_of(cfg.patch_size)
+        || !cfg.search_size.is_multiple_of(cfg.patch_size)
     {
         return bad(format!(
             "crop sizes {} / {} are not multiples of patch_size {}",
             cfg.template_size, cfg.search_size, cfg.patch_size
         ));
     }
-    if cfg.search_size == 0 || cfg.mlp_ratio == 0 || cfg.head_widths().iter().any(|&w| w == 0) {
+    if cfg.search_size == 0 || cfg.mlp_ratio == 0 || cfg.head_widths().contains(&0) {
         return bad(format!("degenerate sizes in {cfg:?}"));
     }
     Ok(())

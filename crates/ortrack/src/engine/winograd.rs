@@ -163,7 +163,7 @@ pub(crate) fn run_batch(
     scratch: &mut WinogradScratch,
 ) {
     assert!(
-        fs >= 2 && fs % 2 == 0,
+        fs >= 2 && fs.is_multiple_of(2),
         "Winograd F(2x2, 3x3) needs an even map side, got {fs}"
     );
     assert!(
@@ -338,7 +338,7 @@ unsafe fn store(p: *mut f32, v: &[f32; LANES], n: usize) {
 /// Every pointer is valid for `c` values; the `u` rows do not overlap the inputs.
 #[inline(always)]
 unsafe fn input_body(d: &[*const f32; 16], u: &[*mut f32; 16], c: usize) {
-    // every pointer is valid for `c` values (the caller's contract) and each
+    // SAFETY: every pointer is valid for `c` values (the caller's contract) and each
     // access below is at a channel offset `ch + n <= c`.
     unsafe {
         let mut ch = 0;
@@ -347,6 +347,8 @@ unsafe fn input_body(d: &[*const f32; 16], u: &[*mut f32; 16], c: usize) {
             // t = B^T d, column by column (B^T = [[1,0,-1,0],[0,1,1,0],[0,-1,1,0],[0,1,0,-1]]),
             // so at most 16 + 4 vectors are live; then each row of t B is stored.
             let mut t = [[[0f32; LANES]; 4]; 4];
+            // `j` is the tile column: it picks the loads and the output column.
+            #[allow(clippy::needless_range_loop)]
             for j in 0..4 {
                 let [d0, d1, d2, d3] = load_column(d, j, ch, n);
                 for l in 0..LANES {
@@ -381,7 +383,7 @@ unsafe fn input_body(d: &[*const f32; 16], u: &[*mut f32; 16], c: usize) {
 /// writes, and they do not overlap.
 #[inline(always)]
 unsafe fn output_body(m: &[*const f32; 16], y: &[*mut f32; 4], bias: &[f32], relu: bool) {
-    // every pointer is valid for `bias.len()` values (the caller's contract)
+    // SAFETY: every pointer is valid for `bias.len()` values (the caller's contract)
     // and each access below is at a channel offset `o + n <= c`.
     unsafe {
         let c = bias.len();
@@ -392,6 +394,8 @@ unsafe fn output_body(m: &[*const f32; 16], y: &[*mut f32; 4], bias: &[f32], rel
             // t = A^T m (2 x 4), column by column (A^T = [[1, 1, 1, 0], [0, 1, -1, -1]]);
             // then t A.
             let mut t = [[[0f32; LANES]; 4]; 2];
+            // `j` is the tile column: it picks the loads and the output column.
+            #[allow(clippy::needless_range_loop)]
             for j in 0..4 {
                 let [m0, m1, m2, m3] = load_column(m, j, o, n);
                 for l in 0..LANES {
@@ -462,7 +466,7 @@ dispatch!(output_portable, output_body, (m: &[*const f32; 16], y: &[*mut f32; 4]
 /// # Safety
 /// As [`input_body`]'s; `isa` is supported by this CPU.
 unsafe fn input_transform(isa: Isa, d: &[*const f32; 16], u: &[*mut f32; 16], c: usize) {
-    // the caller's contract; an Avx512 token proves AVX-512F, and the portable
+    // SAFETY: the caller's contract; an Avx512 token proves AVX-512F, and the portable
     // rest starts `done` channels into every row.
     unsafe {
         #[cfg(target_arch = "x86_64")]

@@ -18,8 +18,11 @@ pub fn ranked(scores: &[TrackerScores]) -> Vec<&TrackerScores> {
     v
 }
 
+/// A table column: its heading and the getter of its value.
+type Column = (&'static str, fn(&Scores) -> Option<f64>);
+
 /// Column headings and getters of the tables, in the paper's order.
-fn columns() -> [(&'static str, fn(&Scores) -> Option<f64>); 6] {
+fn columns() -> [Column; 6] {
     [
         ("Prec.", |s| Some(s.precision)),
         ("Succ.", |s| Some(s.auc)),

@@ -74,7 +74,7 @@ impl OrTrack {
     /// the reference initialisation (zero position embeddings, Xavier-uniform head).
     pub fn new(vb: VarBuilder, config: &ModelConfig) -> candle_core::Result<Self> {
         layers::check_float(vb.dtype())?;
-        if config.num_heads == 0 || config.embed_dim % config.num_heads != 0 {
+        if config.num_heads == 0 || !config.embed_dim.is_multiple_of(config.num_heads) {
             candle_core::bail!(
                 "embed dim {} is not divisible by {} heads",
                 config.embed_dim,

@@ -284,6 +284,8 @@ impl<N: TrackingNetwork> Tracker<N> {
                 )));
             }
         }
+        // Negated so that NaN is refused too.
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
         if !(params.max_size_step >= 1.0) {
             return Err(TrackerError::Config(format!(
                 "max_size_step = {} is not a factor of at least 1",

@@ -389,13 +389,13 @@ impl RunConfig {
         if t.batch_size == 0 {
             return Err("TRAIN.BATCH_SIZE must be at least 1".into());
         }
-        if t.scheduler.r#type.to_ascii_lowercase() != "step" {
+        if !t.scheduler.r#type.eq_ignore_ascii_case("step") {
             return Err(format!(
                 "TRAIN.SCHEDULER.TYPE `{}`: only `step` is implemented",
                 t.scheduler.r#type
             ));
         }
-        if t.optimizer.to_ascii_uppercase() != "ADAMW" {
+        if !t.optimizer.eq_ignore_ascii_case("ADAMW") {
             return Err(format!(
                 "TRAIN.OPTIMIZER `{}`: only ADAMW is implemented",
                 t.optimizer
@@ -446,9 +446,9 @@ impl RunConfig {
         let ty = b.r#type.to_ascii_lowercase();
         let base = if ty.contains("distill") || self.model.is_distill {
             ModelConfig::ortrack_d_deit()
-        } else if ty.contains("tiny") && ty.contains("patch16") {
-            ModelConfig::ortrack_deit()
-        } else if b.embed_dim.is_some() && b.depth.is_some() && b.num_heads.is_some() {
+        } else if (ty.contains("tiny") && ty.contains("patch16"))
+            || (b.embed_dim.is_some() && b.depth.is_some() && b.num_heads.is_some())
+        {
             ModelConfig::ortrack_deit()
         } else {
             return Err(format!(
@@ -466,22 +466,23 @@ impl RunConfig {
             search_size: self.data.search.size,
             head_channels: self.model.head.num_channels,
         };
-        if cfg.embed_dim == 0 || cfg.num_heads == 0 || cfg.embed_dim % cfg.num_heads != 0 {
+        if cfg.embed_dim == 0 || cfg.num_heads == 0 || !cfg.embed_dim.is_multiple_of(cfg.num_heads)
+        {
             return Err(format!(
                 "MODEL.BACKBONE: EMBED_DIM {} must be a positive multiple of NUM_HEADS {}",
                 cfg.embed_dim, cfg.num_heads
             ));
         }
         if cfg.patch_size == 0
-            || cfg.template_size % cfg.patch_size != 0
-            || cfg.search_size % cfg.patch_size != 0
+            || !cfg.template_size.is_multiple_of(cfg.patch_size)
+            || !cfg.search_size.is_multiple_of(cfg.patch_size)
         {
             return Err(format!(
                 "DATA.TEMPLATE.SIZE {} and DATA.SEARCH.SIZE {} must be multiples of MODEL.BACKBONE.STRIDE {}",
                 cfg.template_size, cfg.search_size, cfg.patch_size
             ));
         }
-        if cfg.head_channels < 8 || cfg.head_channels % 8 != 0 {
+        if cfg.head_channels < 8 || !cfg.head_channels.is_multiple_of(8) {
             return Err(format!(
                 "MODEL.HEAD.NUM_CHANNELS {} must be a multiple of 8",
                 cfg.head_channels

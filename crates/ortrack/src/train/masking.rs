@@ -152,8 +152,8 @@ impl BlockMask {
         let expected = channels * height * width;
         let aligned = self.rows > 0
             && self.cols > 0
-            && height % self.rows == 0
-            && width % self.cols == 0
+            && height.is_multiple_of(self.rows)
+            && width.is_multiple_of(self.cols)
             && height / self.rows == width / self.cols;
         if template.len() != expected || !aligned {
             return Err(MaskingError::BadTemplate {
@@ -183,7 +183,12 @@ impl BlockMask {
 
 /// The block grid of a template: `rows x cols` blocks of `block` pixels.
 fn block_grid(height: usize, width: usize, block: usize) -> Result<(usize, usize), MaskingError> {
-    if block == 0 || height == 0 || width == 0 || height % block != 0 || width % block != 0 {
+    if block == 0
+        || height == 0
+        || width == 0
+        || !height.is_multiple_of(block)
+        || !width.is_multiple_of(block)
+    {
         return Err(MaskingError::NotBlockAligned {
             height,
             width,
@@ -479,7 +484,7 @@ impl Masking {
         rng: &mut R,
     ) -> Result<(), MaskingError> {
         let per = channels * height * width;
-        if per == 0 || templates.len() % per != 0 {
+        if per == 0 || !templates.len().is_multiple_of(per) {
             return Err(MaskingError::BadTemplate {
                 got: templates.len(),
                 expected: per,
@@ -576,12 +581,12 @@ impl MaskStats {
     pub fn p_center(&self) -> f64 {
         let rows = self.p_block_masked.len();
         let cols = self.p_block_masked.first().map_or(0, |r| r.len());
-        let rs: Vec<usize> = if rows % 2 == 0 {
+        let rs: Vec<usize> = if rows.is_multiple_of(2) {
             vec![rows / 2 - 1, rows / 2]
         } else {
             vec![rows / 2]
         };
-        let cs: Vec<usize> = if cols % 2 == 0 {
+        let cs: Vec<usize> = if cols.is_multiple_of(2) {
             vec![cols / 2 - 1, cols / 2]
         } else {
             vec![cols / 2]

@@ -276,6 +276,7 @@ impl Ground {
     /// Renders the camera's view into `out` (RGB, `width` x `height`): image pixel
     /// centre `p` sees world point `origin + p.x * ax + p.y * ay` (world pixels),
     /// sampled bilinearly in 16.16 fixed point with wrap-around.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn sample(
         &self,
         out: &mut [u8],

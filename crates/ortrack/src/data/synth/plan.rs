@@ -3,6 +3,9 @@
 //! leaving the view and coming back), distractors, illumination and the occluders
 //! placed on the target's path so that each crossing has the planned fraction and
 //! duration.
+// The generator's angle ranges are +-3.14159, not pi: every synthetic scene (and the
+// committed benchmark figures) depends on these exact values.
+#![allow(clippy::approx_constant)]
 
 use super::math::{random_curve, rotate_unit, sin_cos, smoothstep, SynthRng};
 use super::sprite::{jitter, Kind, Sprite};
@@ -22,7 +25,7 @@ pub(crate) struct Camera {
 
 impl Camera {
     /// World point to image coordinates, for an image of `w` x `h`.
-    pub(crate) fn to_image(&self, wx: f32, wy: f32, w: f32, h: f32) -> (f32, f32) {
+    pub(crate) fn to_image(self, wx: f32, wy: f32, w: f32, h: f32) -> (f32, f32) {
         let (dx, dy) = (wx - self.cx, wy - self.cy);
         let ix = (self.cos * dx + self.sin * dy) / self.scale;
         let iy = (-self.sin * dx + self.cos * dy) / self.scale;
@@ -317,6 +320,8 @@ impl Plan {
         let mut seg_left = 0i32;
         let mut stretch_hold: Option<f32> = None;
         let mut poses = Vec::with_capacity(n);
+        // `t` is the frame: it indexes several per-frame curves and the windows.
+        #[allow(clippy::needless_range_loop)]
         for t in 0..n {
             let stretch;
             match in_occlusion_window(t) {

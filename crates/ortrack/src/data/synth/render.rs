@@ -215,7 +215,7 @@ pub(crate) fn render(
         cues.ground_motion = (dx / cam.scale, dy / cam.scale);
     }
     if let Some(b) = gt {
-        if t % 10 == 0 {
+        if t.is_multiple_of(10) {
             cues.clutter = Some(clutter(
                 &buf,
                 width,

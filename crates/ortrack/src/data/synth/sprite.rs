@@ -260,7 +260,7 @@ fn truck(u: f32, v: f32, x: u32, cab: [i32; 3], cargo: [i32; 3]) -> Option<[i32;
             shade(cab, (-30.0 * v * v) as i32 + 8)
         }
     } else {
-        let rib = if x % 8 == 0 { -25 } else { 0 };
+        let rib = if x.is_multiple_of(8) { -25 } else { 0 };
         shade(cargo, rib + (-15.0 * v * v) as i32)
     })
 }
@@ -307,13 +307,17 @@ fn object(
             if u * u + v * v > 1.0 {
                 return None;
             }
-            Some(if ((x / 6) + (y / 6)) % 2 == 0 { a } else { b })
+            Some(if ((x / 6) + (y / 6)).is_multiple_of(2) {
+                a
+            } else {
+                b
+            })
         }
         1 => {
             if !rounded_rect(u, v, 0.3, 0.3) {
                 return None;
             }
-            Some(if (x / 5) % 2 == 0 { a } else { b })
+            Some(if (x / 5).is_multiple_of(2) { a } else { b })
         }
         _ => {
             if u.abs() + v.abs() > 1.0 {

@@ -107,8 +107,8 @@ impl ProcessingConfig {
         let ok = self.stride > 0
             && self.template_size > 0
             && self.search_size > 0
-            && self.template_size % self.stride == 0
-            && self.search_size % self.stride == 0
+            && self.template_size.is_multiple_of(self.stride)
+            && self.search_size.is_multiple_of(self.stride)
             && self.template_factor > 0.0
             && self.search_factor > 0.0
             && self.std.iter().all(|s| *s > 0.0);

@@ -293,7 +293,7 @@ mod tests {
             assert!(p.search_frame > p.template_frame);
             assert!(p.search_frame - p.template_frame < 200);
             assert!(
-                p.template_frame % 3 != 0 && p.search_frame % 3 != 0,
+                !p.template_frame.is_multiple_of(3) && !p.search_frame.is_multiple_of(3),
                 "visible frames only"
             );
             assert_eq!(p.template_box[0], p.template_frame as f32);
