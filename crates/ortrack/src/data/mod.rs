@@ -5,6 +5,8 @@ pub mod draw;
 pub mod frame;
 pub mod frame_dir;
 pub mod synth;
+pub mod video;
 
 pub use frame::{Frame, FrameBuf, FrameError};
 pub use frame_dir::{FrameDir, FrameDirError};
+pub use video::{FrameSource, SourceFrame, VideoError};

@@ -30,6 +30,7 @@
 pub mod decode;
 pub mod hann;
 pub mod network;
+pub mod run;
 
 use std::time::{Duration, Instant};
 

@@ -1,0 +1,407 @@
+//! YUV 4:2:0 to RGB8, as the stream declares it: BT.601 or BT.709 matrix,
+//! limited ("TV", luma 16..235) or full ("PC", 0..255) range.
+//!
+//! When a stream declares nothing, the conversion is BT.601 limited range,
+//! which is what FFmpeg's `swscale` does with an unspecified colour space (so
+//! `ffmpeg -i video.mp4 %06d.png` and `ortrack track --video video.mp4` see the
+//! same colours).
+//!
+//! Arithmetic: the conversion matrix in 14-bit fixed point, rounded to
+//! nearest, clamped to 0..=255. Chroma is upsampled by replication (each chroma
+//! sample covers its 2x2 block of luma samples), as `swscale`'s default
+//! (unscaled) YUV->RGB path and libyuv do. Against the exact real-valued
+//! matrix the result is off by at most one level (tested over a grid of all
+//! YUV values below); against FFmpeg's PNGs, whose tables carry fewer bits, by
+//! a few levels (see `tests/video.rs`).
+
+/// The YUV->RGB matrix of a stream (H.264 `matrix_coefficients`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Matrix {
+    /// ITU-R BT.601 (SD video; also BT.470BG / SMPTE 170M, H.264 codes 5 and 6).
+    #[default]
+    Bt601,
+    /// ITU-R BT.709 (HD video, H.264 code 1).
+    Bt709,
+}
+
+/// The value range of a stream's samples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Range {
+    /// Luma 16..=235, chroma 16..=240 ("TV", "MPEG" range): the H.264 default.
+    #[default]
+    Limited,
+    /// Luma and chroma 0..=255 ("PC", "JPEG" range).
+    Full,
+}
+
+/// How a stream's YUV samples map to RGB.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ColourSpec {
+    /// The matrix.
+    pub matrix: Matrix,
+    /// The range.
+    pub range: Range,
+}
+
+impl ColourSpec {
+    /// The spec of an H.264 VUI (`matrix_coefficients`, `video_full_range_flag`),
+    /// with FFmpeg's defaults for what is absent or unknown: codes 1 (BT.709)
+    /// gives BT.709; every other code (5, 6: BT.601; 2: unspecified; the rest
+    /// are matrices this converter does not have) gives BT.601.
+    pub fn from_h264(matrix_coefficients: Option<u32>, full_range: bool) -> Self {
+        Self {
+            matrix: if matrix_coefficients == Some(1) {
+                Matrix::Bt709
+            } else {
+                Matrix::Bt601
+            },
+            range: if full_range {
+                Range::Full
+            } else {
+                Range::Limited
+            },
+        }
+    }
+
+    /// The real-valued coefficients `(y_scale, y_offset, c_scale, r_v, g_u, g_v, b_u)`:
+    /// `R = y_scale (Y - y_offset) + r_v (V - 128) c_scale`, and so on.
+    fn coefficients(&self) -> [f64; 7] {
+        let (kr, kb) = match self.matrix {
+            Matrix::Bt601 => (0.299, 0.114),
+            Matrix::Bt709 => (0.2126, 0.0722),
+        };
+        let kg = 1.0 - kr - kb;
+        let (ys, yo, cs) = match self.range {
+            Range::Limited => (255.0 / 219.0, 16.0, 255.0 / 224.0),
+            Range::Full => (1.0, 0.0, 1.0),
+        };
+        [
+            ys,
+            yo,
+            cs,
+            2.0 * (1.0 - kr),
+            2.0 * kb * (1.0 - kb) / kg,
+            2.0 * kr * (1.0 - kr) / kg,
+            2.0 * (1.0 - kb),
+        ]
+    }
+
+    /// The exact real-valued RGB of one YUV sample (the test oracle and the
+    /// documentation of what the fixed-point path computes).
+    pub fn to_rgb_exact(&self, y: u8, u: u8, v: u8) -> [f64; 3] {
+        let [ys, yo, cs, rv, gu, gv, bu] = self.coefficients();
+        let l = ys * (f64::from(y) - yo);
+        let (cb, cr) = (cs * (f64::from(u) - 128.0), cs * (f64::from(v) - 128.0));
+        [l + rv * cr, l - gu * cb - gv * cr, l + bu * cb]
+    }
+
+    fn fixed(&self) -> Fixed {
+        let [ys, yo, cs, rv, gu, gv, bu] = self.coefficients();
+        let q = |x: f64| (x * f64::from(1 << SHIFT)).round() as i32;
+        Fixed {
+            ys: q(ys),
+            yo: yo as i32,
+            rv: q(rv * cs),
+            gu: q(gu * cs),
+            gv: q(gv * cs),
+            bu: q(bu * cs),
+        }
+    }
+}
+
+const SHIFT: u32 = 14;
+
+/// The matrix in `SHIFT`-bit fixed point.
+#[derive(Clone, Copy)]
+struct Fixed {
+    ys: i32,
+    yo: i32,
+    rv: i32,
+    gu: i32,
+    gv: i32,
+    bu: i32,
+}
+
+/// One 4:2:0 picture: three planes and their row strides. Chroma planes have
+/// `ceil(width / 2) x ceil(height / 2)` samples.
+#[derive(Debug, Clone, Copy)]
+pub struct Yuv420<'a> {
+    /// Luma plane.
+    pub y: &'a [u8],
+    /// Cb plane.
+    pub u: &'a [u8],
+    /// Cr plane.
+    pub v: &'a [u8],
+    /// Bytes from one luma row to the next.
+    pub y_stride: usize,
+    /// Bytes from one chroma row to the next (both chroma planes).
+    pub uv_stride: usize,
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+}
+
+impl Yuv420<'_> {
+    /// Whether the planes hold `width x height` pixels at their strides.
+    pub fn is_consistent(&self) -> bool {
+        let (w, h) = (self.width, self.height);
+        let (cw, ch) = (w.div_ceil(2), h.div_ceil(2));
+        let plane_ok = |p: &[u8], stride: usize, pw: usize, ph: usize| {
+            pw <= stride && ph > 0 && p.len() >= stride * (ph - 1) + pw
+        };
+        w > 0
+            && h > 0
+            && plane_ok(self.y, self.y_stride, w, h)
+            && plane_ok(self.u, self.uv_stride, cw, ch)
+            && plane_ok(self.v, self.uv_stride, cw, ch)
+    }
+}
+
+#[inline(always)]
+fn clamp_u8(x: i32) -> u8 {
+    x.clamp(0, 255) as u8
+}
+
+/// Converts `yuv` into packed RGB8 `out` (`3 * width * height` bytes).
+/// Panics if the planes or `out` are too short for the geometry (callers
+/// check with [`Yuv420::is_consistent`]; a decoder's planes always fit).
+pub fn yuv420_to_rgb(yuv: &Yuv420<'_>, spec: ColourSpec, out: &mut [u8]) {
+    assert!(
+        yuv.is_consistent(),
+        "inconsistent YUV planes for {}x{}",
+        yuv.width,
+        yuv.height
+    );
+    let (w, h) = (yuv.width, yuv.height);
+    assert!(out.len() >= 3 * w * h, "RGB buffer too short");
+    let f = spec.fixed();
+    let round = 1 << (SHIFT - 1);
+    let cw = w.div_ceil(2);
+    for row in 0..h {
+        let yr = &yuv.y[row * yuv.y_stride..row * yuv.y_stride + w];
+        let c0 = (row / 2) * yuv.uv_stride;
+        let ur = &yuv.u[c0..c0 + cw];
+        let vr = &yuv.v[c0..c0 + cw];
+        let o = &mut out[row * 3 * w..(row + 1) * 3 * w];
+        let pairs = w / 2;
+        for (((px, yy), &u), &v) in o
+            .chunks_exact_mut(6)
+            .zip(yr.chunks_exact(2))
+            .zip(&ur[..pairs])
+            .zip(&vr[..pairs])
+        {
+            let (cb, cr) = (i32::from(u) - 128, i32::from(v) - 128);
+            let r = f.rv * cr + round;
+            let g = round - f.gu * cb - f.gv * cr;
+            let b = f.bu * cb + round;
+            let l0 = f.ys * (i32::from(yy[0]) - f.yo);
+            let l1 = f.ys * (i32::from(yy[1]) - f.yo);
+            px[0] = clamp_u8((l0 + r) >> SHIFT);
+            px[1] = clamp_u8((l0 + g) >> SHIFT);
+            px[2] = clamp_u8((l0 + b) >> SHIFT);
+            px[3] = clamp_u8((l1 + r) >> SHIFT);
+            px[4] = clamp_u8((l1 + g) >> SHIFT);
+            px[5] = clamp_u8((l1 + b) >> SHIFT);
+        }
+        if w % 2 == 1 {
+            let (cb, cr) = (i32::from(ur[pairs]) - 128, i32::from(vr[pairs]) - 128);
+            let l = f.ys * (i32::from(yr[w - 1]) - f.yo);
+            let px = &mut o[3 * (w - 1)..];
+            px[0] = clamp_u8((l + f.rv * cr + round) >> SHIFT);
+            px[1] = clamp_u8((l + round - f.gu * cb - f.gv * cr) >> SHIFT);
+            px[2] = clamp_u8((l + f.bu * cb + round) >> SHIFT);
+        }
+    }
+}
+
+/// Converts packed RGB8 (`3 * width * height` bytes) to 4:2:0 planes in
+/// `spec` (the inverse matrix; chroma is the mean of each 2x2 block), for the
+/// video writer. `y` gets `width * height` bytes, `u` and `v`
+/// `ceil(width / 2) * ceil(height / 2)` each, tightly packed.
+pub fn rgb_to_yuv420(
+    rgb: &[u8],
+    width: usize,
+    height: usize,
+    spec: ColourSpec,
+    y: &mut Vec<u8>,
+    u: &mut Vec<u8>,
+    v: &mut Vec<u8>,
+) {
+    let (kr, kb) = match spec.matrix {
+        Matrix::Bt601 => (0.299, 0.114),
+        Matrix::Bt709 => (0.2126, 0.0722),
+    };
+    let kg = 1.0 - kr - kb;
+    let (ys, yo, cs) = match spec.range {
+        Range::Limited => (219.0 / 255.0, 16.0, 224.0 / 255.0),
+        Range::Full => (1.0, 0.0, 1.0),
+    };
+    let (cw, ch) = (width.div_ceil(2), height.div_ceil(2));
+    y.clear();
+    u.clear();
+    v.clear();
+    y.reserve(width * height);
+    u.reserve(cw * ch);
+    v.reserve(cw * ch);
+    let px = |x: usize, r: usize| -> [f64; 3] {
+        let i = 3 * (r * width + x);
+        [
+            f64::from(rgb[i]),
+            f64::from(rgb[i + 1]),
+            f64::from(rgb[i + 2]),
+        ]
+    };
+    for r in 0..height {
+        for x in 0..width {
+            let [pr, pg, pb] = px(x, r);
+            let l = kr * pr + kg * pg + kb * pb;
+            y.push((ys * l + yo).round().clamp(0.0, 255.0) as u8);
+        }
+    }
+    for cr in 0..ch {
+        for cx in 0..cw {
+            let (mut sb, mut sr, mut n) = (0.0, 0.0, 0.0);
+            for r in 2 * cr..(2 * cr + 2).min(height) {
+                for x in 2 * cx..(2 * cx + 2).min(width) {
+                    let [pr, pg, pb] = px(x, r);
+                    let l = kr * pr + kg * pg + kb * pb;
+                    sb += (pb - l) / (2.0 * (1.0 - kb));
+                    sr += (pr - l) / (2.0 * (1.0 - kr));
+                    n += 1.0;
+                }
+            }
+            u.push((cs * sb / n + 128.0).round().clamp(0.0, 255.0) as u8);
+            v.push((cs * sr / n + 128.0).round().clamp(0.0, 255.0) as u8);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! Contract: the fixed-point conversion is within one level of the exact
+    //! matrix for every YUV triple on a grid (the 14-bit coefficients carry
+    //! an error below 0.02 levels; one level covers rounding at a .5 edge),
+    //! and known colours come out as their RGB.
+    use super::*;
+
+    const SPECS: [ColourSpec; 4] = [
+        ColourSpec {
+            matrix: Matrix::Bt601,
+            range: Range::Limited,
+        },
+        ColourSpec {
+            matrix: Matrix::Bt601,
+            range: Range::Full,
+        },
+        ColourSpec {
+            matrix: Matrix::Bt709,
+            range: Range::Limited,
+        },
+        ColourSpec {
+            matrix: Matrix::Bt709,
+            range: Range::Full,
+        },
+    ];
+
+    fn convert_one(spec: ColourSpec, y: u8, u: u8, v: u8) -> [u8; 3] {
+        let yp = [y];
+        let (up, vp) = ([u], [v]);
+        let img = Yuv420 {
+            y: &yp,
+            u: &up,
+            v: &vp,
+            y_stride: 1,
+            uv_stride: 1,
+            width: 1,
+            height: 1,
+        };
+        let mut out = [0u8; 3];
+        yuv420_to_rgb(&img, spec, &mut out);
+        out
+    }
+
+    #[test]
+    fn fixed_point_is_within_one_level_of_the_exact_matrix() {
+        for spec in SPECS {
+            let mut worst = 0.0f64;
+            for y in (0..=255u8).step_by(3) {
+                for u in (0..=255u8).step_by(5) {
+                    for v in (0..=255u8).step_by(5) {
+                        let got = convert_one(spec, y, u, v);
+                        let want = spec.to_rgb_exact(y, u, v);
+                        for c in 0..3 {
+                            let d = (f64::from(got[c]) - want[c].clamp(0.0, 255.0)).abs();
+                            worst = worst.max(d);
+                        }
+                    }
+                }
+            }
+            assert!(worst < 1.0, "{spec:?}: {worst}");
+        }
+    }
+
+    #[test]
+    fn known_colours() {
+        let lim601 = SPECS[0];
+        assert_eq!(convert_one(lim601, 16, 128, 128), [0, 0, 0]);
+        assert_eq!(convert_one(lim601, 235, 128, 128), [255, 255, 255]);
+        assert_eq!(convert_one(lim601, 126, 128, 128), [128, 128, 128]);
+        // 100% colour bars; their tabulated YUV values are rounded to 8 bits,
+        // which moves the RGB by up to one level.
+        let near = |got: [u8; 3], want: [u8; 3]| {
+            assert!(
+                got.iter().zip(want).all(|(a, b)| a.abs_diff(b) <= 1),
+                "{got:?} vs {want:?}"
+            )
+        };
+        near(convert_one(lim601, 81, 90, 240), [255, 0, 0]);
+        near(convert_one(lim601, 145, 54, 34), [0, 255, 0]);
+        near(convert_one(lim601, 41, 240, 110), [0, 0, 255]);
+        // The same bars in BT.709 limited range.
+        let lim709 = SPECS[2];
+        near(convert_one(lim709, 63, 102, 240), [255, 0, 0]);
+        near(convert_one(lim709, 173, 42, 26), [0, 255, 0]);
+        near(convert_one(lim709, 32, 240, 118), [0, 0, 255]);
+        // Swapping the matrix moves a saturated colour by far more.
+        assert!(convert_one(lim601, 63, 102, 240)[0] < 240);
+        // Full range: grey is the sample value.
+        assert_eq!(convert_one(SPECS[1], 200, 128, 128), [200, 200, 200]);
+        assert_eq!(convert_one(SPECS[3], 7, 128, 128), [7, 7, 7]);
+        // Undeclared is BT.601 limited, as FFmpeg's default.
+        assert_eq!(ColourSpec::from_h264(None, false), lim601);
+        assert_eq!(ColourSpec::from_h264(Some(1), true), SPECS[3]);
+    }
+
+    #[test]
+    fn odd_sizes_replicate_chroma_and_round_trip() {
+        // 3x3 picture of known RGB colours, through the writer's matrix and back.
+        let colours = [[255u8, 0, 0], [0, 255, 0], [0, 0, 255], [200, 200, 200]];
+        for spec in SPECS {
+            let (w, h) = (3, 3);
+            // Blocks of one colour each, so 2x2 chroma averaging is lossless.
+            let block = |x: usize, r: usize| colours[(x / 2) + 2 * (r / 2)];
+            let rgb: Vec<u8> = (0..h)
+                .flat_map(|r| (0..w).flat_map(move |x| block(x, r)))
+                .collect();
+            let (mut y, mut u, mut v) = (Vec::new(), Vec::new(), Vec::new());
+            rgb_to_yuv420(&rgb, w, h, spec, &mut y, &mut u, &mut v);
+            assert_eq!((y.len(), u.len(), v.len()), (9, 4, 4));
+            let img = Yuv420 {
+                y: &y,
+                u: &u,
+                v: &v,
+                y_stride: w,
+                uv_stride: 2,
+                width: w,
+                height: h,
+            };
+            let mut out = vec![0; 27];
+            yuv420_to_rgb(&img, spec, &mut out);
+            for (i, (a, b)) in out.iter().zip(&rgb).enumerate() {
+                // 8-bit YUV quantisation: <= 2 levels after the matrix's gain (up to 1.9x).
+                assert!(a.abs_diff(*b) <= 2, "{spec:?} byte {i}: {a} vs {b}");
+            }
+        }
+    }
+}
