@@ -1,4 +1,5 @@
-//! `ortrack track`: follow one target through a directory of frames.
+//! `ortrack track`: follow one target through a directory of frames, a video
+//! file or a Y4M stream.
 //!
 //! Outputs are written to temporary files beside their destinations and renamed
 //! into place when tracking ends, also when it ends early on bad input: a run
@@ -7,16 +8,18 @@
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use ortrack::data::draw::{draw_box, draw_label};
-use ortrack::data::{FrameBuf, FrameDir};
+use ortrack::data::video::Mp4VideoWriter;
+use ortrack::data::{FrameBuf, FrameDir, FrameSource};
 use ortrack::engine::EngineKind;
+use ortrack::tracker::run::{FrameRecord, RunOptions, RunSummary};
 use ortrack::tracker::{Tracker, TrackingNetwork};
 
 /// Arguments of `ortrack track`.
 #[derive(clap::Args, Debug)]
+#[command(group(clap::ArgGroup::new("input").required(true).args(["frames", "video"])))]
 pub struct Args {
     /// Tracker checkpoint: official `.pth.tar` / `.pth`, or ortrack `.safetensors`
     /// [default: the bundled demo model, trained on synthetic scenes only].
@@ -28,23 +31,43 @@ pub struct Args {
     pub engine: EngineKind,
     /// Directory of PNG/JPEG frames, ordered by the number in their file names.
     #[arg(long)]
-    pub frames: PathBuf,
-    /// Target box in the first frame: `x,y,w,h` in pixels (top-left corner).
+    pub frames: Option<PathBuf>,
+    /// Video to track: an MP4/MOV file with H.264 video, a `.y4m` file, or
+    /// `-` for a Y4M stream on standard input (any source FFmpeg reads:
+    /// `ffmpeg -i rtsp://... -f yuv4mpegpipe - | ortrack track --video - ...`).
+    #[arg(long)]
+    pub video: Option<PathBuf>,
+    /// Target box in the initial frame: `x,y,w,h` in pixels (top-left corner).
     #[arg(long, value_parser = parse_box, allow_hyphen_values = true)]
     pub init: [f64; 4],
-    /// Box file to write: one `x,y,w,h` line per frame (frame 0 = `--init`),
-    /// shortest decimals that round-trip the float64 values exactly.
+    /// The frame `--init` is given in (0-based); earlier frames are skipped.
+    #[arg(long, default_value_t = 0)]
+    pub init_frame: usize,
+    /// Stop after this many frames (the initial one included).
+    #[arg(long)]
+    pub max_frames: Option<usize>,
+    /// Live pacing: the source runs at its own frame rate (a stream as it
+    /// arrives, a file at its declared rate) and frames that arrive while the
+    /// tracker is busy are dropped; prints how many, and the end-to-end latency.
+    #[arg(long)]
+    pub realtime: bool,
+    /// Box file to write: one `x,y,w,h` line per tracked frame (the first =
+    /// `--init`), shortest decimals that round-trip the float64 values exactly.
     #[arg(long)]
     pub output: PathBuf,
-    /// Also write the seconds each frame took (frame 0: initialisation).
+    /// Also write the seconds each frame took (the first: initialisation).
+    /// For a video, or with `--realtime`, each line is
+    /// `frame,timestamp,seconds[,latency]` (frame index, presentation time in
+    /// seconds from the container, tracker time, end-to-end latency).
     #[arg(long)]
     pub times: Option<PathBuf>,
     /// Also write the confidence of each frame (the Hann-windowed score maximum;
     /// frame 0, whose box is given, is written as 1).
     #[arg(long)]
     pub scores: Option<PathBuf>,
-    /// Write annotated frames: an animated GIF if the path ends in `.gif`,
-    /// else a directory of PNGs named after the input frames.
+    /// Write annotated frames: an H.264 MP4 if the path ends in `.mp4`, an
+    /// animated GIF if it ends in `.gif`, else a directory of PNGs named after
+    /// the input frames (`NNNNNN.png` for a video).
     #[arg(long)]
     pub visualize: Option<PathBuf>,
     /// Inference threads (0: all cores).
@@ -136,6 +159,11 @@ impl LineFile {
 /// Where annotated frames go.
 enum Visualizer {
     Pngs(PathBuf),
+    Mp4 {
+        path: PathBuf,
+        tmp: tempfile::NamedTempFile,
+        writer: Mp4VideoWriter<BufWriter<File>>,
+    },
     Gif {
         path: PathBuf,
         tmp: tempfile::NamedTempFile,
@@ -144,7 +172,19 @@ enum Visualizer {
 }
 
 impl Visualizer {
-    fn create(path: &Path) -> Result<Self> {
+    fn create(path: &Path, fps: f64) -> Result<Self> {
+        if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("mp4"))
+        {
+            let tmp = tempfile::NamedTempFile::new_in(parent_dir(path)?)?;
+            let writer = Mp4VideoWriter::new(BufWriter::new(tmp.reopen()?), fps);
+            return Ok(Self::Mp4 {
+                path: path.to_path_buf(),
+                tmp,
+                writer,
+            });
+        }
         let is_gif = path
             .extension()
             .is_some_and(|e| e.eq_ignore_ascii_case("gif"));
@@ -166,6 +206,9 @@ impl Visualizer {
 
     fn frame(&mut self, img: FrameBuf, name: &Path) -> Result<()> {
         match self {
+            Self::Mp4 { writer, path, .. } => writer
+                .write(&img)
+                .with_context(|| format!("writing {}", path.display()))?,
             Self::Pngs(dir) => {
                 let stem = name.file_stem().unwrap_or_default();
                 let out = dir.join(Path::new(stem).with_extension("png"));
@@ -190,11 +233,26 @@ impl Visualizer {
     }
 
     fn finish(self) -> Result<()> {
-        if let Self::Gif { path, tmp, encoder } = self {
-            // Dropping the encoder writes the GIF trailer and flushes.
-            drop(encoder);
-            tmp.persist(&path)
-                .with_context(|| format!("renaming into {}", path.display()))?;
+        match self {
+            Self::Gif { path, tmp, encoder } => {
+                // Dropping the encoder writes the GIF trailer and flushes.
+                drop(encoder);
+                tmp.persist(&path)
+                    .with_context(|| format!("renaming into {}", path.display()))?;
+            }
+            Self::Mp4 { path, tmp, writer } => {
+                if writer.frames() > 0 {
+                    let mut out = writer
+                        .finish()
+                        .with_context(|| format!("writing {}", path.display()))?;
+                    out.flush()
+                        .with_context(|| format!("writing {}", path.display()))?;
+                    drop(out);
+                    tmp.persist(&path)
+                        .with_context(|| format!("renaming into {}", path.display()))?;
+                }
+            }
+            Self::Pngs(_) => {}
         }
         Ok(())
     }
@@ -210,7 +268,7 @@ struct Outputs {
 }
 
 impl Outputs {
-    fn create(args: &Args) -> Result<Self> {
+    fn create(args: &Args, fps: f64) -> Result<Self> {
         Ok(Self {
             boxes: LineFile::create(&args.output)?,
             times: args.times.as_deref().map(LineFile::create).transpose()?,
@@ -218,7 +276,7 @@ impl Outputs {
             vis: args
                 .visualize
                 .as_deref()
-                .map(Visualizer::create)
+                .map(|p| Visualizer::create(p, fps))
                 .transpose()?,
             frames: 0,
         })
@@ -226,16 +284,23 @@ impl Outputs {
 
     fn record(
         &mut self,
+        r: &FrameRecord,
         frame: &FrameBuf,
         name: &Path,
-        bbox: [f64; 4],
-        seconds: f64,
-        score: f32,
+        timed: bool,
     ) -> Result<()> {
+        let (bbox, score) = (r.bbox, r.score);
         let [x, y, w, h] = bbox;
         self.boxes.line(&format!("{x},{y},{w},{h}"))?;
         if let Some(t) = &mut self.times {
-            t.line(&format!("{seconds}"))?;
+            let seconds = r.seconds;
+            if timed {
+                let ts = r.timestamp.map_or_else(String::new, |t| format!("{t}"));
+                let lat = r.latency.map_or_else(String::new, |l| format!(",{l}"));
+                t.line(&format!("{},{ts},{seconds}{lat}", r.index))?;
+            } else {
+                t.line(&format!("{seconds}"))?;
+            }
         }
         if let Some(s) = &mut self.scores {
             s.line(&format!("{score}"))?;
@@ -248,9 +313,9 @@ impl Outputs {
             draw_box(&mut img, bbox, colour, thick);
             let scale = thick;
             let label = if first {
-                format!("#{} init", self.frames)
+                format!("#{} init", r.index)
             } else {
-                format!("#{} score {score:.3}", self.frames)
+                format!("#{} score {score:.3}", r.index)
             };
             let lx = (x.max(0.0) as i64).min(frame.width() as i64 - 1);
             let ly = (y as i64 - 8 * scale as i64).max(scale as i64);
@@ -282,84 +347,86 @@ impl Outputs {
     }
 }
 
-/// Totals of a run.
-#[derive(Default)]
-struct Totals {
-    tracked: usize,
-    track_time: Duration,
-    network: Duration,
-    pre_post: Duration,
-    decode: Duration,
-}
-
-fn track_all(
-    frames: &FrameDir,
-    tracker: &mut Tracker<Box<dyn TrackingNetwork>>,
-    init: [f64; 4],
-    out: &mut Outputs,
-    totals: &mut Totals,
-) -> Result<()> {
-    let files = frames.files();
-    let load = |i: usize, totals: &mut Totals| -> Result<FrameBuf> {
-        let t = Instant::now();
-        let f = FrameBuf::load(&files[i])
-            .with_context(|| format!("frame {i} ({})", files[i].display()))?;
-        totals.decode += t.elapsed();
-        Ok(f)
-    };
-    let first = load(0, totals)?;
-    let t = Instant::now();
-    tracker
-        .initialize(&first.view(), init)
-        .with_context(|| format!("initialising on frame 0 ({})", files[0].display()))?;
-    out.record(&first, &files[0], init, t.elapsed().as_secs_f64(), 1.0)?;
-
-    let pb = indicatif::ProgressBar::new(files.len() as u64);
-    pb.set_style(indicatif::ProgressStyle::with_template(
-        "tracking [{bar:30}] {pos}/{len} frames  {msg}  eta {eta}",
-    )?);
-    pb.inc(1);
-    let result = (|| -> Result<()> {
-        for i in 1..files.len() {
-            let frame = load(i, totals)?;
-            let t = Instant::now();
-            let p = tracker
-                .track(&frame.view())
-                .with_context(|| format!("frame {i} ({})", files[i].display()))?;
-            let dt = t.elapsed();
-            let timing = tracker.last_timing();
-            totals.tracked += 1;
-            totals.track_time += dt;
-            totals.network += timing.network;
-            totals.pre_post += timing.preprocess + timing.postprocess;
-            out.record(&frame, &files[i], p.bbox, dt.as_secs_f64(), p.score)?;
-            pb.inc(1);
-            let fps = totals.tracked as f64 / totals.track_time.as_secs_f64().max(1e-9);
-            pb.set_message(format!("{fps:.1} FPS"));
-        }
-        Ok(())
-    })();
-    pb.finish_and_clear();
-    result
-}
-
 /// Runs `ortrack track`.
 pub fn run(args: Args) -> Result<()> {
-    let frames = FrameDir::open(&args.frames)?;
+    let input = args
+        .video
+        .as_deref()
+        .or(args.frames.as_deref())
+        .expect("clap requires --frames or --video");
+    let mut source = match (&args.frames, &args.video) {
+        (Some(dir), _) => {
+            FrameSource::Dir(ortrack::data::video::DirSource::new(FrameDir::open(dir)?))
+        }
+        (None, Some(v)) => FrameSource::open(v)?,
+        (None, None) => unreachable!("clap requires --frames or --video"),
+    };
     let network = load_network(&args)?;
     let mut tracker = Tracker::new(network, args.tracker.params(args.checkpoint.is_none()))?;
-    let mut out = Outputs::create(&args)?;
-    let mut totals = Totals::default();
-    let result = track_all(&frames, &mut tracker, args.init, &mut out, &mut totals);
+    let fps = source.frame_rate().unwrap_or(25.0);
+    let mut out = Outputs::create(&args, fps)?;
+    let timed = args.video.is_some() || args.realtime;
+    let opts = RunOptions {
+        init: args.init,
+        init_frame: args.init_frame,
+        max_frames: args.max_frames,
+        realtime: args.realtime,
+        ..RunOptions::default()
+    };
+    let len = source.len_hint();
+    let pb = match len {
+        Some(n) => indicatif::ProgressBar::new(
+            n.saturating_sub(args.init_frame)
+                .min(args.max_frames.unwrap_or(usize::MAX)) as u64,
+        ),
+        None => indicatif::ProgressBar::new_spinner(),
+    };
+    pb.set_style(indicatif::ProgressStyle::with_template(if len.is_some() {
+        "tracking [{bar:30}] {pos}/{len} frames  {msg}  eta {eta}"
+    } else {
+        "tracking {pos} frames  {msg}"
+    })?);
+    let (mut tracked, mut track_secs) = (0usize, 0.0f64);
+    let mut timestamps = Vec::new();
+    let result = ortrack::tracker::run::run(&mut source, &mut tracker, &opts, |r, frame, file| {
+        let name = file.map_or_else(
+            || PathBuf::from(format!("{:06}", r.index)),
+            Path::to_path_buf,
+        );
+        out.record(r, frame, &name, timed)?;
+        if args.json {
+            timestamps.push((r.index, r.timestamp));
+        }
+        if !r.is_init {
+            tracked += 1;
+            track_secs += r.seconds;
+        }
+        pb.inc(1);
+        pb.set_message(format!("{:.1} FPS", tracked as f64 / track_secs.max(1e-9)));
+        Ok(())
+    });
+    pb.finish_and_clear();
     let written = out.frames;
     out.finish()?;
-    if let Err(e) = result {
-        return Err(e.context(format!(
-            "tracking stopped; {} holds the boxes of the {written} frame(s) before the failure",
+    let totals = match result {
+        Ok(t) => t,
+        Err(e) => return Err(anyhow::Error::new(e).context(format!(
+            "tracking {} stopped; {} holds the boxes of the {written} frame(s) before the failure",
+            input.display(),
             args.output.display()
-        )));
-    }
+        ))),
+    };
+    print_summary(&args, &totals, written, &timestamps);
+    Ok(())
+}
 
+/// Prints the one-line (or JSON) summary.
+fn print_summary(
+    args: &Args,
+    totals: &RunSummary,
+    written: usize,
+    timestamps: &[(usize, Option<f64>)],
+) {
     let n = totals.tracked.max(1) as f64;
     let secs = totals.track_time.as_secs_f64();
     let fps = if secs > 0.0 {
@@ -370,33 +437,48 @@ pub fn run(args: Args) -> Result<()> {
     let net_ms = totals.network.as_secs_f64() * 1e3 / n;
     let pp_ms = totals.pre_post.as_secs_f64() * 1e3 / n;
     let decode_ms = totals.decode.as_secs_f64() * 1e3 / written.max(1) as f64;
+    let latency_ms = totals.latency_mean.map(|l| l * 1e3);
+    let latency_max_ms = totals.latency_max.map(|l| l * 1e3);
     if args.json {
         println!(
             "{}",
             serde_json::json!({
                 "frames": written,
                 "tracked_frames": totals.tracked,
+                "first_frame": timestamps.first().map(|t| t.0),
                 "mean_fps": fps,
                 "network_ms_per_frame": net_ms,
                 "pre_post_ms_per_frame": pp_ms,
                 "image_decode_ms_per_frame": decode_ms,
+                "realtime": args.realtime,
+                "dropped_frames": totals.dropped,
+                "latency_ms_mean": latency_ms,
+                "latency_ms_max": latency_max_ms,
+                "frame_indices": timestamps.iter().map(|t| t.0).collect::<Vec<_>>(),
+                "timestamps": timestamps.iter().map(|t| t.1).collect::<Vec<_>>(),
                 "output": args.output,
             })
         );
-    } else {
-        let share = if net_ms > 0.0 {
-            100.0 * pp_ms / net_ms
-        } else {
-            0.0
-        };
-        println!(
-            "tracked {written} frames: {fps:.1} FPS; network {net_ms:.2} ms/frame, \
-             pre/post-processing {pp_ms:.3} ms/frame ({share:.1}% of the network), \
-             image decoding {decode_ms:.2} ms/frame; boxes in {}",
-            args.output.display()
-        );
+        return;
     }
-    Ok(())
+    let share = if net_ms > 0.0 {
+        100.0 * pp_ms / net_ms
+    } else {
+        0.0
+    };
+    let live = match (latency_ms, latency_max_ms) {
+        (Some(mean), Some(max)) if args.realtime => format!(
+            "; real time: {} frame(s) dropped, end-to-end latency {mean:.1} ms mean, {max:.1} ms max",
+            totals.dropped
+        ),
+        _ => String::new(),
+    };
+    println!(
+        "tracked {written} frames: {fps:.1} FPS; network {net_ms:.2} ms/frame, \
+         pre/post-processing {pp_ms:.3} ms/frame ({share:.1}% of the network), \
+         decoding {decode_ms:.2} ms/frame{live}; boxes in {}",
+        args.output.display()
+    );
 }
 
 #[cfg(test)]
