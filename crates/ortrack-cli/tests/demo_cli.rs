@@ -76,6 +76,13 @@ fn demo_writes_its_outputs_and_prints_the_json_it_promises() {
     );
     let gif = std::fs::read(out.join("demo.gif")).unwrap();
     assert_eq!(&gif[..6], b"GIF89a");
+    // demo.mp4: every frame, readable by ortrack's own video reader.
+    let mut video = ortrack::data::FrameSource::open(&out.join("demo.mp4")).unwrap();
+    let mut n = 0;
+    while video.next_frame().unwrap().is_some() {
+        n += 1;
+    }
+    assert_eq!(n, 40);
     let scores: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("scores.json")).unwrap()).unwrap();
     assert_eq!(scores["auc"], j["auc"]);

@@ -365,6 +365,52 @@ impl AnnotatedGif {
     }
 }
 
+/// An H.264 MP4 of a run (`demo.mp4`): every frame at full size with the
+/// ground truth (green) and the tracker's box (red), at 30 frames per second,
+/// encoded in memory and written by [`AnnotatedMp4::finish`] (temporary file,
+/// then rename).
+pub struct AnnotatedMp4 {
+    path: PathBuf,
+    writer: crate::data::video::Mp4VideoWriter<std::io::Cursor<Vec<u8>>>,
+}
+
+impl AnnotatedMp4 {
+    /// Starts the video for `path`.
+    pub fn create(path: &Path) -> Self {
+        Self {
+            path: path.to_path_buf(),
+            writer: crate::data::video::Mp4VideoWriter::new(std::io::Cursor::new(Vec::new()), 30.0),
+        }
+    }
+
+    /// Adds frame `f` with the tracker's box `b`.
+    pub fn add(&mut self, f: &SynthFrame, b: &BBox) -> Result<(), DemoError> {
+        let mut img = FrameBuf::from(f.image.clone());
+        draw_box(&mut img, gt_box(f), GT_COLOUR, 1);
+        draw_box(&mut img, *b, TRACKER_COLOUR, 2);
+        draw_label(&mut img, 4, 4, &format!("#{}", f.index), [255, 255, 255], 2);
+        self.writer.write(&img).map_err(|e| DemoError::Write {
+            path: self.path.clone(),
+            reason: e.to_string(),
+        })
+    }
+
+    /// Ends the video and writes it.
+    pub fn finish(self) -> Result<PathBuf, DemoError> {
+        let fail = |e: String| DemoError::Write {
+            path: self.path.clone(),
+            reason: e,
+        };
+        let bytes = self
+            .writer
+            .finish()
+            .map_err(|e| fail(e.to_string()))?
+            .into_inner();
+        crate::files::write_atomic(&self.path, &bytes).map_err(|e| fail(e.to_string()))?;
+        Ok(self.path)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use ortrack::data::synth::{self, Preset, SynthConfig};
-use ortrack::demo::{self, AnnotatedGif};
+use ortrack::demo::{self, AnnotatedGif, AnnotatedMp4};
 use ortrack::engine::EngineKind;
 use ortrack::eval::results::{format_boxes, write_atomic};
 
@@ -95,10 +95,11 @@ pub fn run(a: Args) -> Result<()> {
         let assets = synth::SynthAssets::load(&cfg)?;
         let r = synth::SequenceRenderer::new(&cfg, &assets, 0)?;
         let name = r.name().to_string();
+        let mut mp4 = AnnotatedMp4::create(&a.out.join("demo.mp4"));
         let mut gif_err = None;
         let s = demo::track_frames(&name, net, params, r.take(a.frames as usize), |f, b| {
             if gif_err.is_none() {
-                gif_err = gif.add(f, b).err();
+                gif_err = gif.add(f, b).and_then(|()| mp4.add(f, b)).err();
             }
             bar.inc(1);
         })?;
@@ -106,6 +107,7 @@ pub fn run(a: Args) -> Result<()> {
             return Err(e.into());
         }
         gif.finish()?;
+        mp4.finish()?;
         write(&a.out.join("boxes.txt"), &format_boxes(&s.boxes))?;
         write(&a.out.join("groundtruth.txt"), &format_boxes(&s.gt))?;
         vec![s]
@@ -146,7 +148,7 @@ pub fn run(a: Args) -> Result<()> {
             if a.bench {
                 ""
             } else {
-                ": demo.gif (green: ground truth, red: tracker), boxes.txt, groundtruth.txt, scores.json"
+                ": demo.gif and demo.mp4 (green: ground truth, red: tracker), boxes.txt, groundtruth.txt, scores.json"
             }
         );
     }

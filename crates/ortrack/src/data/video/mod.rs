@@ -403,13 +403,22 @@ impl Mp4Source {
         let decoder = Decoder::with_api_config(OpenH264API::from_source(), config)
             .map_err(|e| VideoError::Encode(format!("cannot start the H.264 decoder: {e}")))?;
         tracing::debug!(path = %path.display(), profile = info.profile_idc, colour = ?info.colour, frames = reader.len(), "opened H.264 track");
+        // Buffers for the largest sample, so that no later frame grows them
+        // (a start code per NAL is at most 3 bytes more than a 1-byte length).
+        let max = reader.max_sample_size();
+        let params: usize = reader
+            .sps
+            .iter()
+            .chain(&reader.pps)
+            .map(|p| p.len() + 4)
+            .sum();
         Ok(Self {
             path: path.to_path_buf(),
-            reader,
             decoder,
             colour: info.colour,
-            sample: Vec::new(),
-            annex_b: Vec::new(),
+            sample: Vec::with_capacity(max),
+            annex_b: Vec::with_capacity(4 * max + params),
+            reader,
             rgb: None,
             flushed: Vec::new(),
             flushed_planes: Vec::new(),

@@ -499,6 +499,15 @@ impl Mp4Reader {
         self.samples.is_empty()
     }
 
+    /// The largest sample's size in bytes.
+    pub fn max_sample_size(&self) -> usize {
+        self.samples
+            .iter()
+            .map(|s| s.size as usize)
+            .max()
+            .unwrap_or(0)
+    }
+
     /// Where sample `i` (decode order) lies in the file: `(offset, size)`.
     pub fn sample_range(&self, i: usize) -> Option<(u64, u32)> {
         self.samples.get(i).map(|s| (s.offset, s.size))
