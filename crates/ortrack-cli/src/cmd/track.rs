@@ -410,11 +410,13 @@ pub fn run(args: Args) -> Result<()> {
     out.finish()?;
     let totals = match result {
         Ok(t) => t,
-        Err(e) => return Err(anyhow::Error::new(e).context(format!(
+        Err(e) => {
+            return Err(anyhow::Error::new(e).context(format!(
             "tracking {} stopped; {} holds the boxes of the {written} frame(s) before the failure",
             input.display(),
             args.output.display()
-        ))),
+        )))
+        }
     };
     print_summary(&args, &totals, written, &timestamps);
     Ok(())
@@ -473,10 +475,16 @@ fn print_summary(
         ),
         _ => String::new(),
     };
+    // In real time the reader thread decodes while the tracker works.
+    let decoding = if args.realtime {
+        "decoding in a reader thread".to_string()
+    } else {
+        format!("decoding {decode_ms:.2} ms/frame")
+    };
     println!(
         "tracked {written} frames: {fps:.1} FPS; network {net_ms:.2} ms/frame, \
          pre/post-processing {pp_ms:.3} ms/frame ({share:.1}% of the network), \
-         decoding {decode_ms:.2} ms/frame{live}; boxes in {}",
+         {decoding}{live}; boxes in {}",
         args.output.display()
     );
 }

@@ -21,6 +21,9 @@ use super::VideoError;
 /// table is about 10 MB).
 const MAX_MOOV: u64 = 256 << 20;
 
+/// One child box, `(type, body)`, or why it cannot be read.
+type BoxItem<'a> = Result<([u8; 4], &'a [u8]), &'static str>;
+
 /// A box-level reader over an in-memory buffer.
 struct Cursor<'a> {
     data: &'a [u8],
@@ -57,7 +60,7 @@ impl<'a> Cursor<'a> {
             .map(|b| u64::from_be_bytes(b.try_into().expect("8 bytes")))
     }
     /// The next child box: `(type, body)`.
-    fn next_box(&mut self) -> Option<Result<([u8; 4], &'a [u8]), &'static str>> {
+    fn next_box(&mut self) -> Option<BoxItem<'a>> {
         if self.remaining() == 0 {
             return None;
         }
@@ -161,7 +164,6 @@ impl Mp4Reader {
         // Scan the top-level boxes for moov (before or after mdat).
         let mut pos = 0u64;
         let mut moov = None;
-        let mut seen_ftyp = false;
         while pos < file_len {
             file.seek(SeekFrom::Start(pos)).map_err(io)?;
             let mut h = [0u8; 16];
@@ -183,7 +185,6 @@ impl Mp4Reader {
             {
                 return Err(bad("not an MP4/MOV file (no ftyp box at the start)".into()));
             }
-            seen_ftyp |= &kind == b"ftyp";
             let (size, header) = match size32 {
                 0 => (file_len - pos, 8),
                 1 if avail >= 16 => (u64::from_be_bytes(h[8..16].try_into().expect("8")), 16),
@@ -216,13 +217,10 @@ impl Mp4Reader {
             }
             pos = pos.saturating_add(size);
         }
-        let _ = seen_ftyp;
         let moov = moov.ok_or_else(|| {
             bad("no moov box: the file is truncated (a recorder writes moov last, when it stops) or not an MP4/MOV".into())
         })?;
-        let mut reader = Self::parse_moov(&moov, path, file, file_len)?;
-        reader.next = 0;
-        Ok(reader)
+        Self::parse_moov(&moov, path, file, file_len)
     }
 
     fn parse_moov(moov: &[u8], path: &Path, file: File, file_len: u64) -> Result<Self, VideoError> {
