@@ -44,13 +44,31 @@ enum Command {
     Bench(cmd::bench::Args),
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::new(&cli.log))
         .with_writer(std::io::stderr)
         .init();
-    match cli.command {
+    if let Err(e) = ortrack::cancel::install_signal_handlers() {
+        tracing::warn!("cannot install the SIGINT / SIGTERM handlers: {e}");
+    }
+    let result = run(cli.command);
+    // Interrupted by a signal: 128 + signal (130 for SIGINT, 143 for SIGTERM),
+    // whether the command noticed it as an error or finished its last step.
+    let interrupted = ortrack::cancel::requested();
+    if let Err(e) = &result {
+        eprintln!("Error: {e:?}");
+    }
+    match (interrupted, result) {
+        (Some(i), _) => std::process::ExitCode::from(i.exit_code() as u8),
+        (None, Ok(())) => std::process::ExitCode::SUCCESS,
+        (None, Err(_)) => std::process::ExitCode::FAILURE,
+    }
+}
+
+fn run(command: Command) -> anyhow::Result<()> {
+    match command {
         Command::Analyze(a) => cmd::analyze::run(a),
         Command::Demo(a) => cmd::demo::run(a),
         Command::Mask(a) => cmd::mask::run(a),

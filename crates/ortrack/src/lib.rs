@@ -18,6 +18,7 @@
 //! | [`eval`] | benchmark readers, metrics, analysis, plots |
 //! | [`train`] | sampling, augmentation, masking, losses, training loops |
 
+pub mod cancel;
 pub mod data;
 pub mod demo;
 pub mod engine;

@@ -45,8 +45,19 @@ pub struct Args {
     pub tracker: crate::cmd::TrackerArgs,
 }
 
-/// Runs `ortrack demo`.
+/// Runs `ortrack demo`; a run that fails leaves no output folder it created.
 pub fn run(a: Args) -> Result<()> {
+    let created = !a.out.exists();
+    let out = a.out.clone();
+    let result = run_in(a);
+    if result.is_err() && created {
+        // Only an empty folder goes (remove_dir refuses anything else).
+        let _ = std::fs::remove_dir(&out);
+    }
+    result
+}
+
+fn run_in(a: Args) -> Result<()> {
     let start = Instant::now();
     let weights = crate::bundled::weights_or_bundled(a.checkpoint.as_deref())?;
     let threads = crate::cmd::resolve_threads(a.threads);

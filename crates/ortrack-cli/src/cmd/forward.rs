@@ -62,6 +62,23 @@ fn read_inputs(path: &std::path::Path, cfg: &ModelConfig) -> Result<[WeightTenso
     };
     let z = read("template", cfg.template_size)?;
     let x = read("search", cfg.search_size)?;
+    if z.shape[0] == 0 {
+        bail!(
+            "{}: the inputs hold no sample (batch size 0); expected [B, 3, H, W] with B >= 1",
+            path.display()
+        );
+    }
+    for (name, t) in [("template", &z), ("search", &x)] {
+        if let Some(i) = t.data.iter().position(|v| !v.is_finite()) {
+            let per = t.data.len() / t.shape[0].max(1);
+            bail!(
+                "{}: `{name}` holds a non-finite value ({}) in sample {}; the network needs finite inputs",
+                path.display(),
+                t.data[i],
+                i / per.max(1)
+            );
+        }
+    }
     if z.shape[0] != x.shape[0] {
         bail!(
             "{}: template and search have different batch sizes ({} and {})",

@@ -51,6 +51,10 @@ pub struct Args {
     /// Print the summary as JSON on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Clear a non-empty output directory first (without it, a non-empty
+    /// directory is refused).
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// Runs `ortrack synth`.
@@ -88,6 +92,9 @@ pub fn run(a: Args) -> Result<()> {
         cfg.jpeg_quality = q;
     }
     cfg.validate()?;
+    if a.force {
+        synth::clear_output_dir(&a.out)?;
+    }
     let total = (cfg.sequences * cfg.frames) as u64;
     let bar = indicatif::ProgressBar::new(total).with_style(
         indicatif::ProgressStyle::with_template(

@@ -4,15 +4,17 @@
 //! into place when tracking ends, also when it ends early on bad input: a run
 //! that stops at frame `k` leaves complete outputs for frames `0..k`.
 
-use std::fs::File;
+use std::cell::RefCell;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use ortrack::data::draw::{draw_box, draw_label};
 use ortrack::data::{FrameBuf, FrameDir};
 use ortrack::engine::EngineKind;
+use ortrack::files::AtomicFile;
 use ortrack::tracker::{Tracker, TrackingNetwork};
 
 /// Arguments of `ortrack track`.
@@ -33,8 +35,9 @@ pub struct Args {
     #[arg(long, value_parser = parse_box, allow_hyphen_values = true)]
     pub init: [f64; 4],
     /// Box file to write: one `x,y,w,h` line per frame (frame 0 = `--init`),
-    /// shortest decimals that round-trip the float64 values exactly.
-    #[arg(long)]
+    /// shortest decimals that round-trip the float64 values exactly
+    /// (`-`: standard output).
+    #[arg(long, allow_hyphen_values = true)]
     pub output: PathBuf,
     /// Also write the seconds each frame took (frame 0: initialisation).
     #[arg(long)]
@@ -89,11 +92,10 @@ fn load_network(args: &Args) -> Result<Box<dyn TrackingNetwork>> {
 }
 
 /// A text file written line by line into a temporary file, renamed into place
-/// by [`LineFile::finish`].
+/// by [`LineFile::finish`] (dropped unfinished, nothing is left).
 struct LineFile {
     path: PathBuf,
-    tmp: tempfile::NamedTempFile,
-    w: BufWriter<File>,
+    w: BufWriter<AtomicFile>,
 }
 
 /// The directory a new file at `path` goes in (created if missing).
@@ -108,13 +110,13 @@ fn parent_dir(path: &Path) -> Result<PathBuf> {
 
 impl LineFile {
     fn create(path: &Path) -> Result<Self> {
-        let tmp = tempfile::NamedTempFile::new_in(parent_dir(path)?)
-            .with_context(|| format!("creating a temporary file for {}", path.display()))?;
-        let w = BufWriter::new(tmp.reopen()?);
+        if path != Path::new("-") {
+            parent_dir(path)?;
+        }
+        let f = AtomicFile::create(path).with_context(|| format!("creating {}", path.display()))?;
         Ok(Self {
             path: path.to_path_buf(),
-            tmp,
-            w,
+            w: BufWriter::new(f),
         })
     }
 
@@ -123,13 +125,11 @@ impl LineFile {
     }
 
     fn finish(self) -> Result<()> {
-        let Self { path, tmp, mut w } = self;
-        w.flush()
-            .with_context(|| format!("writing {}", path.display()))?;
-        drop(w);
-        tmp.persist(&path)
-            .with_context(|| format!("renaming into {}", path.display()))?;
-        Ok(())
+        let Self { path, w } = self;
+        w.into_inner()
+            .map_err(|e| e.into_error())
+            .and_then(AtomicFile::commit)
+            .with_context(|| format!("writing {}", path.display()))
     }
 }
 
@@ -138,9 +138,22 @@ enum Visualizer {
     Pngs(PathBuf),
     Gif {
         path: PathBuf,
-        tmp: tempfile::NamedTempFile,
-        encoder: image::codecs::gif::GifEncoder<BufWriter<File>>,
+        file: Rc<RefCell<BufWriter<AtomicFile>>>,
+        encoder: image::codecs::gif::GifEncoder<SharedWriter>,
     },
+}
+
+/// The GIF encoder's handle on the output file, which [`Visualizer::finish`]
+/// takes back (the encoder writes its trailer when dropped) to commit it.
+struct SharedWriter(Rc<RefCell<BufWriter<AtomicFile>>>);
+
+impl Write for SharedWriter {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.borrow_mut().write(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.0.borrow_mut().flush()
+    }
 }
 
 impl Visualizer {
@@ -153,13 +166,15 @@ impl Visualizer {
                 .with_context(|| format!("creating {}", path.display()))?;
             return Ok(Self::Pngs(path.to_path_buf()));
         }
-        let tmp = tempfile::NamedTempFile::new_in(parent_dir(path)?)?;
+        parent_dir(path)?;
+        let f = AtomicFile::create(path).with_context(|| format!("creating {}", path.display()))?;
+        let file = Rc::new(RefCell::new(BufWriter::new(f)));
         let mut encoder =
-            image::codecs::gif::GifEncoder::new_with_speed(BufWriter::new(tmp.reopen()?), 10);
+            image::codecs::gif::GifEncoder::new_with_speed(SharedWriter(file.clone()), 10);
         encoder.set_repeat(image::codecs::gif::Repeat::Infinite)?;
         Ok(Self::Gif {
             path: path.to_path_buf(),
-            tmp,
+            file,
             encoder,
         })
     }
@@ -169,14 +184,12 @@ impl Visualizer {
             Self::Pngs(dir) => {
                 let stem = name.file_stem().unwrap_or_default();
                 let out = dir.join(Path::new(stem).with_extension("png"));
-                let tmp = tempfile::Builder::new()
-                    .suffix(".png")
-                    .tempfile_in(dir.as_path())?;
+                let mut png = Vec::new();
                 img.into_rgb_image()
-                    .save_with_format(tmp.path(), image::ImageFormat::Png)
+                    .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+                    .with_context(|| format!("encoding {}", out.display()))?;
+                ortrack::files::write_atomic(&out, &png)
                     .with_context(|| format!("writing {}", out.display()))?;
-                tmp.persist(&out)
-                    .with_context(|| format!("renaming into {}", out.display()))?;
             }
             Self::Gif { encoder, path, .. } => {
                 let rgba = image::DynamicImage::ImageRgb8(img.into_rgb_image()).into_rgba8();
@@ -190,11 +203,23 @@ impl Visualizer {
     }
 
     fn finish(self) -> Result<()> {
-        if let Self::Gif { path, tmp, encoder } = self {
-            // Dropping the encoder writes the GIF trailer and flushes.
+        if let Self::Gif {
+            path,
+            file,
+            encoder,
+        } = self
+        {
+            // Dropping the encoder writes the GIF trailer.
             drop(encoder);
-            tmp.persist(&path)
-                .with_context(|| format!("renaming into {}", path.display()))?;
+            let w = Rc::try_unwrap(file)
+                .map_err(|_| {
+                    anyhow::anyhow!("{}: the GIF encoder still holds the file", path.display())
+                })?
+                .into_inner();
+            w.into_inner()
+                .map_err(|e| e.into_error())
+                .and_then(AtomicFile::commit)
+                .with_context(|| format!("writing {}", path.display()))?;
         }
         Ok(())
     }
@@ -211,6 +236,17 @@ struct Outputs {
 
 impl Outputs {
     fn create(args: &Args) -> Result<Self> {
+        let mut paths = vec![("--output", args.output.as_path())];
+        paths.extend(args.times.as_deref().map(|p| ("--times", p)));
+        paths.extend(args.scores.as_deref().map(|p| ("--scores", p)));
+        paths.extend(args.visualize.as_deref().map(|p| ("--visualize", p)));
+        ortrack::files::check_distinct_outputs(&paths)?;
+        if let Some(v) = &args.visualize {
+            anyhow::ensure!(
+                v != Path::new("-"),
+                "--visualize cannot be standard output (-)"
+            );
+        }
         Ok(Self {
             boxes: LineFile::create(&args.output)?,
             times: args.times.as_deref().map(LineFile::create).transpose()?,
@@ -321,6 +357,9 @@ fn track_all(
     pb.inc(1);
     let result = (|| -> Result<()> {
         for i in 1..files.len() {
+            // On SIGINT / SIGTERM: stop before the next frame; the outputs
+            // are then finished with every frame tracked so far.
+            ortrack::cancel::check()?;
             let frame = load(i, totals)?;
             let t = Instant::now();
             let p = tracker
@@ -352,8 +391,16 @@ pub fn run(args: Args) -> Result<()> {
     let mut totals = Totals::default();
     let result = track_all(&frames, &mut tracker, args.init, &mut out, &mut totals);
     let written = out.frames;
-    out.finish()?;
+    if written == 0 {
+        // Nothing tracked (frame 0 failed): no empty outputs are left behind.
+        drop(out);
+    } else {
+        out.finish()?;
+    }
     if let Err(e) = result {
+        if written == 0 {
+            return Err(e.context("tracking stopped at the first frame; no output was written"));
+        }
         return Err(e.context(format!(
             "tracking stopped; {} holds the boxes of the {written} frame(s) before the failure",
             args.output.display()
@@ -370,31 +417,35 @@ pub fn run(args: Args) -> Result<()> {
     let net_ms = totals.network.as_secs_f64() * 1e3 / n;
     let pp_ms = totals.pre_post.as_secs_f64() * 1e3 / n;
     let decode_ms = totals.decode.as_secs_f64() * 1e3 / written.max(1) as f64;
-    if args.json {
-        println!(
-            "{}",
-            serde_json::json!({
-                "frames": written,
-                "tracked_frames": totals.tracked,
-                "mean_fps": fps,
-                "network_ms_per_frame": net_ms,
-                "pre_post_ms_per_frame": pp_ms,
-                "image_decode_ms_per_frame": decode_ms,
-                "output": args.output,
-            })
-        );
+    let summary = if args.json {
+        serde_json::json!({
+            "frames": written,
+            "tracked_frames": totals.tracked,
+            "mean_fps": fps,
+            "network_ms_per_frame": net_ms,
+            "pre_post_ms_per_frame": pp_ms,
+            "image_decode_ms_per_frame": decode_ms,
+            "output": args.output,
+        })
+        .to_string()
     } else {
         let share = if net_ms > 0.0 {
             100.0 * pp_ms / net_ms
         } else {
             0.0
         };
-        println!(
+        format!(
             "tracked {written} frames: {fps:.1} FPS; network {net_ms:.2} ms/frame, \
              pre/post-processing {pp_ms:.3} ms/frame ({share:.1}% of the network), \
              image decoding {decode_ms:.2} ms/frame; boxes in {}",
             args.output.display()
-        );
+        )
+    };
+    // With the boxes on standard output, the summary goes to standard error.
+    if args.output == Path::new("-") {
+        eprintln!("{summary}");
+    } else {
+        println!("{summary}");
     }
     Ok(())
 }

@@ -65,6 +65,51 @@ pub enum FrameError {
         /// What the decoder said.
         source: image::ImageError,
     },
+    /// A JPEG file is truncated or corrupt.
+    #[error("corrupt JPEG frame {path}: {why}")]
+    CorruptJpeg {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        why: String,
+    },
+}
+
+/// Whether `bytes` end with a JPEG end-of-image marker (`FF D9`), allowing
+/// the zero padding some cameras append.
+fn has_jpeg_eoi(bytes: &[u8]) -> bool {
+    let end = bytes.iter().rposition(|&b| b != 0).map_or(0, |i| i + 1);
+    bytes[..end].ends_with(&[0xFF, 0xD9])
+}
+
+/// Decodes a JPEG strictly: a missing end-of-image marker, data that ends
+/// inside the entropy-coded segment, or a corrupt Huffman stream is an error
+/// (the lenient default fills the rest of the image with grey or garbage).
+fn decode_jpeg_strict(bytes: &[u8], path: &Path) -> Result<FrameBuf, FrameError> {
+    use zune_jpeg::zune_core::bytestream::ZCursor;
+    use zune_jpeg::zune_core::colorspace::ColorSpace;
+    use zune_jpeg::zune_core::options::DecoderOptions;
+    let corrupt = |why: String| FrameError::CorruptJpeg {
+        path: path.to_path_buf(),
+        why,
+    };
+    if !has_jpeg_eoi(bytes) {
+        return Err(corrupt(format!(
+            "no end-of-image marker after {} bytes (the file is cut short)",
+            bytes.len()
+        )));
+    }
+    let options = DecoderOptions::default()
+        .set_strict_mode(true)
+        .set_max_width(1 << 16)
+        .set_max_height(1 << 16)
+        .jpeg_set_out_colorspace(ColorSpace::RGB);
+    let mut dec = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(bytes), options);
+    let pixels = dec.decode().map_err(|e| corrupt(e.to_string()))?;
+    let (w, h) = dec
+        .dimensions()
+        .ok_or_else(|| corrupt("no image size after decoding".into()))?;
+    FrameBuf::from_raw(pixels, w, h).map_err(|e| corrupt(e.to_string()))
 }
 
 impl<'a> Frame<'a> {
@@ -202,13 +247,25 @@ impl FrameBuf {
     }
 
     /// Decodes a PNG or JPEG file (any colour type; converted to RGB8).
+    ///
+    /// JPEG frames are decoded strictly ([`FrameError::CorruptJpeg`] for a
+    /// truncated or bit-flipped file); PNG's checksums catch corruption there.
     pub fn load(path: impl AsRef<Path>) -> Result<Self, FrameError> {
         let path = path.as_ref();
-        let decoded = image::ImageReader::open(path)
-            .map_err(|e| FrameError::Decode {
-                path: path.to_path_buf(),
-                source: image::ImageError::IoError(e),
-            })?
+        let bytes = std::fs::read(path).map_err(|e| FrameError::Decode {
+            path: path.to_path_buf(),
+            source: image::ImageError::IoError(e),
+        })?;
+        Self::decode(&bytes, path)
+    }
+
+    /// Decodes PNG or JPEG bytes (see [`FrameBuf::load`]); `path` names the
+    /// source in errors.
+    pub fn decode(bytes: &[u8], path: &Path) -> Result<Self, FrameError> {
+        if bytes.starts_with(&[0xFF, 0xD8, 0xFF]) {
+            return decode_jpeg_strict(bytes, path);
+        }
+        let decoded = image::ImageReader::new(std::io::Cursor::new(bytes))
             .with_guessed_format()
             .map_err(|e| FrameError::Decode {
                 path: path.to_path_buf(),
@@ -322,5 +379,60 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("missing.png"), "{e}");
+    }
+
+    fn jpeg_bytes() -> Vec<u8> {
+        let (w, h) = (64u16, 48u16);
+        let px: Vec<u8> = (0..w as usize * h as usize * 3)
+            .map(|i| ((i * 37) % 251) as u8)
+            .collect();
+        let mut out = Vec::new();
+        jpeg_encoder::Encoder::new(&mut out, 90)
+            .encode(&px, w, h, jpeg_encoder::ColorType::Rgb)
+            .unwrap();
+        out
+    }
+
+    #[test]
+    fn whole_jpegs_decode_like_the_image_crate() {
+        let bytes = jpeg_bytes();
+        let ours = FrameBuf::decode(&bytes, Path::new("a.jpg")).unwrap();
+        let theirs = image::load_from_memory(&bytes).unwrap().into_rgb8();
+        assert_eq!(ours, FrameBuf::from(theirs));
+        // Zero padding after the end-of-image marker is accepted.
+        let mut padded = bytes.clone();
+        padded.extend([0u8; 16]);
+        assert_eq!(FrameBuf::decode(&padded, Path::new("a.jpg")).unwrap(), ours);
+    }
+
+    #[test]
+    fn truncated_and_bit_flipped_jpegs_are_errors_naming_the_frame() {
+        let bytes = jpeg_bytes();
+        for cut in [bytes.len() - 2, bytes.len() / 2, 200, 3] {
+            let e = FrameBuf::decode(&bytes[..cut], Path::new("f/000042.jpg")).unwrap_err();
+            let e = e.to_string();
+            assert!(
+                e.starts_with("corrupt JPEG frame f/000042.jpg:"),
+                "cut {cut}: {e}"
+            );
+        }
+        // The lenient decoder the image crate uses accepts this cut silently.
+        assert!(image::load_from_memory(&bytes[..bytes.len() / 2]).is_ok());
+        // Flipped bits in the entropy-coded data, the end marker kept.
+        let sos = bytes.windows(2).rposition(|w| w == [0xFF, 0xDA]).unwrap();
+        let mut refused = 0;
+        for k in 0..32 {
+            let mut b = bytes.clone();
+            let i = sos + 20 + k * (b.len() - sos - 24) / 32;
+            b[i] ^= 0xFF;
+            b[i + 1] = 0xFF; // a marker-looking byte pair inside the scan
+            if FrameBuf::decode(&b, Path::new("x.jpg")).is_err() {
+                refused += 1;
+            }
+        }
+        assert!(
+            refused >= 16,
+            "only {refused} of 32 corrupted scans refused"
+        );
     }
 }

@@ -11,7 +11,7 @@ use super::metrics::{
     frame_errors, scores, sequence_curves, sequence_fps, MetricsError, Protocol, Scores,
     SequenceCurves,
 };
-use super::results::{find_time_file, read_boxes, read_numbers, BoxFileError};
+use super::results::{find_time_file, read_boxes, read_times, BoxFileError};
 
 /// One tracker's results folder (pytracking layout: `<seq>.txt` per sequence,
 /// optional `<seq>_time.txt` or `times/<seq>_time.txt`).
@@ -182,7 +182,7 @@ pub fn analyze(
                 })?;
             curves.push(sequence_curves(&errors, protocol));
             fps.push(match t.time_file(&s.name) {
-                Some(p) => sequence_fps(&read_numbers(&p)?),
+                Some(p) => sequence_fps(&read_times(&p, pred.len())?),
                 None => None,
             });
         }

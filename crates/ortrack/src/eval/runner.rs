@@ -68,6 +68,10 @@ pub enum RunError {
     /// The worker pool could not be started.
     #[error("thread pool: {0}")]
     Pool(String),
+    /// A signal stopped the run; finished sequences are written, the one in
+    /// progress is discarded (and rerun by the next run).
+    #[error(transparent)]
+    Interrupted(#[from] crate::cancel::Interrupted),
 }
 
 /// What a run did.
@@ -133,6 +137,7 @@ pub fn track_sequence<T: SequenceTracker>(
     let mut boxes = Vec::with_capacity(seq.frames.len());
     let mut times = Vec::with_capacity(seq.frames.len());
     for (i, path) in seq.frames.iter().enumerate() {
+        crate::cancel::check()?;
         let img = FrameBuf::load(path).map_err(|source| RunError::Frame {
             sequence: seq.name.clone(),
             source,

@@ -92,7 +92,10 @@ pub fn read_npy(bytes: &[u8]) -> Result<WeightTensor, String> {
                 .map_err(|_| format!("bad dimension {s:?} in {header}"))
         })
         .collect::<Result<_, _>>()?;
-    let n: usize = shape.iter().product();
+    let n = shape
+        .iter()
+        .try_fold(1usize, |a, &d| a.checked_mul(d))
+        .ok_or_else(|| format!("shape {shape:?} overflows"))?;
     let body = &bytes[start + len..];
     let (width, convert): (usize, fn(&[u8]) -> f32) = match descr {
         "<f4" => (4, |b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
@@ -106,10 +109,12 @@ pub fn read_npy(bytes: &[u8]) -> Result<WeightTensor, String> {
             ))
         }
     };
-    if body.len() < n * width {
+    let needed = n
+        .checked_mul(width)
+        .ok_or_else(|| format!("shape {shape:?} overflows"))?;
+    if body.len() < needed {
         return Err(format!(
-            "truncated data: shape {shape:?} needs {} bytes, the file has {}",
-            n * width,
+            "truncated data: shape {shape:?} needs {needed} bytes, the file has {}",
             body.len()
         ));
     }
@@ -138,7 +143,8 @@ pub(crate) fn load_npz(path: &Path, bytes: &[u8]) -> Result<Weights, WeightsErro
         let Some(name) = entry.strip_suffix(".npy").map(str::to_string) else {
             continue;
         };
-        let mut buf = Vec::with_capacity(f.size() as usize);
+        // The header's size is a hint, capped by the archive's own size.
+        let mut buf = Vec::with_capacity(f.size().min(bytes.len() as u64) as usize);
         f.read_to_end(&mut buf)
             .map_err(|e| bad(format!("zip entry `{name}.npy`: {e}")))?;
         let t = read_npy(&buf).map_err(|reason| WeightsError::BadTensor {

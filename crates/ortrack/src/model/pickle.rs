@@ -141,6 +141,21 @@ struct Unpickler<'a> {
     stack: Vec<Value>,
     marks: Vec<usize>,
     memo: HashMap<u64, Value>,
+    /// Value nodes still allowed to be copied by DUP and the memo: a pickle
+    /// that gets a memoised value into itself repeatedly doubles in size per
+    /// opcode, so copies are bounded by a multiple of the input's length.
+    copy_budget: usize,
+}
+
+/// Nodes of a value (strings and bytes count per 16 bytes), what copying it costs.
+fn nodes(v: &Value) -> usize {
+    match v {
+        Value::Str(s) => 1 + s.len() / 16,
+        Value::Bytes(b) => 1 + b.len() / 16,
+        Value::Tuple(items) | Value::List(items) => 1 + items.iter().map(nodes).sum::<usize>(),
+        Value::Dict(d) => 1 + d.iter().map(|(k, v)| nodes(k) + nodes(v)).sum::<usize>(),
+        _ => 1,
+    }
 }
 
 /// Unpickles `data` with the restricted allow-list.
@@ -151,6 +166,7 @@ pub(crate) fn unpickle(data: &[u8]) -> Result<Value, PickleError> {
         stack: Vec::new(),
         marks: Vec::new(),
         memo: HashMap::new(),
+        copy_budget: data.len().saturating_mul(16).saturating_add(1 << 16),
     }
     .run()
 }
@@ -186,7 +202,7 @@ fn to_usize_tuple(v: &Value, pos: usize, what: &str) -> Result<Vec<usize>, Pickl
 
 impl Unpickler<'_> {
     fn take(&mut self, n: usize) -> Result<&[u8], PickleError> {
-        if self.pos + n > self.data.len() {
+        if n > self.data.len() - self.pos {
             return Err(PickleError::Truncated(self.data.len()));
         }
         let s = &self.data[self.pos..self.pos + n];
@@ -255,12 +271,26 @@ impl Unpickler<'_> {
         Ok(self.stack.split_off(m))
     }
 
+    /// Charges the copy of `v` to the copy budget.
+    fn charge(&mut self, v: &Value, at: usize) -> Result<(), PickleError> {
+        let n = nodes(v);
+        if n > self.copy_budget {
+            return Err(malformed(
+                at,
+                "the pickle copies more values than its size allows (a memo bomb?)",
+            ));
+        }
+        self.copy_budget -= n;
+        Ok(())
+    }
+
     fn memo_put(&mut self, idx: u64, at: usize) -> Result<(), PickleError> {
         let v = self
             .stack
             .last()
             .ok_or_else(|| malformed(at, "memo put on empty stack"))?
             .clone();
+        self.charge(&v, at)?;
         self.memo.insert(idx, v);
         Ok(())
     }
@@ -271,6 +301,7 @@ impl Unpickler<'_> {
             .get(&idx)
             .ok_or_else(|| malformed(at, format!("memo key {idx} not found")))?
             .clone();
+        self.charge(&v, at)?;
         self.stack.push(v);
         Ok(())
     }
@@ -566,6 +597,7 @@ impl Unpickler<'_> {
                         .last()
                         .ok_or_else(|| malformed(at, "DUP on empty stack"))?
                         .clone();
+                    self.charge(&v, at)?;
                     self.stack.push(v)
                 }
                 b'c' => {
@@ -663,5 +695,21 @@ mod tests {
     fn truncated_stream_is_an_error() {
         let p = b"\x80\x02}q\x00(X\x03\x00\x00".to_vec();
         assert!(matches!(unpickle(&p), Err(PickleError::Truncated(_))));
+        // A length near usize::MAX (BINBYTES8) must not wrap the bounds check.
+        let mut p = vec![0x80, 4, 0x8e];
+        p.extend(u64::MAX.to_le_bytes());
+        assert!(matches!(unpickle(&p), Err(PickleError::Truncated(_))));
+    }
+
+    #[test]
+    fn a_memo_bomb_is_refused_in_bounded_memory() {
+        // l = []; then 60 times: memo it, fetch it twice, make a pair: 2^60 nodes.
+        let mut p = vec![0x80, 2, b']'];
+        for _ in 0..60 {
+            p.extend([b'q', 0, b'h', 0, 0x86]);
+        }
+        p.push(b'.');
+        let e = unpickle(&p).unwrap_err().to_string();
+        assert!(e.contains("memo bomb"), "{e}");
     }
 }

@@ -511,7 +511,10 @@ fn load_torch_zip(path: &Path, bytes: &[u8]) -> Result<Weights, WeightsError> {
             Err(zip::result::ZipError::FileNotFound) => return Ok(None),
             Err(e) => return Err(not_ckpt(path, format!("zip entry `{name}`: {e}"))),
         };
-        let mut buf = Vec::with_capacity(f.size() as usize);
+        // The size in the entry's header is a hint, not a promise: cap it by
+        // what the archive could hold, so a forged header cannot reserve memory.
+        let hint = f.size().min(bytes.len() as u64) as usize;
+        let mut buf = Vec::with_capacity(hint);
         f.read_to_end(&mut buf)
             .map_err(|e| not_ckpt(path, format!("zip entry `{name}`: {e}")))?;
         Ok(Some(buf))
@@ -617,22 +620,47 @@ fn find_state_dict(root: &Value) -> Option<&[(Value, Value)]> {
 /// Copies the (possibly strided) view `t` out of its raw little-endian storage as f32.
 fn gather(storage: &[u8], t: &TensorRef) -> Result<Vec<f32>, String> {
     let es = t.dtype.size();
-    let numel: usize = t.shape.iter().product();
+    if t.stride.len() != t.shape.len() {
+        return Err(format!(
+            "shape {:?} and stride {:?} have different ranks",
+            t.shape, t.stride
+        ));
+    }
+    let overflow = || format!("view of shape {:?} overflows the address space", t.shape);
+    let numel = t
+        .shape
+        .iter()
+        .try_fold(1usize, |a, &n| a.checked_mul(n))
+        .ok_or_else(overflow)?;
     if numel == 0 {
         return Ok(Vec::new());
     }
-    let max_index = t.offset
-        + t.shape
-            .iter()
-            .zip(&t.stride)
-            .map(|(&n, &s)| (n - 1) * s)
-            .sum::<usize>();
-    if (max_index + 1) * es > storage.len() {
+    // The last byte the view reads, with every step checked: the shape and
+    // strides come from the (untrusted) pickle.
+    let needed = t
+        .shape
+        .iter()
+        .zip(&t.stride)
+        .try_fold(t.offset, |acc, (&n, &s)| {
+            (n - 1).checked_mul(s)?.checked_add(acc)
+        })
+        .and_then(|max_index| max_index.checked_add(1)?.checked_mul(es))
+        .ok_or_else(overflow)?;
+    if needed > storage.len() {
         return Err(format!(
-            "view needs {} bytes of storage `{}`, which has {} (truncated archive?)",
-            (max_index + 1) * es,
+            "view needs {needed} bytes of storage `{}`, which has {} (truncated archive?)",
             t.key,
             storage.len()
+        ));
+    }
+    // A view may repeat storage elements (stride 0), but not into an output
+    // far larger than anything its storage could describe.
+    if numel > (storage.len() / es).max(1 << 20) {
+        return Err(format!(
+            "view of shape {:?} has {numel} elements but storage `{}` only {}",
+            t.shape,
+            t.key,
+            storage.len() / es
         ));
     }
     let read = |i: usize| -> f32 {

@@ -215,15 +215,31 @@ pub fn read_train_state(path: &Path) -> Result<TrainState, CheckpointError> {
     serde_json::from_str(json).map_err(|e| fmt(format!("`{TRAIN_STATE_KEY}`: {e}")))
 }
 
+/// Whether `path` is a whole safetensors file: its header parses and its
+/// tensors' data ends exactly where the file does (a file cut short by a
+/// crash or a full disk fails).
+fn check_complete(path: &Path) -> Result<(), CheckpointError> {
+    let bytes = std::fs::read(path).map_err(io_err(path))?;
+    safetensors::SafeTensors::deserialize(&bytes).map_err(|e| CheckpointError::Format {
+        path: path.display().to_string(),
+        message: format!("incomplete or corrupt ({e})"),
+    })?;
+    Ok(())
+}
+
 /// The most advanced complete checkpoint in `dir` (highest global step whose
-/// trainer state and weights both exist), as `(weights, train state file, state)`.
+/// trainer state and weights both exist and are whole files), as
+/// `(weights, train state file, state)`.
+///
+/// A newer pair that is truncated or corrupt is skipped with a warning that
+/// names it, so `--resume` falls back to the previous complete pair.
 pub fn latest_checkpoint(
     dir: &Path,
 ) -> Result<Option<(PathBuf, PathBuf, TrainState)>, CheckpointError> {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return Ok(None);
     };
-    let mut best: Option<(PathBuf, PathBuf, TrainState)> = None;
+    let mut candidates: Vec<(u64, PathBuf, PathBuf, TrainState)> = Vec::new();
     for e in entries {
         let e = e.map_err(io_err(dir))?;
         let name = e.file_name().to_string_lossy().into_owned();
@@ -235,17 +251,28 @@ pub fn latest_checkpoint(
         }
         let (w, t) = checkpoint_paths(dir, tag);
         if !w.is_file() {
+            tracing::warn!(
+                "--resume: {} has no weights file {}; skipped",
+                t.display(),
+                w.display()
+            );
             continue;
         }
-        let state = read_train_state(&t)?;
-        if best
-            .as_ref()
-            .is_none_or(|b| state.global_step > b.2.global_step)
-        {
-            best = Some((w, t, state));
+        match read_train_state(&t) {
+            Ok(state) => candidates.push((state.global_step, w, t, state)),
+            Err(e) => tracing::warn!("--resume: skipping {e}"),
         }
     }
-    Ok(best)
+    candidates.sort_by(|a, b| b.0.cmp(&a.0).then_with(|| b.1.cmp(&a.1)));
+    for (_, w, t, state) in candidates {
+        match check_complete(&w).and_then(|()| check_complete(&t)) {
+            Ok(()) => return Ok(Some((w, t, state))),
+            Err(e) => tracing::warn!(
+                "--resume: skipping {e}; falling back to the previous complete checkpoint"
+            ),
+        }
+    }
+    Ok(None)
 }
 
 #[cfg(test)]
@@ -266,5 +293,50 @@ mod tests {
             .map(|e| e.unwrap().file_name())
             .collect();
         assert_eq!(names.len(), 1, "{names:?}");
+    }
+
+    fn write_pair(dir: &Path, tag: &str, step: u64) {
+        let (w, t) = checkpoint_paths(dir, tag);
+        let x = Tensor::new(&[1f32, 2.0, 3.0, 4.0], &Device::Cpu).unwrap();
+        write_safetensors(&w, &[("x".into(), x.clone())], HashMap::new()).unwrap();
+        let state = TrainState {
+            epoch: 1,
+            global_step: step,
+            batch_in_epoch: step as usize,
+            seed: 1,
+            config: serde_json::json!({}),
+        };
+        let meta = HashMap::from([(
+            TRAIN_STATE_KEY.to_string(),
+            serde_json::to_string(&state).unwrap(),
+        )]);
+        write_safetensors(&t, &[("m".into(), x)], meta).unwrap();
+    }
+
+    #[test]
+    fn a_truncated_latest_pair_falls_back_to_the_previous_one() {
+        let dir = tempfile::tempdir().unwrap();
+        write_pair(dir.path(), "step00000002", 2);
+        write_pair(dir.path(), "step00000004", 4);
+        let best = latest_checkpoint(dir.path()).unwrap().unwrap();
+        assert_eq!(best.2.global_step, 4);
+        // Cut the newest weights file short (a crash or a full disk).
+        let (w, t) = checkpoint_paths(dir.path(), "step00000004");
+        let bytes = std::fs::read(&w).unwrap();
+        std::fs::write(&w, &bytes[..bytes.len() - 3]).unwrap();
+        let best = latest_checkpoint(dir.path()).unwrap().unwrap();
+        assert_eq!(best.2.global_step, 2);
+        // The same for a cut trainer-state file (even inside its header).
+        write_pair(dir.path(), "step00000004", 4);
+        let bytes = std::fs::read(&t).unwrap();
+        std::fs::write(&t, &bytes[..bytes.len() / 2]).unwrap();
+        assert_eq!(
+            latest_checkpoint(dir.path())
+                .unwrap()
+                .unwrap()
+                .2
+                .global_step,
+            2
+        );
     }
 }

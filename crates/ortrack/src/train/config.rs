@@ -385,10 +385,8 @@ impl RunConfig {
     }
 
     fn validate(&self) -> Result<(), String> {
+        self.check_ranges()?;
         let t = &self.train;
-        if t.batch_size == 0 {
-            return Err("TRAIN.BATCH_SIZE must be at least 1".into());
-        }
         if t.scheduler.r#type.to_ascii_lowercase() != "step" {
             return Err(format!(
                 "TRAIN.SCHEDULER.TYPE `{}`: only `step` is implemented",
@@ -436,6 +434,125 @@ impl RunConfig {
             ));
         }
         self.model_config().map(|_| ())
+    }
+
+    /// Checks every numeric key against its range; the error names the key,
+    /// the value and the range expected.
+    fn check_ranges(&self) -> Result<(), String> {
+        use Range::*;
+        let (d, m, t, x) = (&self.data, &self.model, &self.train, &self.test);
+        let b = &m.backbone;
+        let opt = |v: Option<usize>| v.map_or(1.0, |v| v as f64);
+        let mut keys: Vec<(&str, f64, Range)> = vec![
+            (
+                "DATA.MAX_SAMPLE_INTERVAL",
+                d.max_sample_interval as f64,
+                AtLeastOne,
+            ),
+            (
+                "DATA.TRAIN.SAMPLE_PER_EPOCH",
+                d.train.sample_per_epoch as f64,
+                AtLeastOne,
+            ),
+            ("MODEL.BACKBONE.STRIDE", b.stride as f64, AtLeastOne),
+            ("MODEL.BACKBONE.EMBED_DIM", opt(b.embed_dim), AtLeastOne),
+            ("MODEL.BACKBONE.DEPTH", opt(b.depth), AtLeastOne),
+            ("MODEL.BACKBONE.NUM_HEADS", opt(b.num_heads), AtLeastOne),
+            ("MODEL.BACKBONE.MLP_RATIO", opt(b.mlp_ratio), AtLeastOne),
+            ("TRAIN.LR", t.lr, Positive),
+            ("TRAIN.WEIGHT_DECAY", t.weight_decay, NonNegative),
+            ("TRAIN.EPOCH", t.epoch as f64, AtLeastOne),
+            ("TRAIN.LR_DROP_EPOCH", t.lr_drop_epoch as f64, AtLeastOne),
+            ("TRAIN.BATCH_SIZE", t.batch_size as f64, AtLeastOne),
+            (
+                "TRAIN.BACKBONE_MULTIPLIER",
+                t.backbone_multiplier,
+                NonNegative,
+            ),
+            ("TRAIN.GIOU_WEIGHT", t.giou_weight, NonNegative),
+            ("TRAIN.L1_WEIGHT", t.l1_weight, NonNegative),
+            ("TRAIN.FOCAL_WEIGHT", t.focal_weight, NonNegative),
+            ("TRAIN.PRINT_INTERVAL", t.print_interval as f64, AtLeastOne),
+            (
+                "TRAIN.VAL_EPOCH_INTERVAL",
+                t.val_epoch_interval as f64,
+                AtLeastOne,
+            ),
+            ("TRAIN.GRAD_CLIP_NORM", t.grad_clip_norm, NonNegative),
+            ("TRAIN.DROP_PATH_RATE", t.drop_path_rate, Fraction),
+            (
+                "TRAIN.SCHEDULER.DECAY_RATE",
+                t.scheduler.decay_rate,
+                Positive,
+            ),
+            ("TRAIN.MASKING.RATIO", t.masking.ratio, Fraction),
+            ("TRAIN.ORR.GAMMA", t.orr.gamma, NonNegative),
+            ("TRAIN.AFKD.KD", t.afkd.kd, NonNegative),
+            ("TRAIN.AFKD.TAU0", t.afkd.tau0, NonNegative),
+            ("TRAIN.AFKD.RHO", t.afkd.rho, NonNegative),
+            ("TRAIN.AFKD.PRED_WEIGHT", t.afkd.pred_weight, NonNegative),
+            ("TEST.TEMPLATE_FACTOR", x.template_factor, Positive),
+            ("TEST.TEMPLATE_SIZE", x.template_size as f64, AtLeastOne),
+            ("TEST.SEARCH_FACTOR", x.search_factor, Positive),
+            ("TEST.SEARCH_SIZE", x.search_size as f64, AtLeastOne),
+        ];
+        if d.val.enabled && !d.val.datasets_name.is_empty() {
+            keys.push((
+                "DATA.VAL.SAMPLE_PER_EPOCH",
+                d.val.sample_per_epoch as f64,
+                AtLeastOne,
+            ));
+        }
+        for (i, (&mean, &std)) in d.mean.iter().zip(&d.std).enumerate() {
+            if !mean.is_finite() {
+                return Err(format!("DATA.MEAN[{i}] = {mean}: expected a finite number"));
+            }
+            if !(std.is_finite() && std > 0.0) {
+                return Err(format!("DATA.STD[{i}] = {std}: expected a number > 0"));
+            }
+        }
+        for (i, &r) in d.train.datasets_ratio.iter().enumerate() {
+            if !(r.is_finite() && r >= 0.0) {
+                return Err(format!(
+                    "DATA.TRAIN.DATASETS_RATIO[{i}] = {r}: expected a number >= 0"
+                ));
+            }
+        }
+        if !d.train.datasets_ratio.is_empty() && d.train.datasets_ratio.iter().sum::<f64>() <= 0.0 {
+            return Err(
+                "DATA.TRAIN.DATASETS_RATIO: the ratios sum to 0 (no dataset would be sampled)"
+                    .into(),
+            );
+        }
+        let check = |key: &str, v: f64, range: Range| {
+            let ok = v.is_finite()
+                && match range {
+                    Positive => v > 0.0,
+                    NonNegative => v >= 0.0,
+                    Fraction => (0.0..1.0).contains(&v),
+                    AtLeastOne => v >= 1.0,
+                };
+            if ok {
+                Ok(())
+            } else {
+                Err(format!("{key} = {v}: expected {}", range.describe()))
+            }
+        };
+        for (key, v, range) in keys {
+            check(key, v, range)?;
+        }
+        for (name, c) in [("DATA.TEMPLATE", &d.template), ("DATA.SEARCH", &d.search)] {
+            check(&format!("{name}.SIZE"), c.size as f64, AtLeastOne)?;
+            check(&format!("{name}.FACTOR"), c.factor, Positive)?;
+            check(
+                &format!("{name}.CENTER_JITTER"),
+                c.center_jitter,
+                NonNegative,
+            )?;
+            check(&format!("{name}.SCALE_JITTER"), c.scale_jitter, NonNegative)?;
+            check(&format!("{name}.NUMBER"), c.number as f64, AtLeastOne)?;
+        }
+        Ok(())
     }
 
     /// The network architecture: defaults from `MODEL.BACKBONE.TYPE`, then our size
@@ -495,6 +612,30 @@ impl RunConfig {
         match self.train.log_interval {
             0 => self.train.print_interval.max(1),
             n => n,
+        }
+    }
+}
+
+/// The range a numeric config key must lie in.
+#[derive(Debug, Clone, Copy)]
+enum Range {
+    /// `> 0`.
+    Positive,
+    /// `>= 0`.
+    NonNegative,
+    /// `[0, 1)`.
+    Fraction,
+    /// An integer `>= 1`.
+    AtLeastOne,
+}
+
+impl Range {
+    fn describe(self) -> &'static str {
+        match self {
+            Range::Positive => "a number > 0",
+            Range::NonNegative => "a number >= 0",
+            Range::Fraction => "a number in [0, 1)",
+            Range::AtLeastOne => "an integer >= 1",
         }
     }
 }
@@ -601,6 +742,46 @@ mod tests {
         assert!(e.to_string().contains("KEY.PATH=VALUE"), "{e}");
         let e = RunConfig::from_yaml("TRAIN: [1\n", "bad.yaml", &[]).unwrap_err();
         assert!(e.to_string().contains("bad.yaml"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_values_are_refused_naming_the_key() {
+        for (set, key) in [
+            ("TRAIN.LR=-1e-4", "TRAIN.LR"),
+            ("TRAIN.LR=.nan", "TRAIN.LR"),
+            ("TRAIN.GRAD_CLIP_NORM=-1", "TRAIN.GRAD_CLIP_NORM"),
+            ("MODEL.BACKBONE.DEPTH=0", "MODEL.BACKBONE.DEPTH"),
+            (
+                "DATA.TRAIN.SAMPLE_PER_EPOCH=0",
+                "DATA.TRAIN.SAMPLE_PER_EPOCH",
+            ),
+            ("TRAIN.EPOCH=0", "TRAIN.EPOCH"),
+            ("TRAIN.BATCH_SIZE=0", "TRAIN.BATCH_SIZE"),
+            ("TRAIN.PRINT_INTERVAL=0", "TRAIN.PRINT_INTERVAL"),
+            ("TRAIN.DROP_PATH_RATE=1.5", "TRAIN.DROP_PATH_RATE"),
+            ("TRAIN.MASKING.RATIO=-0.1", "TRAIN.MASKING.RATIO"),
+            ("DATA.SEARCH.FACTOR=0", "DATA.SEARCH.FACTOR"),
+            ("DATA.STD=[0.2, 0, 0.2]", "DATA.STD[1]"),
+            ("TRAIN.WEIGHT_DECAY=.inf", "TRAIN.WEIGHT_DECAY"),
+        ] {
+            let e = RunConfig::from_yaml("", "run.yaml", &[set.into()]).unwrap_err();
+            let e = e.to_string();
+            assert!(
+                e.starts_with(&format!("config run.yaml: {key} = ")),
+                "{set}: {e}"
+            );
+            assert!(e.contains("expected"), "{set}: {e}");
+        }
+        // The documented zero values stay valid.
+        RunConfig::from_yaml(
+            "",
+            "t",
+            &[
+                "TRAIN.CHECKPOINT_INTERVAL=0".into(),
+                "TRAIN.GRAD_CLIP_NORM=0".into(),
+            ],
+        )
+        .unwrap();
     }
 
     #[test]

@@ -80,6 +80,15 @@ pub enum TrainError {
         /// The loss.
         value: f64,
     },
+    /// A signal stopped the run after step `step`, checkpointed there so
+    /// `--resume` continues.
+    #[error("{signal} after step {step}; checkpointed, continue with --resume")]
+    Interrupted {
+        /// The last finished step.
+        step: u64,
+        /// The signal.
+        signal: crate::cancel::Interrupted,
+    },
 }
 
 /// How a forward pass runs.
@@ -293,6 +302,30 @@ fn seed_for(seed: u64, stream: u64, position: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// Refuses to resume a checkpoint under a config that changes what a step
+/// is: the pairs per step and per epoch fix the data position the checkpoint
+/// stores, so a changed value would silently train a different run.
+fn check_resumable(saved: &serde_json::Value, cfg: &RunConfig) -> Result<(), TrainError> {
+    let now = cfg.to_tree();
+    for key in ["TRAIN.BATCH_SIZE", "DATA.TRAIN.SAMPLE_PER_EPOCH"] {
+        let get = |tree: &serde_json::Value| {
+            key.split('.')
+                .try_fold(tree, |node, k| node.get(k))
+                .cloned()
+        };
+        let (was, is) = (get(saved), get(&now));
+        if was.is_some() && was != is {
+            return Err(TrainError::Setup(format!(
+                "--resume: the checkpoint was trained with {key} {} but the config says {}; \
+                 resume with the same value, or train into a new output folder",
+                was.unwrap_or_default(),
+                is.unwrap_or_default()
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// Runs training (teacher when `distill` is `None`, student otherwise).
 #[allow(clippy::too_many_arguments)]
 pub fn run(
@@ -311,6 +344,7 @@ pub fn run(
         path: ckpt_dir.display().to_string(),
         source,
     })?;
+    crate::files::remove_stale_temps(&ckpt_dir);
     let vars = named_vars(varmap);
     let groups = optim::backbone_head_groups(vars.clone(), t.backbone_multiplier);
     let mut opt = AdamW::new(
@@ -339,6 +373,7 @@ pub fn run(
                         state.seed, t.seed
                     )));
                 }
+                check_resumable(&state.config, cfg)?;
                 epoch = state.epoch;
                 batch = state.batch_in_epoch;
                 global_step = state.global_step;
@@ -416,6 +451,23 @@ pub fn run(
         while batch < steps_per_epoch {
             if global_step >= end_step {
                 break 'epochs;
+            }
+            // On SIGINT / SIGTERM: checkpoint the finished steps and stop.
+            if let Some(signal) = crate::cancel::requested() {
+                if batch > 0 {
+                    save(
+                        &format!("step{global_step:08}"),
+                        epoch,
+                        batch,
+                        global_step,
+                        &opt,
+                    )?;
+                }
+                bar.finish();
+                return Err(TrainError::Interrupted {
+                    step: global_step,
+                    signal,
+                });
             }
             let step = global_step + 1;
             let ce = |context: &'static str| {
@@ -935,6 +987,15 @@ pub(crate) mod tests {
     }
 
     fn train_once(cfg: &RunConfig, dir: &Path, max_steps: Option<u64>, resume: bool) -> RunSummary {
+        try_train_once(cfg, dir, max_steps, resume).unwrap()
+    }
+
+    fn try_train_once(
+        cfg: &RunConfig,
+        dir: &Path,
+        max_steps: Option<u64>,
+        resume: bool,
+    ) -> Result<RunSummary, TrainError> {
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
         let net = TinyNet::new(vb, tiny_config()).unwrap();
@@ -969,7 +1030,6 @@ pub(crate) mod tests {
                 progress: false,
             },
         )
-        .unwrap()
     }
 
     pub(crate) fn losses_of(dir: &Path) -> Vec<(u64, f64)> {
@@ -980,6 +1040,40 @@ pub(crate) mod tests {
             .filter(|v| v.get("loss").is_some())
             .map(|v| (v["step"].as_u64().unwrap(), v["loss"].as_f64().unwrap()))
             .collect()
+    }
+
+    #[test]
+    fn resume_refuses_a_changed_batch_size_and_falls_back_past_a_truncated_checkpoint() {
+        let cfg = tiny_run_config(5, 2);
+        let a = tempfile::tempdir().unwrap();
+        train_once(&cfg, a.path(), None, false);
+        let b = tempfile::tempdir().unwrap();
+        train_once(&cfg, b.path(), Some(7), false);
+        let ck = b.path().join("checkpoints");
+        let mut other = cfg.clone();
+        other.train.batch_size = 2;
+        let e = try_train_once(&other, b.path(), None, true)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("TRAIN.BATCH_SIZE 4 but the config says 2"),
+            "{e}"
+        );
+        // Killed while writing the step-7 pair: its weights cut short, and a
+        // temporary of a dead process beside it.
+        let w7 = ck.join("step00000007.safetensors");
+        let bytes = std::fs::read(&w7).unwrap();
+        std::fs::write(&w7, &bytes[..bytes.len() / 3]).unwrap();
+        let orphan = ck.join(".step00000008.safetensors.ortrack-tmp.4294967295-0");
+        std::fs::write(&orphan, b"partial").unwrap();
+        let resumed = train_once(&cfg, b.path(), None, true);
+        assert_eq!(resumed.global_step, 10);
+        assert!(!orphan.exists(), "the orphan temporary was removed");
+        assert_eq!(
+            losses_of(a.path()),
+            losses_of(b.path()),
+            "resumed from step 6"
+        );
     }
 
     #[test]

@@ -50,18 +50,10 @@ impl SynthSummary {
     }
 }
 
-/// Writes `bytes` to `path` through a temporary file in the same directory.
+/// Writes `bytes` to `path` atomically ([`crate::files::write_atomic`]).
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SynthError> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).map_err(|source| SynthError::Io {
+    crate::files::write_atomic(path, bytes).map_err(|source| SynthError::Io {
         action: "cannot write",
-        path: tmp.clone(),
-        source,
-    })?;
-    std::fs::rename(&tmp, path).map_err(|source| SynthError::Io {
-        action: "cannot rename into",
         path: path.into(),
         source,
     })
@@ -125,7 +117,48 @@ fn occlusion_line(v: &Visibility) -> String {
     )
 }
 
+/// Refuses an `out` folder that exists and holds anything: frames of an earlier
+/// run left beside the new ones would corrupt the benchmark.
+fn require_empty(out: &Path) -> Result<(), SynthError> {
+    match std::fs::read_dir(out) {
+        Ok(mut entries) => match entries.next() {
+            Some(_) => Err(SynthError::NotEmpty(out.into())),
+            None => Ok(()),
+        },
+        Err(_) => Ok(()),
+    }
+}
+
+/// Removes everything inside `out` (the folder itself stays), for
+/// `ortrack synth --force`. A missing folder is fine.
+pub fn clear_output_dir(out: &Path) -> Result<(), SynthError> {
+    let Ok(entries) = std::fs::read_dir(out) else {
+        return Ok(());
+    };
+    for e in entries {
+        let e = e.map_err(|source| SynthError::Io {
+            action: "cannot read directory",
+            path: out.into(),
+            source,
+        })?;
+        let p = e.path();
+        let is_dir = e.file_type().is_ok_and(|t| t.is_dir());
+        let r = if is_dir {
+            std::fs::remove_dir_all(&p)
+        } else {
+            std::fs::remove_file(&p)
+        };
+        r.map_err(|source| SynthError::Io {
+            action: "cannot remove",
+            path: p,
+            source,
+        })?;
+    }
+    Ok(())
+}
+
 /// Generates `config` under `out` (see [`Layout`]) and returns what was written.
+/// `out` must be empty or absent ([`clear_output_dir`] empties it).
 pub fn generate(config: &SynthConfig, out: &Path) -> Result<SynthSummary, SynthError> {
     generate_with_progress(config, out, &|_| {})
 }
@@ -139,6 +172,7 @@ pub fn generate_with_progress(
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<SynthSummary, SynthError> {
     config.validate()?;
+    require_empty(out)?;
     let assets = SynthAssets::load(config)?;
     mkdir(out)?;
     let sequences: Vec<SequenceSummary> = (0..config.sequences)
@@ -203,6 +237,9 @@ fn write_sequence(
         (String::new(), String::new(), String::new(), String::new());
     let (mut absent, mut partial, mut frames) = (0, 0, 0);
     for f in r {
+        // On SIGINT / SIGTERM: stop before the next frame (the frames written
+        // stay whole; the folder is then partial, and a rerun needs --force).
+        crate::cancel::check()?;
         att.observe(&f);
         let jpg =
             encode_jpeg(&f.image, config.jpeg_quality).map_err(|source| SynthError::Encode {

@@ -38,7 +38,8 @@ use image::{RgbImage, RgbaImage};
 use serde::Serialize;
 
 pub use layout::{
-    cover_level, encode_jpeg, generate, generate_with_progress, SequenceSummary, SynthSummary,
+    clear_output_dir, cover_level, encode_jpeg, generate, generate_with_progress, SequenceSummary,
+    SynthSummary,
 };
 pub use render::{SynthBox, SynthFrame, Visibility};
 
@@ -74,6 +75,12 @@ pub enum SynthError {
     /// A `--backgrounds` or `--targets` directory holds no usable image.
     #[error("no images (.png, .jpg, .jpeg) in {0}")]
     NoImages(PathBuf),
+    /// The output folder already holds files (stale frames would mix with the new ones).
+    #[error("{0} is not empty: choose an empty folder, or pass --force to clear it first")]
+    NotEmpty(PathBuf),
+    /// A signal stopped the generation.
+    #[error(transparent)]
+    Interrupted(#[from] crate::cancel::Interrupted),
     /// JPEG encoding failed.
     #[error("cannot encode frame {frame} of sequence {sequence}: {source}")]
     Encode {

@@ -8,7 +8,7 @@ use super::{
     io_err, list_dir, same_sequence, Benchmark, BenchmarkKind, DatasetError, LoadOptions, Sequence,
 };
 use crate::eval::metrics::BBox;
-use crate::eval::results::{read_boxes, read_numbers};
+use crate::eval::results::{read_ground_truth, read_numbers};
 
 /// UAV123's 12 attribute flags, in the order of `anno/UAV123/att/<seq>.txt`.
 pub const UAV123_ATTRIBUTES: [&str; 12] = [
@@ -262,7 +262,7 @@ fn uav123(
             Some(a) => root.join(a),
             None => anno_dir.join(format!("{bare}.txt")),
         };
-        let gt = read_boxes(&require_file(anno, "annotation")?)?;
+        let gt = read_ground_truth(&require_file(anno, "annotation")?)?;
         let frames = numbered(
             &root.join(&e.path),
             "",
@@ -308,7 +308,7 @@ fn uav123_layout(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, Datas
         if !wanted(opts, &name) {
             continue;
         }
-        let gt = read_boxes(&p)?;
+        let gt = read_ground_truth(&p)?;
         let frames = if opts.check_frames {
             let dir = root.join("data_seq/UAV123").join(stem);
             if !dir.is_dir() {
@@ -372,7 +372,7 @@ fn otb_like(
         if !wanted(opts, &name) {
             continue;
         }
-        let gt = read_boxes(&gt_path)?;
+        let gt = read_ground_truth(&gt_path)?;
         let img = dir.join("img");
         let frames = match kind {
             BenchmarkKind::Dtb70 => numbered(&img, "", 5, "jpg", 1..=gt.len()),
@@ -434,7 +434,7 @@ fn uavdt(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetError>
         if !wanted(opts, &name) {
             continue;
         }
-        let gt = read_boxes(&anno)?;
+        let gt = read_ground_truth(&anno)?;
         let frames = numbered(&dir, "img", 6, "jpg", 1..=gt.len());
         out.push(sequence(name, frames, gt, Vec::new()));
     }
@@ -449,7 +449,7 @@ fn visdrone(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetErr
         if !wanted(opts, &name) {
             continue;
         }
-        let gt = read_boxes(&anno)?;
+        let gt = read_ground_truth(&anno)?;
         let frames = numbered(&dir, "img", 7, "jpg", 1..=gt.len());
         let att = root.join("attributes").join(format!("{name}_attr.txt"));
         let attributes = if att.is_file() {
@@ -508,7 +508,7 @@ fn lasot(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetError>
         }
         let class = name.rsplit_once('-').map(|(c, _)| c).unwrap_or(&name);
         let dir = root.join(class).join(&name);
-        let gt = read_boxes(&require_file(dir.join("groundtruth.txt"), "annotation")?)?;
+        let gt = read_ground_truth(&require_file(dir.join("groundtruth.txt"), "annotation")?)?;
         let occ = flags_per_frame(&require_file(
             dir.join("full_occlusion.txt"),
             "occlusion flags",
@@ -573,7 +573,7 @@ fn got10k_val(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetE
         if !wanted(opts, &name) {
             continue;
         }
-        let gt = read_boxes(&gt_path)?;
+        let gt = read_ground_truth(&gt_path)?;
         let absence = dir.join("absence.label");
         let visible = if absence.is_file() {
             Some(

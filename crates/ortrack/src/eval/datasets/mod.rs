@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 
 use super::metrics::BBox;
-use super::results::{read_boxes, BoxFileError};
+use super::results::{read_ground_truth, BoxFileError};
 
 /// One sequence of a benchmark.
 #[derive(Debug, Clone, PartialEq)]
@@ -134,7 +134,7 @@ pub fn read_anno_dir(dir: &Path) -> Result<Vec<Sequence>, DatasetError> {
         out.push(Sequence {
             name: seq.to_string(),
             frames: Vec::new(),
-            ground_truth: read_boxes(&path)?,
+            ground_truth: read_ground_truth(&path)?,
             attributes: Vec::new(),
             target_visible: None,
         });
