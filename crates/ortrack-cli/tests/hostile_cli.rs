@@ -528,3 +528,74 @@ fn sigterm_during_synth_leaves_whole_frames_and_exits_143() {
         ortrack::data::FrameBuf::load(out.join(j)).unwrap_or_else(|e| panic!("{j}: {e}"));
     }
 }
+
+#[test]
+fn sigterm_during_train_checkpoints_the_last_step_and_resume_continues() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    let o = ortrack(&[
+        "synth".as_ref(),
+        "--preset".as_ref(),
+        "tiny".as_ref(),
+        "--layout".as_ref(),
+        "got10k".as_ref(),
+        "--out".as_ref(),
+        data.as_os_str(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/smoke.yaml");
+    let run = d.path().join("run");
+    let train = |extra: &[&str]| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_ortrack"));
+        c.arg("train")
+            .arg("--config")
+            .arg(&config)
+            .arg("--data")
+            .arg(format!("GOT10K={}", data.display()))
+            .arg("--output")
+            .arg(&run)
+            .args([
+                "--no-progress",
+                "--set",
+                "TRAIN.LOG_INTERVAL=1",
+                "--set",
+                "TRAIN.NUM_WORKER=1",
+            ])
+            .args(extra)
+            .stderr(std::process::Stdio::piped());
+        c
+    };
+    let child = train(&[]).spawn().unwrap();
+    let metrics = run.join("metrics.jsonl");
+    signal_when(&child, "-TERM", || {
+        std::fs::read_to_string(&metrics).is_ok_and(|t| t.lines().count() >= 2)
+    });
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(143), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("checkpointed, continue with --resume"),
+        "{}",
+        stderr(&o)
+    );
+    let ck = tree(&run.join("checkpoints"));
+    assert!(ck.iter().all(|n| !n.contains(".ortrack-tmp.")), "{ck:?}");
+    let step: u64 = ck
+        .iter()
+        .filter_map(|n| {
+            n.strip_prefix("step")?
+                .strip_suffix(".train.safetensors")?
+                .parse()
+                .ok()
+        })
+        .max()
+        .expect("a step checkpoint");
+    let o = train(&["--resume", "--max-steps", &(step + 1).to_string()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains(&format!("step {step})")),
+        "{}",
+        stderr(&o)
+    );
+}

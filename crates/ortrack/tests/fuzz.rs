@@ -222,8 +222,10 @@ fn fuzz(
     mut parse: impl FnMut(&[u8]) -> bool,
 ) {
     for (i, s) in seeds.iter().enumerate() {
+        // The npz seeds are valid archives of valid arrays but not a whole
+        // ViT, which the loader then refuses by name.
         assert!(
-            parse(s),
+            parse(s) || target == "npz",
             "{target}: seed {i} does not parse: the harness is broken"
         );
     }
@@ -367,7 +369,8 @@ fn fuzz_pth_zip_and_unpickler() {
         |rng, seeds| {
             if rng.random_range(0..4) == 0 {
                 // The container itself damaged.
-                mutate(rng, &seeds[rng.random_range(0..seeds.len())], seeds)
+                let i = rng.random_range(0..seeds.len());
+                mutate(rng, &seeds[i], seeds)
             } else {
                 // A valid zip around a mutated pickle (and sometimes storage).
                 let p = &pickles[rng.random_range(0..pickles.len())];
@@ -440,16 +443,12 @@ fn fuzz_npy_and_npz() {
             if rng.random_range(0..4) == 0 {
                 mutate(rng, &seeds[0], seeds)
             } else {
-                let a = mutate(rng, &npys[rng.random_range(0..npys.len())], &npys);
+                let i = rng.random_range(0..npys.len());
+                let a = mutate(rng, &npys[i], &npys);
                 npz_of(&a, &npys[1])
             }
         },
-        |b| {
-            // Not a complete ViT: the loader may refuse the seed's tensor set,
-            // so "parses" here means "returns".
-            let _ = ortrack::model::Weights::from_bytes("fuzz.npz", b);
-            true
-        },
+        |b| ortrack::model::Weights::from_bytes("fuzz.npz", b).is_ok(),
     );
 }
 
@@ -463,7 +462,10 @@ fn fuzz_yaml_configs() {
     fuzz(
         "yaml",
         &seeds,
-        |rng, seeds| mutate_text(rng, &seeds[rng.random_range(0..seeds.len())], seeds),
+        |rng, seeds| {
+            let i = rng.random_range(0..seeds.len());
+            mutate_text(rng, &seeds[i], seeds)
+        },
         |b| {
             let text = String::from_utf8_lossy(b);
             ortrack::train::config::RunConfig::from_yaml(&text, "fuzz.yaml", &[]).is_ok()
@@ -484,7 +486,10 @@ fn fuzz_box_and_time_files() {
     fuzz(
         "boxes",
         &seeds,
-        |rng, seeds| mutate_text(rng, &seeds[rng.random_range(0..seeds.len())], seeds),
+        |rng, seeds| {
+            let i = rng.random_range(0..seeds.len());
+            mutate_text(rng, &seeds[i], seeds)
+        },
         |b| {
             let text = String::from_utf8_lossy(b);
             let strict = parse_boxes(&text, p);
@@ -506,8 +511,6 @@ fn fuzz_box_and_time_files() {
 
 #[test]
 fn fuzz_coco_json() {
-    let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("instances.json");
     let seeds = vec![br#"{"info": {"year": 2017}, "licenses": [],
  "annotations": [{"iscrowd": 0, "image_id": 9, "bbox": [1.5, 2.0, 10.0, 12.0], "category_id": 18, "id": 1},
                  {"iscrowd": 1, "image_id": 9, "bbox": [0, 0, 4, 4], "category_id": 1, "id": 2}],
@@ -519,8 +522,8 @@ fn fuzz_coco_json() {
         &seeds,
         |rng, seeds| mutate_text(rng, &seeds[0], seeds),
         |b| {
-            std::fs::write(&file, b).unwrap();
-            ortrack::train::data::coco::Coco::from_files(&file, dir.path().into()).is_ok()
+            let name = Path::new("instances.json");
+            ortrack::train::data::coco::Coco::from_reader(b, name, "images".into()).is_ok()
         },
     );
 }
@@ -538,7 +541,10 @@ fn fuzz_frame_decoding() {
     fuzz(
         "frames",
         &seeds,
-        |rng, seeds| mutate(rng, &seeds[rng.random_range(0..seeds.len())], seeds),
+        |rng, seeds| {
+            let i = rng.random_range(0..seeds.len());
+            mutate(rng, &seeds[i], seeds)
+        },
         |b| ortrack::data::FrameBuf::decode(b, Path::new("fuzz.jpg")).is_ok(),
     );
 }

@@ -172,6 +172,22 @@ pub struct TrainState {
     pub seed: u64,
     /// The run's resolved configuration (YAML keys, as JSON).
     pub config: serde_json::Value,
+    /// The metrics window open at the checkpoint (steps since the last
+    /// metrics line), so the first line after `--resume` averages the same
+    /// steps as an uninterrupted run's. Absent in older checkpoints.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub metrics_window: Option<MetricsWindow>,
+}
+
+/// Running sums of the metrics since the last metrics-log line.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct MetricsWindow {
+    /// Steps summed.
+    pub steps: usize,
+    /// Seconds those steps took.
+    pub seconds: f64,
+    /// Sum of each metric over the steps.
+    pub sums: std::collections::BTreeMap<String, f64>,
 }
 
 /// Paths of the two files of checkpoint `tag` in `dir`.
@@ -305,6 +321,7 @@ mod tests {
             batch_in_epoch: step as usize,
             seed: 1,
             config: serde_json::json!({}),
+            metrics_window: None,
         };
         let meta = HashMap::from([(
             TRAIN_STATE_KEY.to_string(),

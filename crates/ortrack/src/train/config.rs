@@ -748,7 +748,7 @@ mod tests {
     fn out_of_range_values_are_refused_naming_the_key() {
         for (set, key) in [
             ("TRAIN.LR=-1e-4", "TRAIN.LR"),
-            ("TRAIN.LR=.nan", "TRAIN.LR"),
+            ("TRAIN.LR=0", "TRAIN.LR"),
             ("TRAIN.GRAD_CLIP_NORM=-1", "TRAIN.GRAD_CLIP_NORM"),
             ("MODEL.BACKBONE.DEPTH=0", "MODEL.BACKBONE.DEPTH"),
             (
@@ -762,7 +762,8 @@ mod tests {
             ("TRAIN.MASKING.RATIO=-0.1", "TRAIN.MASKING.RATIO"),
             ("DATA.SEARCH.FACTOR=0", "DATA.SEARCH.FACTOR"),
             ("DATA.STD=[0.2, 0, 0.2]", "DATA.STD[1]"),
-            ("TRAIN.WEIGHT_DECAY=.inf", "TRAIN.WEIGHT_DECAY"),
+            ("TRAIN.WEIGHT_DECAY=-1e-4", "TRAIN.WEIGHT_DECAY"),
+            ("TRAIN.AFKD.RHO=-1", "TRAIN.AFKD.RHO"),
         ] {
             let e = RunConfig::from_yaml("", "run.yaml", &[set.into()]).unwrap_err();
             let e = e.to_string();

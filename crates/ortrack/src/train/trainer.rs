@@ -239,7 +239,36 @@ struct Window {
     sums: HashMap<&'static str, f64>,
 }
 
+/// Every metric a window sums (the keys a checkpoint's window may restore).
+const WINDOW_KEYS: [&str; 9] = [
+    "loss",
+    "loss_giou",
+    "loss_l1",
+    "loss_focal",
+    "loss_orr",
+    "iou",
+    "grad_norm",
+    "loss_afkd",
+    "feat_distance",
+];
+
 impl Window {
+    fn to_state(&self, started: Instant) -> checkpoint::MetricsWindow {
+        checkpoint::MetricsWindow {
+            steps: self.n,
+            seconds: started.elapsed().as_secs_f64(),
+            sums: self.sums.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+        }
+    }
+
+    fn from_state(w: &checkpoint::MetricsWindow) -> Self {
+        let sums = WINDOW_KEYS
+            .iter()
+            .filter_map(|k| w.sums.get(*k).map(|v| (*k, *v)))
+            .collect();
+        Self { n: w.steps, sums }
+    }
+
     fn add(&mut self, k: &'static str, v: f64) {
         *self.sums.entry(k).or_insert(0.0) += v;
     }
@@ -362,6 +391,7 @@ pub fn run(
     };
     let steps_per_epoch = (cfg.data.train.sample_per_epoch / t.batch_size).max(1);
     let (mut epoch, mut batch, mut global_step) = (1usize, 0usize, 0u64);
+    let mut resumed_window = None;
     if opts.resume {
         match checkpoint::latest_checkpoint(&ckpt_dir)? {
             Some((weights, train_file, state)) => {
@@ -374,6 +404,7 @@ pub fn run(
                     )));
                 }
                 check_resumable(&state.config, cfg)?;
+                resumed_window = state.metrics_window.clone();
                 epoch = state.epoch;
                 batch = state.batch_in_epoch;
                 global_step = state.global_step;
@@ -431,18 +462,35 @@ pub fn run(
     let model_cfg = net.model_config().clone();
     let nz = model_cfg.num_template_tokens();
     let clip = (t.grad_clip_norm > 0.0).then_some(t.grad_clip_norm);
-    let mut window = Window::default();
+    let mut window = resumed_window
+        .as_ref()
+        .map(Window::from_state)
+        .unwrap_or_default();
     let mut last_checkpoint = None;
-    let mut window_start = Instant::now();
+    let resumed_secs = resumed_window.map_or(std::time::Duration::ZERO, |w| {
+        std::time::Duration::from_secs_f64(w.seconds.clamp(0.0, 1e7))
+    });
+    let mut window_start = Instant::now()
+        .checked_sub(resumed_secs)
+        .unwrap_or_else(Instant::now);
     let log_every = cfg.log_interval() as u64;
     let save = |tag: &str,
                 epoch: usize,
                 batch: usize,
                 step: u64,
-                opt: &AdamW|
+                opt: &AdamW,
+                window: &Window,
+                window_start: Instant|
      -> Result<PathBuf, TrainError> {
-        save_checkpoint(
-            &ckpt_dir, tag, &vars, &model_cfg, opt, cfg, epoch, batch, step,
+        save_checkpoint_with_window(
+            &ckpt_dir,
+            tag,
+            &vars,
+            &model_cfg,
+            opt,
+            cfg,
+            (epoch, batch, step),
+            Some(window.to_state(window_start)),
         )
     };
 
@@ -461,6 +509,8 @@ pub fn run(
                         batch,
                         global_step,
                         &opt,
+                        &window,
+                        window_start,
                     )?;
                 }
                 bar.finish();
@@ -616,8 +666,13 @@ pub fn run(
                         window.mean("iou")
                     );
                 }
-                window = Window::default();
-                window_start = Instant::now();
+                // A line written only because the run stops here (--max-steps)
+                // leaves the window open, so a resumed run's next line covers
+                // the same steps as an uninterrupted run's.
+                if global_step % log_every == 0 {
+                    window = Window::default();
+                    window_start = Instant::now();
+                }
             }
             if t.checkpoint_interval > 0
                 && global_step % t.checkpoint_interval as u64 == 0
@@ -629,12 +684,22 @@ pub fn run(
                     batch,
                     global_step,
                     &opt,
+                    &window,
+                    window_start,
                 )?);
             }
         }
         // End of the epoch: checkpoint, then validation.
         let tag = format!("ep{epoch:04}");
-        last_checkpoint = Some(save(&tag, epoch + 1, 0, global_step, &opt)?);
+        last_checkpoint = Some(save(
+            &tag,
+            epoch + 1,
+            0,
+            global_step,
+            &opt,
+            &window,
+            window_start,
+        )?);
         if cfg.data.val.enabled && t.val_epoch_interval > 0 && epoch % t.val_epoch_interval == 0 {
             if let Some(val) = validation.as_deref_mut() {
                 let v = validate(cfg, net, val, epoch, weights)?;
@@ -663,6 +728,8 @@ pub fn run(
             batch,
             global_step,
             &opt,
+            &window,
+            window_start,
         )?);
     }
     bar.finish();
@@ -728,6 +795,32 @@ pub fn save_checkpoint(
     batch_in_epoch: usize,
     global_step: u64,
 ) -> Result<PathBuf, TrainError> {
+    save_checkpoint_with_window(
+        dir,
+        tag,
+        vars,
+        model,
+        opt,
+        cfg,
+        (epoch, batch_in_epoch, global_step),
+        None,
+    )
+}
+
+/// [`save_checkpoint`] with the open metrics window; `position` is
+/// `(epoch, batch_in_epoch, global_step)`.
+#[allow(clippy::too_many_arguments)]
+fn save_checkpoint_with_window(
+    dir: &Path,
+    tag: &str,
+    vars: &[(String, Var)],
+    model: &ModelConfig,
+    opt: &AdamW,
+    cfg: &RunConfig,
+    position: (usize, usize, u64),
+    metrics_window: Option<checkpoint::MetricsWindow>,
+) -> Result<PathBuf, TrainError> {
+    let (epoch, batch_in_epoch, global_step) = position;
     let (wpath, tpath) = checkpoint::checkpoint_paths(dir, tag);
     let tensors: Vec<(String, Tensor)> = vars
         .iter()
@@ -746,6 +839,7 @@ pub fn save_checkpoint(
         batch_in_epoch,
         seed: cfg.train.seed,
         config: cfg.to_tree(),
+        metrics_window,
     };
     let (moments, mut meta) = opt.state_tensors();
     meta.insert(
@@ -1074,6 +1168,26 @@ pub(crate) mod tests {
             losses_of(b.path()),
             "resumed from step 6"
         );
+    }
+
+    #[test]
+    fn the_first_metrics_line_after_a_resume_averages_the_same_steps() {
+        let mut cfg = tiny_run_config(5, 2);
+        cfg.train.log_interval = 4;
+        cfg.train.checkpoint_interval = 3;
+        let a = tempfile::tempdir().unwrap();
+        train_once(&cfg, a.path(), None, false);
+        let b = tempfile::tempdir().unwrap();
+        // Stopped at step 7, mid-window: the step-8 line must still average steps 5..=8.
+        train_once(&cfg, b.path(), Some(7), false);
+        train_once(&cfg, b.path(), None, true);
+        let la = losses_of(a.path());
+        let lb: Vec<(u64, f64)> = losses_of(b.path())
+            .into_iter()
+            .filter(|(s, _)| *s != 7)
+            .collect();
+        assert_eq!(la.iter().map(|l| l.0).collect::<Vec<_>>(), vec![4, 8, 10]);
+        assert_eq!(la, lb, "same windows, same means");
     }
 
     #[test]

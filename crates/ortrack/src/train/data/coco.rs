@@ -145,7 +145,21 @@ impl Coco {
             path: annotation_file.to_path_buf(),
             source,
         })?;
-        let mut de = serde_json::Deserializer::from_reader(BufReader::with_capacity(1 << 20, f));
+        Self::from_reader(
+            BufReader::with_capacity(1 << 20, f),
+            annotation_file,
+            image_dir,
+        )
+    }
+
+    /// Reads an instances JSON document from `reader`; `annotation_file` names
+    /// it in errors.
+    pub fn from_reader(
+        reader: impl std::io::Read,
+        annotation_file: &Path,
+        image_dir: PathBuf,
+    ) -> Result<Self, DataError> {
+        let mut de = serde_json::Deserializer::from_reader(reader);
         let json_err = |source| DataError::Json {
             path: annotation_file.to_path_buf(),
             source,
