@@ -599,3 +599,22 @@ fn sigterm_during_train_checkpoints_the_last_step_and_resume_continues() {
         stderr(&o)
     );
 }
+
+#[test]
+fn a_one_pixel_frame_gets_a_clear_message() {
+    let f = tempfile::tempdir().unwrap();
+    for i in 1..=2 {
+        image::RgbImage::new(1, 1)
+            .save(f.path().join(format!("{i:06}.png")))
+            .unwrap();
+    }
+    let out = tempfile::tempdir().unwrap();
+    let b = out.path().join("b.txt");
+    let o = track(f.path(), "0,0,1,1", &["--output".as_ref(), b.as_os_str()]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("1x1 pixels: too small to track in"),
+        "{}",
+        stderr(&o)
+    );
+}

@@ -171,6 +171,17 @@ pub enum TrackerError {
     /// [`Tracker::track`] before [`Tracker::initialize`].
     #[error("track() called before initialize()")]
     NotInitialized,
+    /// The frame is too small to crop from (the reference's crop leaves out the
+    /// last row and column, so a frame needs at least 2x2 pixels).
+    #[error(
+        "the first frame is {width}x{height} pixels: too small to track in (at least 2x2 needed)"
+    )]
+    FrameTooSmall {
+        /// Frame width.
+        width: usize,
+        /// Frame height.
+        height: usize,
+    },
     /// The initial box does not overlap the frame.
     #[error("initial box {bbox:?} lies outside the {width}x{height} frame")]
     InitOutsideFrame {
@@ -327,6 +338,12 @@ impl<N: TrackingNetwork> Tracker<N> {
         }
         if bw <= 0.0 || bh <= 0.0 {
             return Err(crop_err(CropError::EmptyBox(bbox)));
+        }
+        if w < 2 || h < 2 {
+            return Err(TrackerError::FrameTooSmall {
+                width: w,
+                height: h,
+            });
         }
         if x >= w as f64 || y >= h as f64 || x + bw <= 0.0 || y + bh <= 0.0 {
             return Err(TrackerError::InitOutsideFrame {
