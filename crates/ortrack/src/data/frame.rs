@@ -65,6 +65,19 @@ pub enum FrameError {
         /// What the decoder said.
         source: image::ImageError,
     },
+    /// The image is larger than ortrack decodes ([`MAX_FRAME_PIXELS`]).
+    #[error(
+        "image {path} is {width}x{height} pixels: larger than the {} pixels ortrack decodes",
+        MAX_FRAME_PIXELS
+    )]
+    TooLarge {
+        /// The file.
+        path: PathBuf,
+        /// Width in pixels.
+        width: usize,
+        /// Height in pixels.
+        height: usize,
+    },
     /// A JPEG file is truncated or corrupt.
     #[error("corrupt JPEG frame {path}: {why}")]
     CorruptJpeg {
@@ -74,6 +87,11 @@ pub enum FrameError {
         why: String,
     },
 }
+
+/// The most pixels a frame may have (16.7 Mpx, e.g. 5472 x 3064; 4K UHD is
+/// 8.3 Mpx): the size in an image header decides how much memory the decoder
+/// reserves, so a forged header must not reserve gigabytes.
+pub const MAX_FRAME_PIXELS: usize = 1 << 24;
 
 /// Whether `bytes` end with a JPEG end-of-image marker (`FF D9`), allowing
 /// the zero padding some cameras append.
@@ -105,6 +123,16 @@ fn decode_jpeg_strict(bytes: &[u8], path: &Path) -> Result<FrameBuf, FrameError>
         .set_max_height(1 << 16)
         .jpeg_set_out_colorspace(ColorSpace::RGB);
     let mut dec = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(bytes), options);
+    dec.decode_headers().map_err(|e| corrupt(e.to_string()))?;
+    if let Some((width, height)) = dec.dimensions() {
+        if width.saturating_mul(height) > MAX_FRAME_PIXELS {
+            return Err(FrameError::TooLarge {
+                path: path.to_path_buf(),
+                width,
+                height,
+            });
+        }
+    }
     let pixels = dec.decode().map_err(|e| corrupt(e.to_string()))?;
     let (w, h) = dec
         .dimensions()
@@ -265,17 +293,21 @@ impl FrameBuf {
         if bytes.starts_with(&[0xFF, 0xD8, 0xFF]) {
             return decode_jpeg_strict(bytes, path);
         }
-        let decoded = image::ImageReader::new(std::io::Cursor::new(bytes))
+        let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes))
             .with_guessed_format()
             .map_err(|e| FrameError::Decode {
                 path: path.to_path_buf(),
                 source: image::ImageError::IoError(e),
-            })?
-            .decode()
-            .map_err(|e| FrameError::Decode {
-                path: path.to_path_buf(),
-                source: e,
             })?;
+        // The decoder reserves what the header declares: cap it at
+        // MAX_FRAME_PIXELS RGBA pixels (16-bit samples count double).
+        let mut limits = image::Limits::default();
+        limits.max_alloc = Some(4 * MAX_FRAME_PIXELS as u64);
+        reader.limits(limits);
+        let decoded = reader.decode().map_err(|e| FrameError::Decode {
+            path: path.to_path_buf(),
+            source: e,
+        })?;
         Ok(Self::from(decoded.into_rgb8()))
     }
 
@@ -433,6 +465,26 @@ mod tests {
         assert!(
             refused >= 16,
             "only {refused} of 32 corrupted scans refused"
+        );
+    }
+
+    #[test]
+    fn a_forged_huge_size_is_refused_before_decoding() {
+        let mut bytes = jpeg_bytes();
+        // The frame header (SOF0): FF C0, length, precision, height, width.
+        let sof = bytes.windows(2).position(|w| w == [0xFF, 0xC0]).unwrap();
+        bytes[sof + 5..sof + 9].copy_from_slice(&[0xFF, 0xF0, 0xFF, 0xF0]);
+        let e = FrameBuf::decode(&bytes, Path::new("big.jpg")).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                FrameError::TooLarge {
+                    width: 65520,
+                    height: 65520,
+                    ..
+                }
+            ),
+            "{e}"
         );
     }
 }
