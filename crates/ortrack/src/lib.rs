@@ -47,6 +47,7 @@
 
 pub mod backend;
 pub mod bundled;
+pub mod cancel;
 pub mod checkpoint;
 pub mod data;
 pub mod demo;

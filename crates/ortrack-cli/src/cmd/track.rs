@@ -5,15 +5,17 @@
 //! into place when tracking ends, also when it ends early on bad input: a run
 //! that stops at frame `k` leaves complete outputs for frames `0..k`.
 
-use std::fs::File;
+use std::cell::RefCell;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 
 use anyhow::{Context, Result};
 use ortrack::backend::EngineKind;
 use ortrack::data::draw::{draw_box, draw_label};
 use ortrack::data::video::Mp4VideoWriter;
 use ortrack::data::{FrameBuf, FrameDir, FrameSource};
+use ortrack::files::AtomicFile;
 use ortrack::network::TrackingNetwork;
 use ortrack::tracker::run::{FrameRecord, RunOptions, RunSummary};
 use ortrack::tracker::Tracker;
@@ -53,8 +55,9 @@ pub struct Args {
     #[arg(long)]
     pub realtime: bool,
     /// Box file to write: one `x,y,w,h` line per tracked frame (the first =
-    /// `--init`), shortest decimals that round-trip the float64 values exactly.
-    #[arg(long)]
+    /// `--init`), shortest decimals that round-trip the float64 values exactly
+    /// (`-`: standard output).
+    #[arg(long, allow_hyphen_values = true)]
     pub output: PathBuf,
     /// Also write the seconds each frame took (the first: initialisation).
     /// For a video, or with `--realtime`, each line is
@@ -113,11 +116,10 @@ fn load_network(args: &Args) -> Result<Box<dyn TrackingNetwork>> {
 }
 
 /// A text file written line by line into a temporary file, renamed into place
-/// by [`LineFile::finish`].
+/// by [`LineFile::finish`] (dropped unfinished, nothing is left).
 struct LineFile {
     path: PathBuf,
-    tmp: tempfile::NamedTempFile,
-    w: BufWriter<File>,
+    w: BufWriter<AtomicFile>,
 }
 
 /// The directory a new file at `path` goes in (created if missing).
@@ -132,13 +134,13 @@ fn parent_dir(path: &Path) -> Result<PathBuf> {
 
 impl LineFile {
     fn create(path: &Path) -> Result<Self> {
-        let tmp = tempfile::NamedTempFile::new_in(parent_dir(path)?)
-            .with_context(|| format!("creating a temporary file for {}", path.display()))?;
-        let w = BufWriter::new(tmp.reopen()?);
+        if path != Path::new("-") {
+            parent_dir(path)?;
+        }
+        let f = AtomicFile::create(path).with_context(|| format!("creating {}", path.display()))?;
         Ok(Self {
             path: path.to_path_buf(),
-            tmp,
-            w,
+            w: BufWriter::new(f),
         })
     }
 
@@ -147,13 +149,29 @@ impl LineFile {
     }
 
     fn finish(self) -> Result<()> {
-        let Self { path, tmp, mut w } = self;
-        w.flush()
-            .with_context(|| format!("writing {}", path.display()))?;
-        drop(w);
-        tmp.persist(&path)
-            .with_context(|| format!("renaming into {}", path.display()))?;
-        Ok(())
+        let Self { path, w } = self;
+        commit(w).with_context(|| format!("writing {}", path.display()))
+    }
+}
+
+/// Flushes a buffered output and commits it into place.
+fn commit(w: BufWriter<AtomicFile>) -> std::io::Result<()> {
+    w.into_inner()
+        .map_err(|e| e.into_error())
+        .and_then(AtomicFile::commit)
+}
+
+/// A shared handle on an output file, for encoders that own their writer (the
+/// GIF encoder writes its trailer when dropped): [`Visualizer::finish`] takes
+/// the file back to commit it.
+struct SharedWriter(Rc<RefCell<BufWriter<AtomicFile>>>);
+
+impl Write for SharedWriter {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.borrow_mut().write(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.0.borrow_mut().flush()
     }
 }
 
@@ -162,13 +180,12 @@ enum Visualizer {
     Pngs(PathBuf),
     Mp4 {
         path: PathBuf,
-        tmp: tempfile::NamedTempFile,
-        writer: Mp4VideoWriter<BufWriter<File>>,
+        writer: Mp4VideoWriter<BufWriter<AtomicFile>>,
     },
     Gif {
         path: PathBuf,
-        tmp: tempfile::NamedTempFile,
-        encoder: image::codecs::gif::GifEncoder<BufWriter<File>>,
+        file: Rc<RefCell<BufWriter<AtomicFile>>>,
+        encoder: image::codecs::gif::GifEncoder<SharedWriter>,
     },
 }
 
@@ -178,11 +195,12 @@ impl Visualizer {
             .extension()
             .is_some_and(|e| e.eq_ignore_ascii_case("mp4"))
         {
-            let tmp = tempfile::NamedTempFile::new_in(parent_dir(path)?)?;
-            let writer = Mp4VideoWriter::new(BufWriter::new(tmp.reopen()?), fps);
+            parent_dir(path)?;
+            let f =
+                AtomicFile::create(path).with_context(|| format!("creating {}", path.display()))?;
+            let writer = Mp4VideoWriter::new(BufWriter::new(f), fps);
             return Ok(Self::Mp4 {
                 path: path.to_path_buf(),
-                tmp,
                 writer,
             });
         }
@@ -194,13 +212,15 @@ impl Visualizer {
                 .with_context(|| format!("creating {}", path.display()))?;
             return Ok(Self::Pngs(path.to_path_buf()));
         }
-        let tmp = tempfile::NamedTempFile::new_in(parent_dir(path)?)?;
+        parent_dir(path)?;
+        let f = AtomicFile::create(path).with_context(|| format!("creating {}", path.display()))?;
+        let file = Rc::new(RefCell::new(BufWriter::new(f)));
         let mut encoder =
-            image::codecs::gif::GifEncoder::new_with_speed(BufWriter::new(tmp.reopen()?), 10);
+            image::codecs::gif::GifEncoder::new_with_speed(SharedWriter(file.clone()), 10);
         encoder.set_repeat(image::codecs::gif::Repeat::Infinite)?;
         Ok(Self::Gif {
             path: path.to_path_buf(),
-            tmp,
+            file,
             encoder,
         })
     }
@@ -213,14 +233,12 @@ impl Visualizer {
             Self::Pngs(dir) => {
                 let stem = name.file_stem().unwrap_or_default();
                 let out = dir.join(Path::new(stem).with_extension("png"));
-                let tmp = tempfile::Builder::new()
-                    .suffix(".png")
-                    .tempfile_in(dir.as_path())?;
+                let mut png = Vec::new();
                 img.into_rgb_image()
-                    .save_with_format(tmp.path(), image::ImageFormat::Png)
+                    .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+                    .with_context(|| format!("encoding {}", out.display()))?;
+                ortrack::files::write_atomic(&out, &png)
                     .with_context(|| format!("writing {}", out.display()))?;
-                tmp.persist(&out)
-                    .with_context(|| format!("renaming into {}", out.display()))?;
             }
             Self::Gif { encoder, path, .. } => {
                 let rgba = image::DynamicImage::ImageRgb8(img.into_rgb_image()).into_rgba8();
@@ -235,22 +253,27 @@ impl Visualizer {
 
     fn finish(self) -> Result<()> {
         match self {
-            Self::Gif { path, tmp, encoder } => {
-                // Dropping the encoder writes the GIF trailer and flushes.
+            Self::Gif {
+                path,
+                file,
+                encoder,
+            } => {
+                // Dropping the encoder writes the GIF trailer.
                 drop(encoder);
-                tmp.persist(&path)
-                    .with_context(|| format!("renaming into {}", path.display()))?;
+                let w = Rc::try_unwrap(file)
+                    .map_err(|_| {
+                        anyhow::anyhow!("{}: the GIF encoder still holds the file", path.display())
+                    })?
+                    .into_inner();
+                commit(w).with_context(|| format!("writing {}", path.display()))?;
             }
-            Self::Mp4 { path, tmp, writer } => {
+            Self::Mp4 { path, writer } => {
+                // An MP4 with no frame is not written (its temporary is removed).
                 if writer.frames() > 0 {
-                    let mut out = writer
+                    let out = writer
                         .finish()
                         .with_context(|| format!("writing {}", path.display()))?;
-                    out.flush()
-                        .with_context(|| format!("writing {}", path.display()))?;
-                    drop(out);
-                    tmp.persist(&path)
-                        .with_context(|| format!("renaming into {}", path.display()))?;
+                    commit(out).with_context(|| format!("writing {}", path.display()))?;
                 }
             }
             Self::Pngs(_) => {}
@@ -270,6 +293,17 @@ struct Outputs {
 
 impl Outputs {
     fn create(args: &Args, fps: f64) -> Result<Self> {
+        let mut paths = vec![("--output", args.output.as_path())];
+        paths.extend(args.times.as_deref().map(|p| ("--times", p)));
+        paths.extend(args.scores.as_deref().map(|p| ("--scores", p)));
+        paths.extend(args.visualize.as_deref().map(|p| ("--visualize", p)));
+        ortrack::files::check_distinct_outputs(&paths)?;
+        if let Some(v) = &args.visualize {
+            anyhow::ensure!(
+                v != Path::new("-"),
+                "--visualize cannot be standard output (-)"
+            );
+        }
         Ok(Self {
             boxes: LineFile::create(&args.output)?,
             times: args.times.as_deref().map(LineFile::create).transpose()?,
@@ -408,9 +442,20 @@ pub fn run(args: Args) -> Result<()> {
     });
     pb.finish_and_clear();
     let written = out.frames;
-    out.finish()?;
+    if written == 0 {
+        // Nothing tracked (the first frame failed): no empty outputs are left.
+        drop(out);
+    } else {
+        out.finish()?;
+    }
     let totals = match result {
         Ok(t) => t,
+        Err(e) if written == 0 => {
+            return Err(anyhow::Error::new(e).context(format!(
+                "tracking {} stopped at the first frame; no output was written",
+                input.display()
+            )))
+        }
         Err(e) => {
             return Err(anyhow::Error::new(e).context(format!(
             "tracking {} stopped; {} holds the boxes of the {written} frame(s) before the failure",
@@ -442,8 +487,16 @@ fn print_summary(
     let decode_ms = totals.decode.as_secs_f64() * 1e3 / written.max(1) as f64;
     let latency_ms = totals.latency_mean.map(|l| l * 1e3);
     let latency_max_ms = totals.latency_max.map(|l| l * 1e3);
+    // With the boxes on standard output, the summary goes to standard error.
+    let say = |line: String| {
+        if args.output == Path::new("-") {
+            eprintln!("{line}");
+        } else {
+            println!("{line}");
+        }
+    };
     if args.json {
-        println!(
+        say(format!(
             "{}",
             serde_json::json!({
                 "frames": written,
@@ -461,7 +514,7 @@ fn print_summary(
                 "timestamps": timestamps.iter().map(|t| t.1).collect::<Vec<_>>(),
                 "output": args.output,
             })
-        );
+        ));
         return;
     }
     let share = if net_ms > 0.0 {
@@ -482,12 +535,12 @@ fn print_summary(
     } else {
         format!("decoding {decode_ms:.2} ms/frame")
     };
-    println!(
+    say(format!(
         "tracked {written} frames: {fps:.1} FPS; network {net_ms:.2} ms/frame, \
          pre/post-processing {pp_ms:.3} ms/frame ({share:.1}% of the network), \
          {decoding}{live}; boxes in {}",
         args.output.display()
-    );
+    ));
 }
 
 #[cfg(test)]

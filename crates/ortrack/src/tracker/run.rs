@@ -18,9 +18,10 @@ use std::path::{Path, PathBuf};
 use std::sync::{Condvar, Mutex};
 use std::time::{Duration, Instant};
 
-use super::{Tracker, TrackerError, TrackingNetwork};
+use super::{Tracker, TrackerError};
 use crate::data::video::{FrameSource, VideoError};
 use crate::data::FrameBuf;
+use crate::network::TrackingNetwork;
 
 /// How to run.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -119,6 +120,10 @@ pub enum RunError {
     /// The sink failed (writing an output).
     #[error(transparent)]
     Sink(Box<dyn std::error::Error + Send + Sync>),
+    /// A signal asked the run to stop ([`crate::cancel`]); every record before
+    /// it was handed to the sink.
+    #[error(transparent)]
+    Interrupted(#[from] crate::cancel::Interrupted),
 }
 
 /// Where records go: called once per record with the frame it was made on
@@ -180,6 +185,8 @@ fn run_every_frame<N: TrackingNetwork>(
         if opts.max_frames.is_some_and(|m| summary.frames >= m) {
             break;
         }
+        // On SIGINT / SIGTERM: stop before the next frame.
+        crate::cancel::check()?;
         let t = Instant::now();
         let Some(f) = source.next_frame()? else { break };
         summary.decode += t.elapsed();
@@ -315,6 +322,9 @@ fn run_realtime<N: TrackingNetwork>(
                 let slot = {
                     let mut s = lock();
                     loop {
+                        // On SIGINT / SIGTERM: stop before the next frame (polled
+                        // while waiting too, for a source that has gone quiet).
+                        crate::cancel::check()?;
                         if let Some(slot) = s.slot.take() {
                             break slot;
                         }
@@ -323,8 +333,9 @@ fn run_realtime<N: TrackingNetwork>(
                             return Ok(());
                         }
                         s = ready
-                            .wait(s)
-                            .unwrap_or_else(std::sync::PoisonError::into_inner);
+                            .wait_timeout(s, Duration::from_millis(100))
+                            .unwrap_or_else(std::sync::PoisonError::into_inner)
+                            .0;
                     }
                 };
                 let file = slot.file.as_deref();
