@@ -4,7 +4,7 @@
 //! random bytes before the interesting code runs: the pickle inside a valid
 //! `.pth` zip, the `.npy` inside a valid `.npz`, the JSON header of a
 //! safetensors file with its length prefix kept right, numbers and separators
-//! in text files.
+//! in text files; the MP4 index and the Y4M stream of the video sources.
 //!
 //! Each input must return (`Ok` or `Err`), never panic, and never ask for a
 //! single allocation above [`ALLOC_LIMIT`] (a counting allocator watches, per
@@ -546,5 +546,75 @@ fn fuzz_frame_decoding() {
             mutate(rng, &seeds[i], seeds)
         },
         |b| ortrack::data::FrameBuf::decode(b, Path::new("fuzz.jpg")).is_ok(),
+    );
+}
+
+/// A tiny H.264 MP4 from the project's writer: two 32x16 frames.
+fn small_mp4() -> Vec<u8> {
+    use ortrack::data::FrameBuf;
+    let mut w = ortrack::data::video::Mp4VideoWriter::new(std::io::Cursor::new(Vec::new()), 10.0);
+    for k in 0..2u8 {
+        let px: Vec<u8> = (0..32 * 16 * 3)
+            .map(|i| (i as u8).wrapping_mul(k + 3))
+            .collect();
+        w.write(&FrameBuf::from_raw(px, 32, 16).unwrap()).unwrap();
+    }
+    w.finish().unwrap().into_inner()
+}
+
+#[test]
+fn fuzz_mp4_container() {
+    // The container index (box tree, sample tables, avcC) and every sample read
+    // back through it; the H.264 payload itself is OpenH264's to decode.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("fuzz.mp4");
+    let seeds = vec![small_mp4()];
+    fuzz(
+        "mp4",
+        &seeds,
+        |rng, seeds| mutate(rng, &seeds[0], seeds),
+        |b| {
+            std::fs::write(&path, b).unwrap();
+            let Ok(mut r) = ortrack::data::video::mp4::Mp4Reader::open(&path) else {
+                return false;
+            };
+            let mut buf = Vec::new();
+            loop {
+                match r.read_sample(&mut buf) {
+                    Ok(true) => {}
+                    Ok(false) => return true,
+                    Err(_) => return false,
+                }
+            }
+        },
+    );
+}
+
+#[test]
+fn fuzz_y4m_stream() {
+    let mut y4m = b"YUV4MPEG2 W8 H6 F25:1 Ip A1:1 C420jpeg XYSCSS=420JPEG\n".to_vec();
+    for k in 0..2u8 {
+        y4m.extend_from_slice(b"FRAME\n");
+        y4m.extend((0..8 * 6 + 2 * 4 * 3).map(|i| (i as u8).wrapping_mul(k + 5)));
+    }
+    let seeds = vec![y4m];
+    fuzz(
+        "y4m",
+        &seeds,
+        |rng, seeds| mutate_text(rng, &seeds[0], seeds),
+        |b| {
+            let input = Box::new(std::io::Cursor::new(b.to_vec()));
+            let Ok(s) = ortrack::data::video::Y4mSource::new(input, "fuzz.y4m") else {
+                return false;
+            };
+            let mut src = ortrack::data::FrameSource::Y4m(Box::new(s));
+            loop {
+                match src.next_frame() {
+                    Ok(Some(_)) => {}
+                    Ok(None) => return true,
+                    Err(_) => return false,
+                }
+            }
+        },
     );
 }

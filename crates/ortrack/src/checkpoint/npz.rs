@@ -25,6 +25,15 @@
 //! `MlpBlock_0` instead, and optimiser checkpoints prefix everything with
 //! `opt/target/`; both are recognised.) The classifier (`head/*`,
 //! `pre_logits/*`) is not carried over.
+//!
+//! # Why not `candle_core::npy`
+//!
+//! candle's `.npy` / `.npz` readers allocate whatever a header declares: a
+//! 134-byte `.npy` (or an `.npz` holding it) whose header claims 2^40 float32
+//! values makes `Tensor::read_npy` / `Tensor::read_npz` request 4 TiB and abort the
+//! process (candle 0.11, measured). The reader here checks every declared size
+//! against the bytes present before it allocates, so such a file is an error that
+//! names the array.
 
 use std::collections::HashMap;
 use std::io::Read;

@@ -6,6 +6,16 @@
 //! `torch._utils._rebuild_tensor_v2`, `torch._utils._rebuild_parameter`, the
 //! `torch.*Storage` types); any other global is refused with an error naming it, and
 //! nothing is ever called, imported or executed.
+//!
+//! # Why not `candle_core::pickle`
+//!
+//! candle (already a dependency) has a pickle reader, but it accepts any global
+//! silently: a `.pth` whose pickle calls `os.system` (built with Python's own
+//! `pickle`, zipped as `archive/data.pkl`) reads as `Ok` with zero tensors through
+//! `candle_core::pickle::read_all` and `read_all_with_key(.., Some("net"))`
+//! (candle 0.11, measured), where this reader refuses it naming `os.system`. A
+//! checkpoint that is not what it claims should be an error that says why, not an
+//! empty model; and the fuzz suite holds this reader to bounded allocation.
 
 use std::collections::HashMap;
 

@@ -86,7 +86,10 @@ impl<R: BufRead> Y4mReader<R> {
         }
         let (mut width, mut height, mut frame_rate, mut range) = (None, None, None, Range::Limited);
         for t in tokens.filter(|t| !t.is_empty()) {
-            let (tag, value) = t.split_at(1);
+            // The tag is the first character, which need not be one byte (the
+            // header may hold any bytes; lossy decoding made them characters).
+            let cut = t.chars().next().map_or(0, char::len_utf8);
+            let (tag, value) = t.split_at(cut);
             match tag {
                 "W" => width = value.parse::<usize>().ok(),
                 "H" => height = value.parse::<usize>().ok(),
@@ -260,5 +263,8 @@ mod tests {
         assert!(e(b"YUV4MPEG2 W0 H4\n").contains("outside"));
         assert!(e(b"YUV4MPEG2 W4 H4\nGARBAGE\n").contains("expected a FRAME line"));
         assert!(e(b"YUV4MPEG2 W4 H4").contains("cut short"));
+        // A tag whose first byte is not ASCII (found by the fuzz suite: it
+        // panicked slicing inside a character).
+        assert!(e(b"YUV4MPEG2 W8 \x8d6 F25:1\n").contains("W (width) and H"));
     }
 }
