@@ -125,6 +125,68 @@ pub fn reference_track(dir: &Path, model: &str) -> ReferenceTrack {
     }
 }
 
+/// A global allocator that counts allocations (and reallocations) while
+/// counting is on, forwarding everything to the system allocator. A test
+/// binary installs it with
+/// `#[global_allocator] static A: ortrack_testing::CountingAllocator = ortrack_testing::CountingAllocator::new();`
+/// and measures a span with [`CountingAllocator::count`]; keep one test in such
+/// a binary, so no other test allocates meanwhile.
+#[derive(Debug)]
+pub struct CountingAllocator {
+    on: std::sync::atomic::AtomicBool,
+    allocs: AtomicUsize,
+}
+
+impl CountingAllocator {
+    /// An allocator that is not counting yet.
+    pub const fn new() -> Self {
+        Self {
+            on: std::sync::atomic::AtomicBool::new(false),
+            allocs: AtomicUsize::new(0),
+        }
+    }
+
+    /// Allocations made while `f` runs (on any thread).
+    pub fn count(&self, f: impl FnOnce()) -> usize {
+        self.allocs.store(0, Ordering::SeqCst);
+        self.on.store(true, Ordering::SeqCst);
+        f();
+        self.on.store(false, Ordering::SeqCst);
+        self.allocs.load(Ordering::SeqCst)
+    }
+
+    fn note(&self) {
+        if self.on.load(Ordering::Relaxed) {
+            self.allocs.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}
+
+impl Default for CountingAllocator {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+// SAFETY: every call forwards to the system allocator with the caller's
+// arguments unchanged; the counter is an atomic and never allocates.
+unsafe impl std::alloc::GlobalAlloc for CountingAllocator {
+    unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
+        self.note();
+        // SAFETY: the caller's contract, passed on.
+        unsafe { std::alloc::System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
+        // SAFETY: the caller's contract, passed on.
+        unsafe { std::alloc::System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, new_size: usize) -> *mut u8 {
+        self.note();
+        // SAFETY: the caller's contract, passed on.
+        unsafe { std::alloc::System.realloc(ptr, layout, new_size) }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -2,43 +2,16 @@
 //! zero allocations in the engine over many forward passes after warm-up.
 //!
 //! The count must be exactly zero at 1 and at 2 threads: the engine's pool
-//! (`engine::pool::Workers`) publishes borrowed jobs without allocating.
+//! (`engine::pool`) publishes borrowed jobs without allocating.
 //!
 //! One test only in this binary, so no other test allocates concurrently.
-
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use ortrack::engine::{FastNetwork, SyntheticWeights};
 use ortrack::network::ModelConfig;
 use ortrack::network::{HeadMaps, TrackingNetwork};
 
-struct Counting;
-
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards to the system allocator; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        System.alloc(layout)
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        System.dealloc(ptr, layout)
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        System.realloc(ptr, layout, new_size)
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: ortrack_testing::CountingAllocator = ortrack_testing::CountingAllocator::new();
 
 #[test]
 fn forward_does_not_allocate_after_warm_up() {
@@ -62,14 +35,12 @@ fn forward_does_not_allocate_after_warm_up() {
         for _ in 0..3 {
             net.forward(&z, &x, &mut out).unwrap();
         }
-        ALLOCS.store(0, Ordering::SeqCst);
-        COUNTING.store(true, Ordering::SeqCst);
         let passes = 130;
-        for _ in 0..passes {
-            net.forward(&z, &x, &mut out).unwrap();
-        }
-        COUNTING.store(false, Ordering::SeqCst);
-        let n = ALLOCS.load(Ordering::SeqCst);
+        let n = GLOBAL.count(|| {
+            for _ in 0..passes {
+                net.forward(&z, &x, &mut out).unwrap();
+            }
+        });
         assert_eq!(
             n, 0,
             "{n} heap allocations in {passes} forward passes at {threads} thread(s)"

@@ -5,38 +5,12 @@
 //!
 //! One test only in this binary, so no other test allocates concurrently.
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use ortrack::data::FrameSource;
 
-struct Counting;
-
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards to the system allocator; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        System.alloc(layout)
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        System.dealloc(ptr, layout)
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        System.realloc(ptr, layout, new_size)
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: ortrack_testing::CountingAllocator = ortrack_testing::CountingAllocator::new();
 
 /// Allocations while decoding frames `from..to` of `name`.
 fn allocations(name: &str, from: usize, to: usize) -> usize {
@@ -47,16 +21,15 @@ fn allocations(name: &str, from: usize, to: usize) -> usize {
     for _ in 0..from {
         src.next_frame().unwrap().unwrap();
     }
-    ALLOCS.store(0, Ordering::SeqCst);
-    COUNTING.store(true, Ordering::SeqCst);
     let mut sum = 0u64;
-    for _ in from..to {
-        let f = src.next_frame().unwrap().unwrap();
-        sum += u64::from(f.image.as_raw()[0]);
-    }
-    COUNTING.store(false, Ordering::SeqCst);
+    let n = GLOBAL.count(|| {
+        for _ in from..to {
+            let f = src.next_frame().unwrap().unwrap();
+            sum += u64::from(f.image.as_raw()[0]);
+        }
+    });
     std::hint::black_box(sum);
-    ALLOCS.load(Ordering::SeqCst)
+    n
 }
 
 #[test]
