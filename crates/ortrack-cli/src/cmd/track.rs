@@ -180,7 +180,8 @@ enum Visualizer {
     Pngs(PathBuf),
     Mp4 {
         path: PathBuf,
-        writer: Mp4VideoWriter<BufWriter<AtomicFile>>,
+        // Boxed: the encoder's state is several kilobytes.
+        writer: Box<Mp4VideoWriter<BufWriter<AtomicFile>>>,
     },
     Gif {
         path: PathBuf,
@@ -198,7 +199,7 @@ impl Visualizer {
             parent_dir(path)?;
             let f =
                 AtomicFile::create(path).with_context(|| format!("creating {}", path.display()))?;
-            let writer = Mp4VideoWriter::new(BufWriter::new(f), fps);
+            let writer = Box::new(Mp4VideoWriter::new(BufWriter::new(f), fps));
             return Ok(Self::Mp4 {
                 path: path.to_path_buf(),
                 writer,
