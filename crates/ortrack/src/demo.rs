@@ -11,18 +11,16 @@
 //! where the target is not seen at all have no ground truth and count as failures
 //! for every tracker, so neither tracker reaches 100 % on an occluded sequence.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use image::codecs::gif::{GifEncoder, Repeat};
-use image::{Delay, Frame as GifFrame, RgbImage, RgbaImage};
+use image::RgbImage;
 use serde::Serialize;
 
 use crate::backend::LoadError;
 use crate::data::draw::{draw_box, draw_label};
 use crate::data::synth::{self, OcclusionLevel, SynthConfig, SynthError, SynthFrame};
-use crate::data::{Frame, FrameBuf};
+use crate::data::{Frame, FrameBuf, FrameWriter, FrameWriterError, FrameWriterOptions};
 use crate::eval::metrics::{self, BBox, MetricsError, Protocol, Scores};
 use crate::network::TrackingNetwork;
 use crate::tracker::{Tracker, TrackerError, TrackerParams};
@@ -78,6 +76,15 @@ pub enum DemoError {
         /// Why.
         reason: String,
     },
+}
+
+impl From<FrameWriterError> for DemoError {
+    fn from(e: FrameWriterError) -> Self {
+        DemoError::Write {
+            path: e.path,
+            reason: e.reason,
+        }
+    }
 }
 
 /// The held-out demo sequence: 300 frames at 640x360, moderate occlusion (about
@@ -281,52 +288,31 @@ pub fn half_size(img: &RgbImage) -> FrameBuf {
     FrameBuf::from_raw(out, w as usize, h as usize).expect("the buffer has w * h * 3 bytes")
 }
 
-/// A `Write` into a shared in-memory buffer, so the bytes can be taken back after
-/// the GIF encoder (which does not give its writer back) is dropped.
-#[derive(Clone, Default)]
-struct SharedBuf(std::sync::Arc<std::sync::Mutex<Vec<u8>>>);
-
-impl Write for SharedBuf {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        self.0.lock().expect("not poisoned").extend_from_slice(buf);
-        Ok(buf.len())
-    }
-    fn flush(&mut self) -> std::io::Result<()> {
-        Ok(())
-    }
-}
-
-/// An animated GIF of a run: every `stride`-th frame at half size with the
-/// ground truth (green) and the tracker's box (red), encoded in memory and
-/// written by [`AnnotatedGif::finish`] (temporary file, then rename).
-pub struct AnnotatedGif {
+/// A video of a run for `demo.gif` / `demo.mp4`: every `stride`-th frame (at half
+/// size if `half`) with the ground truth (green) and the tracker's box (red),
+/// played at the sequence's 30 frames per second, written by
+/// [`crate::data::FrameWriter`] (the kind follows the file's extension).
+pub struct AnnotatedRun {
     path: PathBuf,
-    buf: SharedBuf,
-    encoder: GifEncoder<SharedBuf>,
+    writer: FrameWriter,
     stride: usize,
-    delay_ms: u32,
+    half: bool,
 }
 
-impl AnnotatedGif {
-    /// Starts a GIF for `path` keeping every `stride`-th frame, played at the
-    /// sequence's 30 frames per second.
-    pub fn create(path: &Path, stride: usize) -> Result<Self, DemoError> {
-        let buf = SharedBuf::default();
-        // Speed 30: the fastest NeuQuant setting; the scenes have few colours.
-        let mut encoder = GifEncoder::new_with_speed(buf.clone(), 30);
-        encoder
-            .set_repeat(Repeat::Infinite)
-            .map_err(|e| DemoError::Write {
-                path: path.to_path_buf(),
-                reason: e.to_string(),
-            })?;
+impl AnnotatedRun {
+    /// Starts the video for `path`, keeping every `stride`-th frame.
+    pub fn create(path: &Path, stride: usize, half: bool) -> Result<Self, DemoError> {
         let stride = stride.max(1);
+        let opts = FrameWriterOptions {
+            fps: 30.0 / stride as f64,
+            // The fastest quantiser: the scenes have few colours.
+            gif_speed: 30,
+        };
         Ok(Self {
             path: path.to_path_buf(),
-            buf,
-            encoder,
+            writer: FrameWriter::create(path, opts)?,
             stride,
-            delay_ms: (1000 * stride as u32) / 30,
+            half,
         })
     }
 
@@ -335,79 +321,22 @@ impl AnnotatedGif {
         if !f.index.is_multiple_of(self.stride) {
             return Ok(());
         }
-        let mut img = half_size(&f.image);
-        let half = |b: &BBox| [b[0] / 2.0, b[1] / 2.0, b[2] / 2.0, b[3] / 2.0];
-        draw_box(&mut img, half(&gt_box(f)), GT_COLOUR, 1);
-        draw_box(&mut img, half(b), TRACKER_COLOUR, 2);
+        let (mut img, k) = if self.half {
+            (half_size(&f.image), 0.5)
+        } else {
+            (FrameBuf::from(f.image.clone()), 1.0)
+        };
+        let scaled = |b: &BBox| b.map(|v| v * k);
+        draw_box(&mut img, scaled(&gt_box(f)), GT_COLOUR, 1);
+        draw_box(&mut img, scaled(b), TRACKER_COLOUR, 2);
         draw_label(&mut img, 4, 4, &format!("#{}", f.index), [255, 255, 255], 2);
-        let rgba: RgbaImage = image::DynamicImage::ImageRgb8(img.into_rgb_image()).into_rgba8();
-        let frame = GifFrame::from_parts(rgba, 0, 0, Delay::from_numer_denom_ms(self.delay_ms, 1));
-        self.encoder
-            .encode_frame(frame)
-            .map_err(|e| DemoError::Write {
-                path: self.path.clone(),
-                reason: e.to_string(),
-            })
-    }
-
-    /// Ends the GIF and writes it.
-    pub fn finish(self) -> Result<PathBuf, DemoError> {
-        let Self {
-            path, buf, encoder, ..
-        } = self;
-        // Dropping the encoder writes the GIF trailer.
-        drop(encoder);
-        let bytes = std::mem::take(&mut *buf.0.lock().expect("not poisoned"));
-        crate::files::write_atomic(&path, &bytes).map_err(|e| DemoError::Write {
-            path: path.clone(),
-            reason: e.to_string(),
-        })?;
-        Ok(path)
-    }
-}
-
-/// An H.264 MP4 of a run (`demo.mp4`): every frame at full size with the
-/// ground truth (green) and the tracker's box (red), at 30 frames per second,
-/// encoded in memory and written by [`AnnotatedMp4::finish`] (temporary file,
-/// then rename).
-pub struct AnnotatedMp4 {
-    path: PathBuf,
-    writer: crate::data::video::Mp4VideoWriter<std::io::Cursor<Vec<u8>>>,
-}
-
-impl AnnotatedMp4 {
-    /// Starts the video for `path`.
-    pub fn create(path: &Path) -> Self {
-        Self {
-            path: path.to_path_buf(),
-            writer: crate::data::video::Mp4VideoWriter::new(std::io::Cursor::new(Vec::new()), 30.0),
-        }
-    }
-
-    /// Adds frame `f` with the tracker's box `b`.
-    pub fn add(&mut self, f: &SynthFrame, b: &BBox) -> Result<(), DemoError> {
-        let mut img = FrameBuf::from(f.image.clone());
-        draw_box(&mut img, gt_box(f), GT_COLOUR, 1);
-        draw_box(&mut img, *b, TRACKER_COLOUR, 2);
-        draw_label(&mut img, 4, 4, &format!("#{}", f.index), [255, 255, 255], 2);
-        self.writer.write(&img).map_err(|e| DemoError::Write {
-            path: self.path.clone(),
-            reason: e.to_string(),
-        })
+        let name = format!("{:06}", f.index);
+        Ok(self.writer.write(img, Path::new(&name))?)
     }
 
     /// Ends the video and writes it.
     pub fn finish(self) -> Result<PathBuf, DemoError> {
-        let fail = |e: String| DemoError::Write {
-            path: self.path.clone(),
-            reason: e,
-        };
-        let bytes = self
-            .writer
-            .finish()
-            .map_err(|e| fail(e.to_string()))?
-            .into_inner();
-        crate::files::write_atomic(&self.path, &bytes).map_err(|e| fail(e.to_string()))?;
+        self.writer.finish()?;
         Ok(self.path)
     }
 }

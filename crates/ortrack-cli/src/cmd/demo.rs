@@ -7,7 +7,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use ortrack::backend::EngineKind;
 use ortrack::data::synth::{self, Preset, SynthConfig};
-use ortrack::demo::{self, AnnotatedGif, AnnotatedMp4};
+use ortrack::demo::{self, AnnotatedRun};
 use ortrack::eval::results::{format_boxes, write_atomic};
 
 /// Arguments of `ortrack demo`.
@@ -102,11 +102,11 @@ fn run_in(a: Args) -> Result<()> {
         // Fail on an unusable checkpoint before rendering anything.
         let net = crate::bundled::network(&weights, a.engine, threads)?;
         let gif_path = a.out.join("demo.gif");
-        let mut gif = AnnotatedGif::create(&gif_path, 2)?;
+        let mut gif = AnnotatedRun::create(&gif_path, 2, true)?;
         let assets = synth::SynthAssets::load(&cfg)?;
         let r = synth::SequenceRenderer::new(&cfg, &assets, 0)?;
         let name = r.name().to_string();
-        let mut mp4 = AnnotatedMp4::create(&a.out.join("demo.mp4"));
+        let mut mp4 = AnnotatedRun::create(&a.out.join("demo.mp4"), 1, false)?;
         let mut gif_err = None;
         let s = demo::track_frames(&name, net, params, r.take(a.frames as usize), |f, b| {
             if gif_err.is_none() {

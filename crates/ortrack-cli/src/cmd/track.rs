@@ -5,16 +5,13 @@
 //! into place when tracking ends, also when it ends early on bad input: a run
 //! that stops at frame `k` leaves complete outputs for frames `0..k`.
 
-use std::cell::RefCell;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
-use std::rc::Rc;
 
 use anyhow::{Context, Result};
 use ortrack::backend::EngineKind;
 use ortrack::data::draw::{draw_box, draw_label};
-use ortrack::data::video::Mp4VideoWriter;
-use ortrack::data::{FrameBuf, FrameDir, FrameSource};
+use ortrack::data::{FrameBuf, FrameDir, FrameSource, FrameWriter, FrameWriterOptions};
 use ortrack::files::AtomicFile;
 use ortrack::network::TrackingNetwork;
 use ortrack::tracker::run::{FrameRecord, RunOptions, RunSummary};
@@ -161,134 +158,12 @@ fn commit(w: BufWriter<AtomicFile>) -> std::io::Result<()> {
         .and_then(AtomicFile::commit)
 }
 
-/// A shared handle on an output file, for encoders that own their writer (the
-/// GIF encoder writes its trailer when dropped): [`Visualizer::finish`] takes
-/// the file back to commit it.
-struct SharedWriter(Rc<RefCell<BufWriter<AtomicFile>>>);
-
-impl Write for SharedWriter {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        self.0.borrow_mut().write(buf)
-    }
-    fn flush(&mut self) -> std::io::Result<()> {
-        self.0.borrow_mut().flush()
-    }
-}
-
-/// Where annotated frames go.
-enum Visualizer {
-    Pngs(PathBuf),
-    Mp4 {
-        path: PathBuf,
-        // Boxed: the encoder's state is several kilobytes.
-        writer: Box<Mp4VideoWriter<BufWriter<AtomicFile>>>,
-    },
-    Gif {
-        path: PathBuf,
-        file: Rc<RefCell<BufWriter<AtomicFile>>>,
-        encoder: image::codecs::gif::GifEncoder<SharedWriter>,
-    },
-}
-
-impl Visualizer {
-    fn create(path: &Path, fps: f64) -> Result<Self> {
-        if path
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("mp4"))
-        {
-            parent_dir(path)?;
-            let f =
-                AtomicFile::create(path).with_context(|| format!("creating {}", path.display()))?;
-            let writer = Box::new(Mp4VideoWriter::new(BufWriter::new(f), fps));
-            return Ok(Self::Mp4 {
-                path: path.to_path_buf(),
-                writer,
-            });
-        }
-        let is_gif = path
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("gif"));
-        if !is_gif {
-            std::fs::create_dir_all(path)
-                .with_context(|| format!("creating {}", path.display()))?;
-            return Ok(Self::Pngs(path.to_path_buf()));
-        }
-        parent_dir(path)?;
-        let f = AtomicFile::create(path).with_context(|| format!("creating {}", path.display()))?;
-        let file = Rc::new(RefCell::new(BufWriter::new(f)));
-        let mut encoder =
-            image::codecs::gif::GifEncoder::new_with_speed(SharedWriter(file.clone()), 10);
-        encoder.set_repeat(image::codecs::gif::Repeat::Infinite)?;
-        Ok(Self::Gif {
-            path: path.to_path_buf(),
-            file,
-            encoder,
-        })
-    }
-
-    fn frame(&mut self, img: FrameBuf, name: &Path) -> Result<()> {
-        match self {
-            Self::Mp4 { writer, path, .. } => writer
-                .write(&img)
-                .with_context(|| format!("writing {}", path.display()))?,
-            Self::Pngs(dir) => {
-                let stem = name.file_stem().unwrap_or_default();
-                let out = dir.join(Path::new(stem).with_extension("png"));
-                let mut png = Vec::new();
-                img.into_rgb_image()
-                    .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
-                    .with_context(|| format!("encoding {}", out.display()))?;
-                ortrack::files::write_atomic(&out, &png)
-                    .with_context(|| format!("writing {}", out.display()))?;
-            }
-            Self::Gif { encoder, path, .. } => {
-                let rgba = image::DynamicImage::ImageRgb8(img.into_rgb_image()).into_rgba8();
-                let delay = image::Delay::from_numer_denom_ms(40, 1);
-                encoder
-                    .encode_frame(image::Frame::from_parts(rgba, 0, 0, delay))
-                    .with_context(|| format!("writing {}", path.display()))?;
-            }
-        }
-        Ok(())
-    }
-
-    fn finish(self) -> Result<()> {
-        match self {
-            Self::Gif {
-                path,
-                file,
-                encoder,
-            } => {
-                // Dropping the encoder writes the GIF trailer.
-                drop(encoder);
-                let w = Rc::try_unwrap(file)
-                    .map_err(|_| {
-                        anyhow::anyhow!("{}: the GIF encoder still holds the file", path.display())
-                    })?
-                    .into_inner();
-                commit(w).with_context(|| format!("writing {}", path.display()))?;
-            }
-            Self::Mp4 { path, writer } => {
-                // An MP4 with no frame is not written (its temporary is removed).
-                if writer.frames() > 0 {
-                    let out = writer
-                        .finish()
-                        .with_context(|| format!("writing {}", path.display()))?;
-                    commit(out).with_context(|| format!("writing {}", path.display()))?;
-                }
-            }
-            Self::Pngs(_) => {}
-        }
-        Ok(())
-    }
-}
-
 /// Every output of a run.
 struct Outputs {
     boxes: LineFile,
     times: Option<LineFile>,
     scores: Option<LineFile>,
-    vis: Option<Visualizer>,
+    vis: Option<FrameWriter>,
     frames: usize,
 }
 
@@ -312,7 +187,13 @@ impl Outputs {
             vis: args
                 .visualize
                 .as_deref()
-                .map(|p| Visualizer::create(p, fps))
+                .map(|p| {
+                    let opts = FrameWriterOptions {
+                        fps,
+                        ..FrameWriterOptions::default()
+                    };
+                    FrameWriter::create(p, opts)
+                })
                 .transpose()?,
             frames: 0,
         })
@@ -356,7 +237,7 @@ impl Outputs {
             let lx = (x.max(0.0) as i64).min(frame.width() as i64 - 1);
             let ly = (y as i64 - 8 * scale as i64).max(scale as i64);
             draw_label(&mut img, lx, ly, &label, colour, scale);
-            v.frame(img, name)?;
+            v.write(img, name)?;
         }
         self.frames += 1;
         Ok(())
@@ -377,7 +258,7 @@ impl Outputs {
             keep(s.finish());
         }
         if let Some(v) = self.vis {
-            keep(v.finish());
+            keep(v.finish().map_err(anyhow::Error::from));
         }
         first_err.map_or(Ok(()), Err)
     }

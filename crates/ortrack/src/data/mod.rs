@@ -4,9 +4,11 @@
 pub mod draw;
 pub mod frame;
 pub mod frame_dir;
+pub mod frame_writer;
 pub mod synth;
 pub mod video;
 
 pub use frame::{Frame, FrameBuf, FrameError};
 pub use frame_dir::{FrameDir, FrameDirError};
+pub use frame_writer::{FrameWriter, FrameWriterError, FrameWriterOptions};
 pub use video::{FrameSource, SourceFrame, VideoError};
