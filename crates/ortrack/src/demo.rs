@@ -201,7 +201,7 @@ pub fn sequence_curves(
     Ok(metrics::sequence_curves(&e, Protocol::Ortrack))
 }
 
-/// What [`evaluate`] measured on a set of sequences.
+/// What [`score`] measured on a set of sequences.
 #[derive(Debug, Clone, Serialize)]
 pub struct DemoScores {
     /// Success AUC of the network, percent.

@@ -4,7 +4,7 @@
 //! - [`FastNetwork`] implements [`crate::network::TrackingNetwork`]; build it from
 //!   any [`ParamSource`] (official key names) for any [`crate::network::ModelConfig`].
 //! - Weights are packed once, at construction, into the GEMM microkernel's panel
-//!   layout ([`gemm`]); BatchNorm is folded into the head's convolutions; every
+//!   layout (the crate-private `gemm` module); BatchNorm is folded into the head's convolutions; every
 //!   buffer is allocated at construction, so a forward pass does not allocate.
 //! - Kernels are chosen at run time for AVX-512, AVX2 + FMA or plain Rust through an
 //!   [`Isa`](crate::Isa) token; a fork-join pool of `threads` threads (`pool`) runs

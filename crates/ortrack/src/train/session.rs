@@ -1,7 +1,7 @@
 //! Putting a run together: the candle network with its parameters in a `VarMap`,
 //! its initialisation, the data pipeline, the masking operator and (for a student)
 //! the frozen teacher, then [`trainer::run`]. `ortrack train` and `ortrack distill`
-//! are thin wrappers around [`train`] and [`distill`].
+//! are thin wrappers around [`train()`] and [`distill()`].
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;

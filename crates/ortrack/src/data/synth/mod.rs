@@ -2,7 +2,7 @@
 //! UAV-like sequences with controlled occlusion, written in the UAV123 or GOT-10k
 //! layout.
 //!
-//! Each sequence is scripted before it is drawn ([`plan`]): a low-altitude camera
+//! Each sequence is scripted before it is drawn (the private `plan` module): a low-altitude camera
 //! pans after the target, changes altitude (zoom), rotates slightly and shakes,
 //! sometimes jerks or loses the target out of view and finds it again; the target
 //! (a top-down car, truck, pedestrian, boat or patterned object, or a crop of a
