@@ -140,15 +140,6 @@ fn track(frames: &Path, init: &str, extra: &[&std::ffi::OsStr]) -> Output {
     ortrack(&args)
 }
 
-fn entries(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    v.sort();
-    v
-}
-
 #[test]
 fn track_outputs_follow_the_umask_and_write_through_symlinks() {
     use std::os::unix::fs::PermissionsExt;
@@ -186,7 +177,7 @@ fn track_outputs_follow_the_umask_and_write_through_symlinks() {
     let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
     assert_eq!(mode(&times), mode(&reference));
     assert_eq!(
-        entries(out.path()),
+        ortrack_testing::dir_names(out.path()),
         ["boxes.txt", "real.txt", "reference", "times.txt"]
     );
 }
@@ -213,7 +204,11 @@ fn track_writes_into_a_fifo_and_to_standard_output() {
     let o = track(f.path(), INIT, &["--output".as_ref(), fifo.as_os_str()]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(reader.join().unwrap().lines().count(), 2);
-    assert_eq!(entries(out.path()), ["pipe"], "the FIFO was not replaced");
+    assert_eq!(
+        ortrack_testing::dir_names(out.path()),
+        ["pipe"],
+        "the FIFO was not replaced"
+    );
     let o = track(f.path(), INIT, &["--output".as_ref(), "-".as_ref()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let text = String::from_utf8(o.stdout.clone()).unwrap();
@@ -267,7 +262,11 @@ fn track_refuses_two_outputs_with_one_path_and_leaves_nothing_on_a_first_frame_f
         "{}",
         stderr(&o)
     );
-    assert!(entries(out.path()).is_empty(), "{:?}", entries(out.path()));
+    assert!(
+        ortrack_testing::dir_names(out.path()).is_empty(),
+        "{:?}",
+        ortrack_testing::dir_names(out.path())
+    );
 }
 
 #[test]
@@ -293,7 +292,7 @@ fn track_stops_at_a_truncated_jpeg_frame_naming_it() {
     assert!(stderr(&o).contains("corrupt JPEG frame"), "{}", stderr(&o));
     assert!(stderr(&o).contains("000003.jpg"), "{}", stderr(&o));
     assert_eq!(std::fs::read_to_string(&b).unwrap().lines().count(), 2);
-    assert_eq!(entries(out.path()), ["b.txt"]);
+    assert_eq!(ortrack_testing::dir_names(out.path()), ["b.txt"]);
 }
 
 // ---- forward, synth, demo ----
@@ -490,7 +489,9 @@ fn sigint_during_track_writes_complete_outputs_and_exits_130() {
     // Once the temporaries exist and a few frames went by.
     let dir = out.path().to_path_buf();
     signal_when(&child, "-INT", || {
-        let busy = entries(&dir).iter().any(|n| n.contains(".ortrack-tmp."));
+        let busy = ortrack_testing::dir_names(&dir)
+            .iter()
+            .any(|n| n.contains(".ortrack-tmp."));
         if busy {
             std::thread::sleep(std::time::Duration::from_millis(700));
         }
@@ -504,7 +505,7 @@ fn sigint_during_track_writes_complete_outputs_and_exits_130() {
         stderr(&o)
     );
     assert_eq!(
-        entries(out.path()),
+        ortrack_testing::dir_names(out.path()),
         ["b.txt", "t.txt", "v.gif"],
         "no temporaries left"
     );

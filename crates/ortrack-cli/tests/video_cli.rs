@@ -61,15 +61,6 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
-fn dir_entries(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    v.sort();
-    v
-}
-
 #[test]
 fn video_boxes_match_tracking_ffmpegs_pngs() {
     let dir = tempfile::tempdir().unwrap();
@@ -164,7 +155,10 @@ fn init_frame_max_frames_timestamps_and_mp4_visualisation() {
         n += 1;
     }
     assert_eq!(n, 4);
-    assert_eq!(dir_entries(dir.path()), ["b.txt", "t.txt", "vis.mp4"]);
+    assert_eq!(
+        ortrack_testing::dir_names(dir.path()),
+        ["b.txt", "t.txt", "vis.mp4"]
+    );
 }
 
 #[test]
@@ -195,7 +189,7 @@ fn y4m_from_standard_input() {
         "{e}"
     );
     assert_eq!(boxes(&out).len(), 2);
-    assert_eq!(dir_entries(dir.path()), ["b.txt"]);
+    assert_eq!(ortrack_testing::dir_names(dir.path()), ["b.txt"]);
 }
 
 #[test]
@@ -277,7 +271,7 @@ fn bad_videos_are_clear_errors_and_keep_complete_outputs() {
         "{}",
         stderr(&o)
     );
-    let mut left = dir_entries(dir.path());
+    let mut left = ortrack_testing::dir_names(dir.path());
     left.retain(|n| n != "b.txt" && n != "corrupt.mp4");
     assert!(left.is_empty(), "{left:?}");
 }

@@ -68,6 +68,17 @@ pub fn full_fixtures(test: &str) -> Option<PathBuf> {
     None
 }
 
+/// The names of the entries of `dir`, sorted (a panic naming `dir` if it
+/// cannot be read).
+pub fn dir_names(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
 /// `max |a_i - b_i|` of two equally long slices (NaN if either side has a NaN
 /// where the other does not, so a comparison against a bound fails).
 pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {

@@ -308,15 +308,6 @@ mod tests {
     use super::*;
     use std::os::unix::fs::PermissionsExt;
 
-    fn names(dir: &Path) -> Vec<String> {
-        let mut v: Vec<String> = std::fs::read_dir(dir)
-            .unwrap()
-            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-            .collect();
-        v.sort();
-        v
-    }
-
     #[test]
     fn a_symlink_is_written_through_to_its_target() {
         let d = tempfile::tempdir().unwrap();
@@ -330,7 +321,10 @@ mod tests {
             .file_type()
             .is_symlink());
         assert_eq!(std::fs::read_to_string(&real).unwrap(), "new");
-        assert_eq!(names(d.path()), ["link.txt", "real.txt"]);
+        assert_eq!(
+            ortrack_testing::dir_names(d.path()),
+            ["link.txt", "real.txt"]
+        );
     }
 
     #[test]
@@ -362,7 +356,7 @@ mod tests {
         write_atomic(&fifo, b"through the pipe").unwrap();
         assert_eq!(reader.join().unwrap(), b"through the pipe");
         assert!(!std::fs::metadata(&fifo).unwrap().is_file());
-        assert_eq!(names(d.path()), ["pipe"]);
+        assert_eq!(ortrack_testing::dir_names(d.path()), ["pipe"]);
     }
 
     #[test]
@@ -387,11 +381,11 @@ mod tests {
         let p = d.path().join("a.txt");
         let mut f = AtomicFile::create(&p).unwrap();
         f.write_all(b"partial").unwrap();
-        let tmp = names(d.path());
+        let tmp = ortrack_testing::dir_names(d.path());
         assert_eq!(tmp.len(), 1);
         assert!(tmp[0].starts_with(".a.txt.ortrack-tmp."), "{tmp:?}");
         drop(f);
-        assert!(names(d.path()).is_empty());
+        assert!(ortrack_testing::dir_names(d.path()).is_empty());
         // A killed run's temporaries (PID not running: beyond pid_max), the old
         // naming too; other hidden files stay.
         for n in [
@@ -404,7 +398,10 @@ mod tests {
         let live = format!(".d.txt.ortrack-tmp.{}-9", std::process::id());
         std::fs::write(d.path().join(&live), "x").unwrap();
         assert_eq!(remove_stale_temps(d.path()), 2);
-        assert_eq!(names(d.path()), [live, ".keep".to_string()]);
+        assert_eq!(
+            ortrack_testing::dir_names(d.path()),
+            [live, ".keep".to_string()]
+        );
     }
 
     #[test]

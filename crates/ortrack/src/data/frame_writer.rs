@@ -288,9 +288,8 @@ mod tests {
                 .unwrap();
             assert!(!p.exists(), "{name}");
         }
-        let left: Vec<_> = std::fs::read_dir(d.path())
-            .unwrap()
-            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        let left: Vec<_> = ortrack_testing::dir_names(d.path())
+            .into_iter()
             .filter(|n| n.contains("ortrack-tmp"))
             .collect();
         assert!(left.is_empty(), "{left:?}");
