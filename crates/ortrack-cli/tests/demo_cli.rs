@@ -20,20 +20,6 @@ fn ok(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
-fn read_boxes(p: &Path) -> Vec<[f64; 4]> {
-    std::fs::read_to_string(p)
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let v: Vec<f64> = l
-                .split(['\t', ','])
-                .map(|x| x.trim().parse().unwrap())
-                .collect();
-            [v[0], v[1], v[2], v[3]]
-        })
-        .collect()
-}
-
 #[test]
 fn demo_writes_its_outputs_and_prints_the_json_it_promises() {
     let dir = tempfile::tempdir().unwrap();
@@ -61,7 +47,7 @@ fn demo_writes_its_outputs_and_prints_the_json_it_promises() {
         assert!((0.0..=100.0).contains(&v), "{k} = {v} is not a percentage");
     }
     assert!(j["fps"].as_f64().unwrap() > 0.0);
-    let boxes = read_boxes(&out.join("boxes.txt"));
+    let boxes = ortrack::eval::results::read_boxes(&out.join("boxes.txt")).unwrap();
     let gt_text = std::fs::read_to_string(out.join("groundtruth.txt")).unwrap();
     assert_eq!(boxes.len(), 40);
     assert_eq!(gt_text.lines().count(), 40);
@@ -176,7 +162,8 @@ fn track_and_eval_fall_back_to_the_bundled_model_and_say_so() {
         .unwrap()
         .path();
     let name = seq.file_name().unwrap().to_string_lossy().into_owned();
-    let gt = read_boxes(&root.join(format!("anno/UAV123/{name}.txt")));
+    let gt =
+        ortrack::eval::results::read_boxes(&root.join(format!("anno/UAV123/{name}.txt"))).unwrap();
     let init = gt[0].map(|v| v.to_string()).join(",");
     let boxes = dir.path().join("boxes.txt");
     let o = ortrack()
@@ -189,7 +176,7 @@ fn track_and_eval_fall_back_to_the_bundled_model_and_say_so() {
         .unwrap();
     ok(&o);
     assert!(String::from_utf8_lossy(&o.stderr).contains("bundled demo model"));
-    assert_eq!(read_boxes(&boxes).len(), 8);
+    assert_eq!(ortrack::eval::results::read_boxes(&boxes).unwrap().len(), 8);
 
     let results = dir.path().join("results");
     let o = ortrack()
@@ -203,7 +190,9 @@ fn track_and_eval_fall_back_to_the_bundled_model_and_say_so() {
     ok(&o);
     assert!(String::from_utf8_lossy(&o.stderr).contains("bundled demo model"));
     assert_eq!(
-        read_boxes(&results.join(format!("uav_{name}.txt"))).len(),
+        ortrack::eval::results::read_boxes(&results.join(format!("uav_{name}.txt")))
+            .unwrap()
+            .len(),
         8
     );
 }

@@ -38,17 +38,6 @@ fn track(frames: &Path, init: &str, out: &Path, extra: &[&str]) -> Output {
         .unwrap()
 }
 
-fn read_boxes(p: &Path) -> Vec<[f64; 4]> {
-    std::fs::read_to_string(p)
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
-            [v[0], v[1], v[2], v[3]]
-        })
-        .collect()
-}
-
 /// A copy of the first `n` fixture frames in a temporary directory.
 fn copy_frames(n: usize) -> tempfile::TempDir {
     let d = tempfile::tempdir().unwrap();
@@ -90,7 +79,7 @@ fn tracks_the_fixture_sequence_like_the_reference() {
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{stderr}");
     assert!(stdout.contains("tracked 30 frames"), "{stdout}");
-    let got = read_boxes(&boxes);
+    let got = ortrack::eval::results::read_boxes(&boxes).unwrap();
     let want = reference_boxes();
     assert_eq!(got.len(), 30);
     assert_eq!(got[0], want[0]);
@@ -142,7 +131,7 @@ fn a_corrupt_frame_stops_with_the_earlier_output_complete() {
     assert!(!o.status.success());
     assert!(stderr.contains("000006.png"), "{stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
-    let got = read_boxes(&boxes);
+    let got = ortrack::eval::results::read_boxes(&boxes).unwrap();
     assert_eq!(got.len(), 5, "frames 1..5 were tracked before the failure");
     for (g, w) in got.iter().zip(reference_boxes()) {
         for k in 0..4 {
@@ -170,7 +159,7 @@ fn frames_of_another_size_stop_with_a_clear_error() {
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success());
     assert!(stderr.contains("320x180"), "{stderr}");
-    assert_eq!(read_boxes(&boxes).len(), 4);
+    assert_eq!(ortrack::eval::results::read_boxes(&boxes).unwrap().len(), 4);
 }
 
 #[test]

@@ -46,17 +46,6 @@ fn ortrack(args: &[&str], stdin: Option<&[u8]>) -> Output {
     child.wait_with_output().unwrap()
 }
 
-fn boxes(path: &Path) -> Vec<[f64; 4]> {
-    std::fs::read_to_string(path)
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
-            [v[0], v[1], v[2], v[3]]
-        })
-        .collect()
-}
-
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
@@ -83,8 +72,10 @@ fn video_boxes_match_tracking_ffmpegs_pngs() {
         );
         assert!(o.status.success(), "{name}: {}", stderr(&o));
         let stem = name.rsplit_once('.').unwrap().0;
-        let want = boxes(&data(&format!("{stem}.ffmpeg_png.boxes.txt")));
-        let got = boxes(&out);
+        let want =
+            ortrack::eval::results::read_boxes(&data(&format!("{stem}.ffmpeg_png.boxes.txt")))
+                .unwrap();
+        let got = ortrack::eval::results::read_boxes(&out).unwrap();
         assert_eq!(got.len(), want.len(), "{name}");
         for (i, (g, w)) in got.iter().zip(&want).enumerate() {
             let d = g
@@ -126,7 +117,7 @@ fn init_frame_max_frames_timestamps_and_mp4_visualisation() {
         None,
     );
     assert!(o.status.success(), "{}", stderr(&o));
-    let b = boxes(&out);
+    let b = ortrack::eval::results::read_boxes(&out).unwrap();
     assert_eq!(b.len(), 4);
     assert_eq!(b[0], [156.0, 89.0, 9.0, 14.0]);
     // frame,timestamp,seconds: 29.97 fps container times.
@@ -177,7 +168,7 @@ fn y4m_from_standard_input() {
     ];
     let o = ortrack(&args, Some(&y4m));
     assert!(o.status.success(), "{}", stderr(&o));
-    assert_eq!(boxes(&out).len(), 3);
+    assert_eq!(ortrack::eval::results::read_boxes(&out).unwrap().len(), 3);
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(j["timestamps"], serde_json::json!([0.0, 0.04, 0.08]));
     // Cut inside the last frame: an error naming it; the two complete frames' boxes kept.
@@ -188,7 +179,7 @@ fn y4m_from_standard_input() {
         e.contains("standard input") && e.contains("inside frame 2"),
         "{e}"
     );
-    assert_eq!(boxes(&out).len(), 2);
+    assert_eq!(ortrack::eval::results::read_boxes(&out).unwrap().len(), 2);
     assert_eq!(ortrack_testing::dir_names(dir.path()), ["b.txt"]);
 }
 
@@ -237,7 +228,7 @@ fn bad_videos_are_clear_errors_and_keep_complete_outputs() {
     let o = run(&p);
     assert!(!o.status.success());
     let e = stderr(&o);
-    let written = boxes(&out).len();
+    let written = ortrack::eval::results::read_boxes(&out).unwrap().len();
     assert!(
         written > 0 && e.contains(&format!("frame {written}")),
         "{written} boxes: {e}"
@@ -312,7 +303,10 @@ fn realtime_drops_what_it_cannot_keep_up_with_and_reports_latency() {
         .collect();
     assert_eq!(idx[0], 0);
     assert!(idx.windows(2).all(|w| w[0] < w[1]), "{idx:?}");
-    assert_eq!(boxes(&out).len() as u64, frames);
+    assert_eq!(
+        ortrack::eval::results::read_boxes(&out).unwrap().len() as u64,
+        frames
+    );
     // Times lines carry the latency as a fourth column.
     let first = std::fs::read_to_string(&times).unwrap();
     assert_eq!(first.lines().next().unwrap().split(',').count(), 4);

@@ -239,7 +239,8 @@ struct Window {
     sums: HashMap<&'static str, f64>,
 }
 
-/// Every metric a window sums (the keys a checkpoint's window may restore).
+/// Every metric a window sums (the keys a checkpoint's window may restore, and
+/// those a metrics line reports), the distillation-only ones last.
 const WINDOW_KEYS: [&str; 9] = [
     "loss",
     "loss_giou",
@@ -617,19 +618,13 @@ pub fn run(
                     "lr": opt.learning_rate(),
                     "pairs_per_s": pairs_per_s,
                 });
-                let mut keys = vec![
-                    "loss",
-                    "loss_giou",
-                    "loss_l1",
-                    "loss_focal",
-                    "loss_orr",
-                    "iou",
-                    "grad_norm",
-                ];
-                if distill.is_some() {
-                    keys.extend(["loss_afkd", "feat_distance"]);
-                }
-                for k in &keys {
+                // Every window key; the last two (AFKD's) only when distilling.
+                let keys = if distill.is_some() {
+                    &WINDOW_KEYS[..]
+                } else {
+                    &WINDOW_KEYS[..WINDOW_KEYS.len() - 2]
+                };
+                for k in keys {
                     rec[*k] = serde_json::json!(window.mean(k));
                 }
                 metrics.write(&rec).map_err(log_err(&metrics_path))?;
