@@ -2,7 +2,6 @@
 //! scores on the held-out sequence, and `track` / `eval` falling back to the
 //! bundled model when no `--checkpoint` is given. Needs no fixtures.
 
-use std::path::Path;
 use std::process::{Command, Output};
 
 fn ortrack() -> Command {
