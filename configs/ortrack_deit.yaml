@@ -40,7 +40,7 @@ MODEL:
     NUM_CHANNELS: 256
 TRAIN:
   BACKBONE_MULTIPLIER: 0.1
-  DROP_PATH_RATE: 0.1
+  DROP_PATH_RATE: 0.0         # the reference never passes a rate to its backbone: no stochastic depth
   BATCH_SIZE: 32
   EPOCH: 300
   GIOU_WEIGHT: 2.0

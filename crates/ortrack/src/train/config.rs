@@ -18,10 +18,11 @@
 //! | `TRAIN.FOCAL_WEIGHT` | weight of the focal loss (1) |
 //! | `TRAIN.CHECKPOINT_INTERVAL` | also checkpoint every N steps (0: only at epoch ends) |
 //! | `TRAIN.LOG_INTERVAL` | steps between metrics-log lines (default `PRINT_INTERVAL`) |
-//! | `TRAIN.MASKING.OPERATOR / RATIO` | `cox`, `uniform` or `none`; sigma (0.3) |
+//! | `TRAIN.MASKING.OPERATOR / RATIO` | `cox`, `uniform`, `cutmix` or `none`; sigma (0.3) |
 //! | `TRAIN.ORR.ENABLED / GAMMA` | the ORR term and its weight (2e-4) |
 //! | `TRAIN.AFKD.KD / TAU0 / RHO` | AFKD weights (2e-5, 10, 10) |
 //! | `TRAIN.AFKD.STUDENT_INIT` | `imagenet` or `teacher` |
+//! | `TRAIN.AFKD.TEACHER_MODE` | `eval` (frozen, BatchNorm on running statistics) or `train` (the reference's: BatchNorm on batch statistics) |
 //! | `DATA.VAL.ENABLED` | run validation every `VAL_EPOCH_INTERVAL` epochs |
 
 use std::path::Path;
@@ -215,7 +216,8 @@ section!(
 section!(
     /// `TRAIN.MASKING` (ours).
     MaskingConfig {
-        /// `cox`, `uniform` or `none`.
+        /// `cox`, `uniform`, `cutmix` (a CutMix box from another template of the
+        /// batch instead of masking; the paper's data-mixing baseline) or `none`.
         operator: String = "cox".into(),
         /// Mask ratio sigma.
         ratio: f64 = 0.3,
@@ -245,6 +247,10 @@ section!(
         student_init: String = "imagenet".into(),
         /// Weight of the prediction loss in the student objective (1; 0 isolates AFKD).
         pred_weight: f64 = 1.0,
+        /// How the teacher runs: `eval` (BatchNorm on its running statistics, ours)
+        /// or `train` (BatchNorm on batch statistics: the reference never puts its
+        /// teacher in eval mode).
+        teacher_mode: String = "eval".into(),
     }
 );
 
@@ -289,8 +295,9 @@ section!(
         ce_start_epoch: usize = 20,
         /// Reference key, unused.
         ce_warm_epoch: usize = 80,
-        /// Stochastic depth rate of the last block.
-        drop_path_rate: f64 = 0.1,
+        /// Stochastic depth rate of the last block (0: the reference builds its
+        /// backbones without passing a rate, so it trains with none).
+        drop_path_rate: f64 = 0.0,
         /// Schedule.
         scheduler: SchedulerConfig = SchedulerConfig::default(),
         /// Ours: seed.
@@ -407,9 +414,9 @@ impl RunConfig {
                 "MODEL.BACKBONE.ADD_CLS_TOKEN: ORTrack has no class token in the sequence".into(),
             );
         }
-        if !["cox", "uniform", "none"].contains(&t.masking.operator.as_str()) {
+        if !["cox", "uniform", "cutmix", "none"].contains(&t.masking.operator.as_str()) {
             return Err(format!(
-                "TRAIN.MASKING.OPERATOR `{}`: expected cox, uniform or none",
+                "TRAIN.MASKING.OPERATOR `{}`: expected cox, uniform, cutmix or none",
                 t.masking.operator
             ));
         }
@@ -423,6 +430,12 @@ impl RunConfig {
             return Err(format!(
                 "TRAIN.AFKD.STUDENT_INIT `{}`: expected imagenet or teacher",
                 t.afkd.student_init
+            ));
+        }
+        if !["eval", "train"].contains(&t.afkd.teacher_mode.as_str()) {
+            return Err(format!(
+                "TRAIN.AFKD.TEACHER_MODE `{}`: expected eval or train",
+                t.afkd.teacher_mode
             ));
         }
         let d = &self.data.train;
@@ -716,7 +729,7 @@ mod tests {
         assert_eq!(deit.train.lr, 4e-4);
         assert_eq!(deit.train.batch_size, 32);
         assert_eq!(deit.train.lr_drop_epoch, 240);
-        assert_eq!(deit.train.drop_path_rate, 0.1);
+        assert_eq!(deit.train.drop_path_rate, 0.0);
         assert_eq!(deit.data.train.datasets_name.len(), 4);
     }
 
@@ -743,6 +756,38 @@ mod tests {
         assert!(e.to_string().contains("KEY.PATH=VALUE"), "{e}");
         let e = RunConfig::from_yaml("TRAIN: [1\n", "bad.yaml", &[]).unwrap_err();
         assert!(e.to_string().contains("bad.yaml"), "{e}");
+    }
+
+    #[test]
+    fn ablation_operators_and_teacher_modes_parse_and_bad_names_fail() {
+        let c = RunConfig::from_yaml(
+            "",
+            "t",
+            &[
+                "TRAIN.MASKING.OPERATOR=cutmix".into(),
+                "TRAIN.AFKD.TEACHER_MODE=train".into(),
+            ],
+        )
+        .unwrap();
+        assert_eq!(c.train.masking.operator, "cutmix");
+        assert_eq!(c.train.afkd.teacher_mode, "train");
+        assert_eq!(
+            RunConfig::from_yaml("", "t", &[])
+                .unwrap()
+                .train
+                .afkd
+                .teacher_mode,
+            "eval"
+        );
+        for (set, key) in [
+            ("TRAIN.MASKING.OPERATOR=mixup", "TRAIN.MASKING.OPERATOR"),
+            ("TRAIN.AFKD.TEACHER_MODE=frozen", "TRAIN.AFKD.TEACHER_MODE"),
+        ] {
+            let e = RunConfig::from_yaml("", "t", &[set.into()])
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key) && e.contains("expected"), "{set}: {e}");
+        }
     }
 
     #[test]

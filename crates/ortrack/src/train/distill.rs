@@ -1,7 +1,8 @@
 //! Adaptive feature-based knowledge distillation of a student (docs/spec.md, section 5, AFKD).
 //!
 //! The loop is [`crate::train::trainer::run`] with a [`Distillation`]: the teacher
-//! runs in eval mode and its features are detached, the student's prediction loss
+//! runs in eval mode (or, with `TRAIN.AFKD.TEACHER_MODE: train`, in train mode as the
+//! reference leaves it: BatchNorm on batch statistics) and its features are detached, the student's prediction loss
 //! gives the per-sample difficulty `g_i` (detached), and [`crate::train::losses::Afkd`]
 //! weights the per-sample feature distances, whose graph is kept so the term trains
 //! the student (the reference code loses that gradient). This module checks that a
@@ -47,6 +48,7 @@ pub fn distillation<'a>(cfg: &RunConfig, teacher: &'a dyn TrainableNetwork) -> D
             tau0: cfg.train.afkd.tau0,
             rho: cfg.train.afkd.rho,
         },
+        teacher_train_mode: cfg.train.afkd.teacher_mode == "train",
     }
 }
 
@@ -179,6 +181,70 @@ mod tests {
         );
         assert!(losses_of(dir.path()).iter().all(|(_, l)| l.is_finite()));
         assert!(text.contains("loss_afkd"));
+    }
+
+    /// A teacher that records the mode of every forward.
+    struct Recording<'a> {
+        net: &'a TinyNet,
+        train_modes: std::cell::RefCell<Vec<bool>>,
+    }
+
+    impl TrainableNetwork for Recording<'_> {
+        fn model_config(&self) -> &ModelConfig {
+            self.net.model_config()
+        }
+        fn forward_train(
+            &self,
+            z: &Tensor,
+            x: &Tensor,
+            mode: ForwardMode,
+        ) -> candle_core::Result<crate::train::trainer::NetworkOutput> {
+            self.train_modes
+                .borrow_mut()
+                .push(matches!(mode, ForwardMode::Train { .. }));
+            self.net.forward_train(z, x, mode)
+        }
+    }
+
+    #[test]
+    fn teacher_mode_chooses_eval_or_the_references_train_mode() {
+        let (_tv, tiny_teacher) = net(2);
+        for (mode, want_train) in [("eval", false), ("train", true)] {
+            let (svars, student) = net(1);
+            let mut cfg = tiny_run_config(3, 1);
+            cfg.train.orr.enabled = false;
+            cfg.train.checkpoint_interval = 0;
+            cfg.data.val.enabled = false;
+            cfg.train.afkd.teacher_mode = mode.into();
+            let teacher = Recording {
+                net: &tiny_teacher,
+                train_modes: Default::default(),
+            };
+            let dir = tempfile::tempdir().unwrap();
+            let mut data = SquareBatches {
+                seed: 1,
+                batch_size: 2,
+            };
+            run(
+                &cfg,
+                &student,
+                &svars,
+                &mut data,
+                None,
+                None,
+                Some(distillation(&cfg, &teacher)),
+                &RunOptions {
+                    output: dir.path().to_path_buf(),
+                    max_steps: Some(3),
+                    resume: false,
+                    progress: false,
+                },
+            )
+            .unwrap();
+            let modes = teacher.train_modes.into_inner();
+            assert_eq!(modes.len(), 3, "{mode}: one teacher forward per step");
+            assert!(modes.iter().all(|&m| m == want_train), "{mode}: {modes:?}");
+        }
     }
 
     #[test]

@@ -15,6 +15,11 @@
 //!   the others (19 of 64 at sigma 0.3). The reference's helper inverts its own mask
 //!   (it zeroes 44 blocks); that defect is deliberately not reproduced.
 //! - [`Masking::None`] leaves the template untouched (the "w/o ORR" ablation).
+//! - [`CutMix`] is the paper's data-mixing baseline (its Table 3): instead of masking,
+//!   a box of the template is replaced by the same box of another template of the
+//!   batch (Yun et al., 2019: area fraction `1 - lambda`, `lambda ~ U(0, 1)`, centre
+//!   uniform, clipped to the template). It mixes samples, so it works on a batch and
+//!   has no block mask.
 
 use rand::Rng;
 use rand_distr::{Distribution, Poisson};
@@ -505,6 +510,46 @@ impl Masking {
             Masking::Cox(m) => (m.rows, m.cols),
             Masking::Uniform(m) => (m.rows, m.cols),
             Masking::None { rows, cols } => (*rows, *cols),
+        }
+    }
+}
+
+/// CutMix on the template: the "other view" of ORR is the template with a box
+/// taken from the next template of the batch (sample `i` from sample `(i + 1) % B`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CutMix;
+
+/// A pixel box `[y0, y1) x [x0, x1)` of a template.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CutBox {
+    /// First row.
+    pub y0: usize,
+    /// One past the last row.
+    pub y1: usize,
+    /// First column.
+    pub x0: usize,
+    /// One past the last column.
+    pub x1: usize,
+}
+
+impl CutMix {
+    /// One CutMix box for a `height x width` template: `lambda ~ U(0, 1)`, a box of
+    /// `sqrt(1 - lambda)` of each side centred at a uniform pixel, clipped (so the
+    /// pasted area fraction is at most `1 - lambda`).
+    pub fn sample_box<R: Rng + ?Sized>(height: usize, width: usize, rng: &mut R) -> CutBox {
+        let lambda: f64 = rng.random();
+        let cut = (1.0 - lambda).sqrt();
+        let (ch, cw) = (
+            (height as f64 * cut) as usize,
+            (width as f64 * cut) as usize,
+        );
+        let cy = rng.random_range(0..height.max(1));
+        let cx = rng.random_range(0..width.max(1));
+        CutBox {
+            y0: cy.saturating_sub(ch / 2),
+            y1: (cy + ch / 2).min(height),
+            x0: cx.saturating_sub(cw / 2),
+            x1: (cx + cw / 2).min(width),
         }
     }
 }

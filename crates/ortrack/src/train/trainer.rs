@@ -185,18 +185,59 @@ impl TemplateMasker for crate::train::masking::Masking {
     }
 }
 
-/// The masking operator of `TRAIN.MASKING` for the run's template size (blocks of
-/// one patch), or `None` when ORR is off.
-pub fn masking_from_config(
-    cfg: &RunConfig,
-) -> Result<Option<crate::train::masking::Masking>, TrainError> {
-    use crate::train::masking::{Masking, MaskingKind};
+impl TemplateMasker for crate::train::masking::CutMix {
+    /// Sample `i` gets a [`CutMix::sample_box`](crate::train::masking::CutMix::sample_box)
+    /// box of sample `(i + 1) % B` (a batch of one mixes with itself: unchanged).
+    fn mask(&self, template: &Tensor, rng: &mut ChaCha8Rng) -> candle_core::Result<Tensor> {
+        let (b, _, h, w) = template.dims4()?;
+        let mut paste = vec![0f32; b * h * w];
+        for i in 0..b {
+            let c = crate::train::masking::CutMix::sample_box(h, w, rng);
+            for y in c.y0..c.y1 {
+                paste[(i * h + y) * w + c.x0..(i * h + y) * w + c.x1].fill(1.0);
+            }
+        }
+        let paste =
+            Tensor::from_vec(paste, (b, 1, h, w), template.device())?.to_dtype(template.dtype())?;
+        let next: Vec<u32> = (0..b as u32).map(|i| (i + 1) % b as u32).collect();
+        let next = Tensor::new(next.as_slice(), template.device())?;
+        let partner = template.index_select(&next, 0)?;
+        let keep = paste.affine(-1.0, 1.0)?;
+        template
+            .broadcast_mul(&keep)?
+            .add(&partner.broadcast_mul(&paste)?)
+    }
+}
+
+/// The second template view of ORR (`TRAIN.MASKING.OPERATOR`).
+#[derive(Debug, Clone)]
+pub enum OrrView {
+    /// A masking operator (`m_C`, `m_U` or none).
+    Mask(crate::train::masking::Masking),
+    /// CutMix from another template of the batch.
+    CutMix(crate::train::masking::CutMix),
+}
+
+impl TemplateMasker for OrrView {
+    fn mask(&self, template: &Tensor, rng: &mut ChaCha8Rng) -> candle_core::Result<Tensor> {
+        match self {
+            OrrView::Mask(m) => m.mask(template, rng),
+            OrrView::CutMix(c) => c.mask(template, rng),
+        }
+    }
+}
+
+/// The ORR view of `TRAIN.MASKING` for the run's template size (blocks of one
+/// patch), or `None` when ORR is off.
+pub fn masking_from_config(cfg: &RunConfig) -> Result<Option<OrrView>, TrainError> {
+    use crate::train::masking::{CutMix, Masking, MaskingKind};
     if !cfg.train.orr.enabled {
         return Ok(None);
     }
     let kind = match cfg.train.masking.operator.as_str() {
         "cox" => MaskingKind::Cox,
         "uniform" => MaskingKind::Uniform,
+        "cutmix" => return Ok(Some(OrrView::CutMix(CutMix))),
         _ => MaskingKind::None,
     };
     let size = cfg.data.template.size;
@@ -207,7 +248,7 @@ pub fn masking_from_config(
         cfg.model.backbone.stride,
         cfg.train.masking.ratio,
     )
-    .map(Some)
+    .map(|m| Some(OrrView::Mask(m)))
     .map_err(|e| TrainError::Setup(format!("TRAIN.MASKING: {e}")))
 }
 
@@ -217,6 +258,9 @@ pub struct Distillation<'a> {
     pub teacher: &'a dyn TrainableNetwork,
     /// The AFKD weights.
     pub afkd: Afkd,
+    /// Run the teacher in train mode (BatchNorm on batch statistics, as the
+    /// reference does) instead of eval mode.
+    pub teacher_train_mode: bool,
 }
 
 /// Command-line options of a run.
@@ -570,9 +614,16 @@ pub fn run(
             }
             let mut afkd_terms = None;
             if let Some(d) = &distill {
+                let teacher_mode = if d.teacher_train_mode {
+                    ForwardMode::Train {
+                        seed: seed_for(t.seed, 4, step),
+                    }
+                } else {
+                    ForwardMode::Eval
+                };
                 let tout = d
                     .teacher
-                    .forward_train(&b.template, &b.search, ForwardMode::Eval)
+                    .forward_train(&b.template, &b.search, teacher_mode)
                     .map_err(ce("teacher forward"))?;
                 let a = d
                     .afkd
@@ -1292,6 +1343,75 @@ pub(crate) mod tests {
         assert!(masked_blocks > 0, "some blocks masked over 8 samples");
         cfg.train.orr.enabled = false;
         assert!(masking_from_config(&cfg).unwrap().is_none());
+    }
+
+    #[test]
+    fn cutmix_view_pastes_one_box_of_the_next_template() {
+        let mut cfg = RunConfig::from_yaml("", "t", &[]).unwrap();
+        cfg.data.template.size = 32;
+        cfg.train.masking.operator = "cutmix".into();
+        let view = masking_from_config(&cfg).unwrap().unwrap();
+        assert!(matches!(view, OrrView::CutMix(_)));
+        // Sample i is constant i + 1 in every channel, so each output pixel names
+        // the template it came from.
+        let (b, h, w) = (4usize, 32usize, 32usize);
+        let data: Vec<f32> = (0..b * 3 * h * w)
+            .map(|k| (k / (3 * h * w) + 1) as f32)
+            .collect();
+        let z = Tensor::from_vec(data, (b, 3, h, w), &Device::Cpu).unwrap();
+        let mut pasted_any = false;
+        for seed in 0..8 {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let out: Vec<f32> = view
+                .mask(&z, &mut rng)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            for i in 0..b {
+                let own = (i + 1) as f32;
+                let next = ((i + 1) % b + 1) as f32;
+                let plane = |c: usize| &out[(i * 3 + c) * h * w..(i * 3 + c + 1) * h * w];
+                let (mut rows, mut cols) = (vec![false; h], vec![false; w]);
+                let mut n = 0;
+                for y in 0..h {
+                    for x in 0..w {
+                        let v = plane(0)[y * w + x];
+                        assert!(v == own || v == next, "pixel from a third template");
+                        for c in 1..3 {
+                            assert_eq!(plane(c)[y * w + x], v, "channels differ");
+                        }
+                        if v == next {
+                            (rows[y], cols[x], n) = (true, true, n + 1);
+                        }
+                    }
+                }
+                // The pasted pixels form one axis-aligned box.
+                let (nr, nc) = (
+                    rows.iter().filter(|&&r| r).count(),
+                    cols.iter().filter(|&&c| c).count(),
+                );
+                assert_eq!(n, nr * nc, "pasted region is not a box");
+                pasted_any |= n > 0;
+            }
+        }
+        assert!(pasted_any);
+        let boxes: Vec<_> = (0..2000)
+            .map(|s| {
+                crate::train::masking::CutMix::sample_box(64, 64, &mut ChaCha8Rng::seed_from_u64(s))
+            })
+            .collect();
+        let mean_area = boxes
+            .iter()
+            .map(|c| ((c.y1 - c.y0) * (c.x1 - c.x0)) as f64 / 4096.0)
+            .sum::<f64>()
+            / boxes.len() as f64;
+        // E[1 - lambda] = 0.5 before clipping at the border; clipping lowers it.
+        assert!(
+            (0.15..0.5).contains(&mean_area),
+            "mean pasted area {mean_area}"
+        );
     }
 
     #[test]
