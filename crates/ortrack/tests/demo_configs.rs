@@ -18,6 +18,7 @@ fn demo_configs_describe_the_reduced_teacher_and_student() {
     let teacher = load("demo_teacher.yaml");
     let student = load("demo_student.yaml");
     let expected = ModelConfig {
+        family: Default::default(),
         embed_dim: 128,
         depth: 4,
         num_heads: 2,

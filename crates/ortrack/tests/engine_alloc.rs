@@ -17,6 +17,7 @@ static GLOBAL: ortrack_testing::CountingAllocator = ortrack_testing::CountingAll
 fn forward_does_not_allocate_after_warm_up() {
     // A reduced model keeps the test fast; the code path is the same for any size.
     let cfg = ModelConfig {
+        family: Default::default(),
         embed_dim: 64,
         depth: 2,
         num_heads: 2,

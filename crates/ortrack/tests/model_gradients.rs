@@ -14,6 +14,7 @@ use rand_chacha::ChaCha8Rng;
 /// map) at reduced sizes so that a forward + backward takes milliseconds.
 fn tiny(depth: usize) -> ModelConfig {
     ModelConfig {
+        family: Default::default(),
         embed_dim: 64,
         depth,
         num_heads: 2,

@@ -21,7 +21,7 @@ mod pickle;
 
 pub use pickle::PickleError;
 
-use crate::network::ModelConfig;
+use crate::network::{BackboneFamily, ModelConfig};
 use pickle::{StorageDtype, TensorRef, Value};
 
 /// safetensors metadata key under which our files store the [`ModelConfig`] as JSON.
@@ -235,13 +235,16 @@ impl Weights {
     /// The architecture: from the safetensors metadata if present, else inferred from
     /// the keys and shapes.
     ///
-    /// Inference: embed dim and patch size from `patch_embed.proj.weight`, depth from
-    /// the number of `blocks.{i}`, heads = embed dim / 64 (head width 64, as in every
-    /// ViT-tiny / DeiT-tiny), MLP ratio from `mlp.fc1`, template / search sizes from
-    /// the `pos_embed_z` / `pos_embed_x` token counts times the patch size, head
-    /// channels from `box_head.conv1_ctr.0.weight`. Keys may carry the `backbone.`
-    /// prefix (tracker checkpoints) or not (ImageNet backbones such as the DeiT
-    /// release, which have no `pos_embed_z/x` nor head: 128 / 256 / 256 are assumed).
+    /// Inference: the family from the attention biases (EVA-02's `attn.q_bias` /
+    /// `attn.v_bias`, else DeiT/ViT), embed dim and patch size from
+    /// `patch_embed.proj.weight`, depth from the number of `blocks.{i}`, heads = embed
+    /// dim / 64 (head width 64, as in every ViT-tiny / DeiT-tiny / EVA-02-tiny), MLP
+    /// ratio from `mlp.fc1`, template / search sizes from the `pos_embed_z` /
+    /// `pos_embed_x` token counts times the patch size, head channels from
+    /// `box_head.conv1_ctr.0.weight`. Keys may carry the `backbone.` prefix (tracker
+    /// checkpoints) or not (ImageNet backbones such as the DeiT or timm EVA-02 release,
+    /// which have no `pos_embed_z/x` nor head: the family's paper crops and head width,
+    /// 128 / 256 / 256 or 112 / 224 / 192, are assumed).
     pub fn config(&self) -> Result<ModelConfig, WeightsError> {
         if let Some(c) = &self.config {
             return Ok(c.clone());
@@ -291,15 +294,34 @@ impl Weights {
             )));
         }
         let num_heads = embed_dim / 64;
+        let family = self.family(prefix).map_err(err)?;
         let fc1 = format!("{prefix}blocks.0.mlp.fc1.weight");
-        let mlp_ratio = match self.tensors.get(&fc1) {
-            Some(t)
-                if t.shape.len() == 2 && t.shape[1] == embed_dim && t.shape[0] % embed_dim == 0 =>
-            {
-                t.shape[0] / embed_dim
+        let fc1_out = match self.tensors.get(&fc1) {
+            Some(t) if t.shape.len() == 2 && t.shape[1] == embed_dim => t.shape[0],
+            Some(t) => {
+                return Err(err(format!(
+                    "`{fc1}` has shape {:?}, expected [H, {embed_dim}]",
+                    t.shape
+                )))
             }
-            Some(t) => return Err(err(format!("`{fc1}` has shape {:?}", t.shape))),
             None => return Err(err(format!("no `{fc1}`"))),
+        };
+        // ViT: fc1 has mlp_ratio x D outputs; EVA-02: two SwiGLU halves of
+        // floor(mlp_ratio x D x 2 / 3) each.
+        let mlp_ratio = match family {
+            BackboneFamily::Vit if fc1_out % embed_dim == 0 => fc1_out / embed_dim,
+            BackboneFamily::Eva if fc1_out % 2 == 0 => (1..=16)
+                .find(|r| r * embed_dim * 2 / 3 == fc1_out / 2)
+                .ok_or_else(|| {
+                    err(format!(
+                        "`{fc1}` has {fc1_out} outputs: not 2 x floor(r x {embed_dim} x 2 / 3) for an MLP ratio r"
+                    ))
+                })?,
+            _ => {
+                return Err(err(format!(
+                    "`{fc1}` has {fc1_out} outputs, not a multiple of the embed dim {embed_dim}"
+                )))
+            }
         };
         let side = |key: &str, default: usize| -> Result<usize, WeightsError> {
             let name = format!("{prefix}{key}");
@@ -323,10 +345,16 @@ impl Weights {
                 }
             }
         };
-        let template_size = side("pos_embed_z", 128)?;
-        let search_size = side("pos_embed_x", 256)?;
+        // ImageNet backbones have no pos_embed_z/x nor head: the paper's crops and
+        // head width for the family.
+        let paper = match family {
+            BackboneFamily::Vit => ModelConfig::ortrack_deit(),
+            BackboneFamily::Eva => ModelConfig::ortrack_eva(),
+        };
+        let template_size = side("pos_embed_z", paper.template_size)?;
+        let search_size = side("pos_embed_x", paper.search_size)?;
         let head_channels = match self.tensors.get("box_head.conv1_ctr.0.weight") {
-            None => 256,
+            None => paper.head_channels,
             Some(t) => match t.shape[..] {
                 [c, d, 3, 3] if d == embed_dim => c,
                 _ => {
@@ -338,6 +366,7 @@ impl Weights {
             },
         };
         Ok(ModelConfig {
+            family,
             embed_dim,
             depth,
             num_heads,
@@ -347,6 +376,33 @@ impl Weights {
             search_size,
             head_channels,
         })
+    }
+
+    /// The block family from the keys: EVA-02 has `attn.q_bias` / `attn.v_bias` and no
+    /// `attn.qkv.bias` nor final `norm`; a file with keys of both is refused, naming
+    /// one key of each.
+    fn family(&self, prefix: &str) -> Result<BackboneFamily, String> {
+        let find = |suffixes: &[&str], top: &[&str]| -> Option<String> {
+            let blocks = format!("{prefix}blocks.");
+            self.tensors
+                .keys()
+                .find(|k| {
+                    k.strip_prefix(&blocks)
+                        .and_then(|r| r.split_once('.'))
+                        .is_some_and(|(_, rest)| suffixes.contains(&rest))
+                        || top.iter().any(|t| k.as_str() == format!("{prefix}{t}"))
+                })
+                .cloned()
+        };
+        let eva = find(&["attn.q_bias", "attn.v_bias"], &[]);
+        let vit = find(&["attn.qkv.bias"], &["norm.weight", "norm.bias"]);
+        match (eva, vit) {
+            (Some(e), Some(v)) => Err(format!(
+                "mixes EVA-02 keys (`{e}`) with DeiT/ViT keys (`{v}`): one checkpoint holds one backbone family"
+            )),
+            (Some(_), None) => Ok(BackboneFamily::Eva),
+            (None, _) => Ok(BackboneFamily::Vit),
+        }
     }
 
     /// Writes all tensors to a safetensors file (atomically: temporary file in the same

@@ -200,6 +200,15 @@ pub(crate) enum Activation {
     Relu,
     /// `C = gelu(A B + bias)` with exact (erf) GELU.
     Gelu,
+    /// SwiGLU on a product of `n = 2 hidden` columns (gate `[0, hidden)`, value
+    /// `[hidden, 2 hidden)`): when a tile of value columns is stored, its gate
+    /// columns (stored before it: columns are finished in increasing order on one
+    /// thread) become `silu(gate) * value`. The result is `C[.., 0..hidden]`, read
+    /// with row stride `ldc` by the next product; the value columns are scratch.
+    SwiGlu {
+        /// Columns per half.
+        hidden: usize,
+    },
 }
 
 /// One GEMM call's operands: `C[m x n] (+)= act(A[m x k] B + bias)`.
@@ -330,6 +339,9 @@ impl Gemm {
             "operand packed for another instruction set"
         );
         assert!(mm.ldc >= mm.b.n, "ldc {} < n {}", mm.ldc, mm.b.n);
+        if let Activation::SwiGlu { hidden } = mm.act {
+            assert_eq!(mm.b.n, 2 * hidden, "SwiGLU needs n = 2 x hidden");
+        }
         if mm.m == 0 {
             return;
         }
@@ -383,6 +395,12 @@ impl Gemm {
     /// tiles.
     pub(crate) fn run_par(&self, mm: &MatMul<'_>, c: &mut [f32], pool: &Workers) {
         self.check(mm, c.len());
+        // A panel split would finish a row's gate and value columns on different
+        // threads (a race on the gate columns).
+        assert!(
+            !matches!(mm.act, Activation::SwiGlu { .. }),
+            "SwiGLU products are split by rows (run_par_rows)"
+        );
         let threads = pool.threads();
         let panels = mm.b.panels();
         let tiles = mm.m.div_ceil(self.mr);
@@ -529,8 +547,25 @@ impl Gemm {
                                 }
                             }
                         }
-                        if last && mm.act == Activation::Gelu {
-                            kernels::gelu_rows(self.isa, cp, h, mm.ldc, w);
+                        match mm.act {
+                            Activation::Gelu if last => {
+                                kernels::gelu_rows(self.isa, cp, h, mm.ldc, w);
+                            }
+                            Activation::SwiGlu { hidden } if last && j0 + w > hidden => {
+                                // Value columns max(j0, hidden)..j0 + w of these rows;
+                                // their gates (hidden columns to the left) are final.
+                                let lo = j0.max(hidden);
+                                kernels::swiglu_rows(
+                                    self.isa,
+                                    c.add(r * mm.ldc),
+                                    h,
+                                    mm.ldc,
+                                    lo - hidden,
+                                    lo,
+                                    j0 + w - lo,
+                                );
+                            }
+                            _ => {}
                         }
                         r += h;
                     }
@@ -809,6 +844,7 @@ mod tests {
                     Activation::None => v,
                     Activation::Relu => v.max(0.0),
                     Activation::Gelu => kernels::gelu_ref(v),
+                    Activation::SwiGlu { .. } => v,
                 };
                 c[i * ldc + j] = v as f32;
             }
@@ -917,5 +953,92 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// SwiGLU in the store: every instruction set, hidden widths below, at and above
+    /// a panel, one and two threads (row split), against silu(gate) * value in f64.
+    #[test]
+    fn swiglu_epilogue_matches_naive() {
+        let pools = [Workers::new(1).unwrap(), Workers::new(2).unwrap()];
+        let mut seed = 11u64;
+        for isa in Isa::all_supported() {
+            let g = Gemm::new(isa);
+            for &(m, k, hidden) in &[
+                (1, 3, 1),
+                (13, 7, 5),
+                (20, 64, 16),
+                (9, 40, 17),
+                (33, 192, 512),
+            ] {
+                let n = 2 * hidden;
+                let (lda, ldc) = (k + 1, n + 3);
+                let a: Vec<f32> = (0..m * lda).map(|_| 4.0 * lcg(&mut seed)).collect();
+                let b: Vec<f32> = (0..k * n).map(|_| lcg(&mut seed)).collect();
+                let bias: Vec<f32> = (0..n).map(|_| lcg(&mut seed)).collect();
+                let mut lin = vec![0f32; m * ldc];
+                naive(
+                    m,
+                    k,
+                    n,
+                    &a,
+                    lda,
+                    &b,
+                    &bias,
+                    &mut lin,
+                    ldc,
+                    false,
+                    Activation::None,
+                );
+                let mut pb = PackedB::from_strided(isa, &b, k, n, n, 1);
+                pb.set_bias(&bias);
+                let mm = MatMul {
+                    m,
+                    a: &a,
+                    lda,
+                    b: &pb,
+                    ldc,
+                    accumulate: false,
+                    act: Activation::SwiGlu { hidden },
+                };
+                for pool in &pools {
+                    let mut got = vec![f32::NAN; m * ldc];
+                    if pool.threads() == 1 {
+                        g.run(&mm, &mut got);
+                    } else {
+                        g.run_par_rows(&mm, &mut got, pool, |_, _| {});
+                    }
+                    for i in 0..m {
+                        for j in 0..hidden {
+                            let (x, v) =
+                                (lin[i * ldc + j] as f64, lin[i * ldc + hidden + j] as f64);
+                            let want = x / (1.0 + (-x).exp()) * v;
+                            let y = got[i * ldc + j] as f64;
+                            assert!(
+                                (y - want).abs() < 1e-4 * (1.0 + want.abs()),
+                                "{isa} m {m} k {k} hidden {hidden} t={} ({i},{j}): {y} vs {want}",
+                                pool.threads()
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "SwiGLU needs n = 2 x hidden")]
+    fn swiglu_refuses_a_product_of_the_wrong_width() {
+        let isa = Isa::scalar();
+        let pb = PackedB::from_strided(isa, &[0.0; 6], 2, 3, 3, 1);
+        let mm = MatMul {
+            m: 1,
+            a: &[0.0; 2],
+            lda: 2,
+            b: &pb,
+            ldc: 3,
+            accumulate: false,
+            act: Activation::SwiGlu { hidden: 2 },
+        };
+        Gemm::new(isa).run(&mm, &mut [0.0; 3]);
     }
 }

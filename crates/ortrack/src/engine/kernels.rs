@@ -139,6 +139,43 @@ multiversion! {
     }
 }
 
+/// SwiGLU on `rows` rows of a GEMM output tile at stride `ld`: for `w` columns,
+/// `c[gate + j] = silu(c[gate + j]) * c[value + j]` with `silu(g) = g / (1 + exp(-g))`.
+///
+/// # Safety
+/// `c` is valid for reads and writes of `rows` rows at stride `ld`, each with columns
+/// `gate..gate + w` and `value..value + w`, and the two column ranges are disjoint.
+pub(crate) unsafe fn swiglu_rows(
+    isa: Isa,
+    c: *mut f32,
+    rows: usize,
+    ld: usize,
+    gate: usize,
+    value: usize,
+    w: usize,
+) {
+    for i in 0..rows {
+        // SAFETY: row `i`'s two disjoint column ranges, valid by the caller's contract.
+        let (g, v) = unsafe {
+            (
+                std::slice::from_raw_parts_mut(c.add(i * ld + gate), w),
+                std::slice::from_raw_parts(c.add(i * ld + value), w),
+            )
+        };
+        swiglu(isa, g, v);
+    }
+}
+
+multiversion! {
+    /// In place: `gate = silu(gate) * value`, lane-wise.
+    pub(crate) fn swiglu(gate: &mut [f32], value: &[f32]) {
+        for (g, &v) in gate.iter_mut().zip(value) {
+            let x = *g;
+            *g = x / (1.0 + exp_approx(-x)) * v;
+        }
+    }
+}
+
 multiversion! {
     /// [`softmax`] in plain Rust (the AVX2 and baseline builds).
     pub(crate) fn softmax_portable(x: &mut [f32]) {

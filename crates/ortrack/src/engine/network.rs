@@ -16,7 +16,10 @@
 //!   and multiplied by V while they sit in L1;
 //! - projection and fc2: bias and residual add in the GEMM epilogue, then the next
 //!   LayerNorm (norm2, the next block's norm1, or the final norm) on the same rows;
-//! - fc1: bias + exact GELU on each output tile while it is in L1;
+//! - fc1: bias + exact GELU on each output tile while it is in L1; for EVA-02's
+//!   SwiGLU, both input projections are one GEMM (the packed `fc1`) and the gate
+//!   `silu(gate) * value` is applied as each value tile is stored, into the gate
+//!   columns, which fc2 then reads in place (row stride 2 x hidden);
 //! - head: BatchNorm folded into the 3x3 convolutions (f64 arithmetic at load),
 //!   Winograd F(2x2, 3x3) for them when the map side is even ([`super::winograd`]),
 //!   ReLU after the output transform, the three branches' first convolutions (which
@@ -38,7 +41,9 @@ use super::winograd::{self, WinogradConv3x3, WinogradJob, WinogradScratch};
 use super::EngineError;
 use crate::isa::Isa;
 use crate::network::schema::HEAD_BRANCHES;
-use crate::network::{check_inputs, HeadMaps, ModelConfig, NetworkError, TrackingNetwork};
+use crate::network::{
+    check_inputs, BackboneFamily, HeadMaps, ModelConfig, NetworkError, TrackingNetwork,
+};
 
 /// LayerNorm epsilon of the ViT blocks and final norm.
 const LN_EPS: f32 = 1e-6;
@@ -72,8 +77,10 @@ struct Params {
     /// `[T, D]`: position embedding + patch-embedding bias, the patch GEMM's start value.
     pos_bias: Vec<f32>,
     blocks: Vec<Block>,
-    norm_g: Vec<f32>,
-    norm_b: Vec<f32>,
+    /// The final LayerNorm's weight and bias (none in EVA-02).
+    norm: Option<(Vec<f32>, Vec<f32>)>,
+    /// fc1's activation: GELU, or SwiGLU (EVA-02).
+    mlp_act: Activation,
     /// The three branches' first 3x3 convolutions side by side (N = 3 x widths[0]).
     conv1: Conv3x3,
     /// Per branch: convolutions 2, 3, 4.
@@ -92,7 +99,7 @@ struct Buffers {
     qkv: Vec<f32>,
     /// Concatenated head outputs `[T, D]`.
     attn: Vec<f32>,
-    /// `[T, mlp_ratio D]`.
+    /// fc1's output `[T, fc1 width]` (SwiGLU: the result in the first half of each row).
     mlp: Vec<f32>,
     /// Per head: K^T (`hd x T`) and V (`T x hd`), packed per frame.
     kt: Vec<PackedB>,
@@ -327,7 +334,8 @@ impl FastNetwork {
         let (tz, ts) = (cfg.num_template_tokens(), cfg.num_search_tokens());
         let p = cfg.patch_size;
         let hd = cfg.head_dim();
-        let hid = cfg.mlp_ratio * d;
+        let (hid, fc1w) = (cfg.mlp_hidden(), cfg.mlp_fc1_width());
+        let eva = cfg.family == BackboneFamily::Eva;
         let fs = cfg.search_feat_size();
         let s = fs * fs;
         let widths = cfg.head_widths();
@@ -350,7 +358,15 @@ impl FastNetwork {
         for i in 0..cfg.depth {
             let n = |s: &str| format!("backbone.blocks.{i}.{s}");
             let mut qkv_w = owned(src, &n("attn.qkv.weight"), &[3 * d, d])?;
-            let mut qkv_b = owned(src, &n("attn.qkv.bias"), &[3 * d])?;
+            let mut qkv_b = if eva {
+                // EVA-02: q and v biases, none for k (a zero buffer in the reference).
+                let mut b = vec![0.0; 3 * d];
+                b[..d].copy_from_slice(src.param(&n("attn.q_bias"), &[d])?);
+                b[2 * d..].copy_from_slice(src.param(&n("attn.v_bias"), &[d])?);
+                b
+            } else {
+                owned(src, &n("attn.qkv.bias"), &[3 * d])?
+            };
             qkv_w[..d * d].iter_mut().for_each(|v| *v *= scale);
             qkv_b[..d].iter_mut().for_each(|v| *v *= scale);
             blocks.push(Block {
@@ -368,10 +384,10 @@ impl FastNetwork {
                 ln2_b: owned(src, &n("norm2.bias"), &[d])?,
                 fc1: PackedB::from_linear(
                     isa,
-                    src.param(&n("mlp.fc1.weight"), &[hid, d])?,
-                    hid,
+                    src.param(&n("mlp.fc1.weight"), &[fc1w, d])?,
+                    fc1w,
                     d,
-                    Some(src.param(&n("mlp.fc1.bias"), &[hid])?),
+                    Some(src.param(&n("mlp.fc1.bias"), &[fc1w])?),
                 ),
                 fc2: PackedB::from_linear(
                     isa,
@@ -382,8 +398,19 @@ impl FastNetwork {
                 ),
             });
         }
-        let norm_g = owned(src, "backbone.norm.weight", &[d])?;
-        let norm_b = owned(src, "backbone.norm.bias", &[d])?;
+        let norm = if cfg.has_final_norm() {
+            Some((
+                owned(src, "backbone.norm.weight", &[d])?,
+                owned(src, "backbone.norm.bias", &[d])?,
+            ))
+        } else {
+            None
+        };
+        let mlp_act = if eva {
+            Activation::SwiGlu { hidden: hid }
+        } else {
+            Activation::Gelu
+        };
 
         // Head: fold BN, reorder to im2col columns, fuse the branches' conv1.
         let mut conv1_w: Vec<f32> = Vec::with_capacity(3 * widths[0] * 9 * d);
@@ -421,7 +448,7 @@ impl FastNetwork {
             h: vec![0.0; t * d],
             qkv: vec![0.0; t * 3 * d],
             attn: vec![0.0; t * d],
-            mlp: vec![0.0; t * hid],
+            mlp: vec![0.0; t * fc1w],
             kt: (0..cfg.num_heads)
                 .map(|_| PackedB::zeros(isa, hd, t))
                 .collect(),
@@ -453,8 +480,8 @@ impl FastNetwork {
                 patch,
                 pos_bias,
                 blocks,
-                norm_g,
-                norm_b,
+                norm,
+                mlp_act,
                 conv1,
                 convs,
                 out,
@@ -520,15 +547,15 @@ impl FastNetwork {
         let cfg = &self.cfg;
         let (d, t, nt) = (cfg.embed_dim, cfg.num_tokens(), &self.workers);
         let (tz, p) = (cfg.num_template_tokens(), cfg.patch_size);
-        let (heads, hd, hid) = (cfg.num_heads, cfg.head_dim(), cfg.mlp_ratio * d);
+        let (heads, hd, fc1w) = (cfg.num_heads, cfg.head_dim(), cfg.mlp_fc1_width());
         let g = self.gemm;
         let isa = self.isa;
         let Params {
             patch,
             pos_bias,
             blocks,
-            norm_g,
-            norm_b,
+            norm,
+            mlp_act,
             conv1,
             convs,
             out: outc,
@@ -599,7 +626,7 @@ impl FastNetwork {
             &mm,
             x,
             nt,
-            ln_rows(isa, d, &blocks[0].ln1_g, &blocks[0].ln1_b, hp),
+            ln_rows(isa, d, Some((&blocks[0].ln1_g, &blocks[0].ln1_b)), hp),
         );
         if let Some(tr) = trace.as_deref_mut() {
             tr.tokens_in = x.clone();
@@ -711,43 +738,46 @@ impl FastNetwork {
                 &mm,
                 &mut x[r0 * d..],
                 nt,
-                ln_rows(isa, d, &blk.ln2_g, &blk.ln2_b, hp_r0),
+                ln_rows(isa, d, Some((&blk.ln2_g, &blk.ln2_b)), hp_r0),
             );
             lap(times, &mut stage);
 
-            // MLP: fc1 + GELU.
+            // MLP: fc1 + GELU, or SwiGLU (fc2 reads the gate columns of each row).
             let mm = MatMul {
                 m: rows,
                 a: &h[r0 * d..],
                 lda: d,
                 b: &blk.fc1,
-                ldc: hid,
+                ldc: fc1w,
                 accumulate: false,
-                act: Activation::Gelu,
+                act: *mlp_act,
             };
-            g.run_par_rows(&mm, &mut mlp[..rows * hid], nt, |_, _| {});
+            g.run_par_rows(&mm, &mut mlp[..rows * fc1w], nt, |_, _| {});
             lap(times, &mut stage);
 
-            // x += fc2, then the next norm (next block's norm1, or the final norm).
-            let (ng, nb, dst) = if last {
+            // x += fc2, then the next norm (next block's norm1, or the final norm;
+            // EVA-02 has none: backbone_feat is the last block's output).
+            let (ln, dst) = if last {
                 (
-                    &norm_g[..],
-                    &norm_b[..],
+                    norm.as_ref().map(|(g, b)| (&g[..], &b[..])),
                     SendPtr(feat[r0 * d..].as_mut_ptr()),
                 )
             } else {
-                (&blocks[bi + 1].ln1_g[..], &blocks[bi + 1].ln1_b[..], hp)
+                (
+                    Some((&blocks[bi + 1].ln1_g[..], &blocks[bi + 1].ln1_b[..])),
+                    hp,
+                )
             };
             let mm = MatMul {
                 m: rows,
                 a: mlp,
-                lda: hid,
+                lda: fc1w,
                 b: &blk.fc2,
                 ldc: d,
                 accumulate: true,
                 act: Activation::None,
             };
-            g.run_par_rows(&mm, &mut x[r0 * d..], nt, ln_rows(isa, d, ng, nb, dst));
+            g.run_par_rows(&mm, &mut x[r0 * d..], nt, ln_rows(isa, d, ln, dst));
             if let Some(tr) = trace.as_deref_mut() {
                 if bi == 0 {
                     tr.block0_out = x.clone();
@@ -759,16 +789,13 @@ impl FastNetwork {
             lap(times, &mut stage);
         }
         if blocks.is_empty() {
-            // Depth 0: backbone_feat is the final norm of the embedded tokens.
+            // Depth 0: backbone_feat is the final norm (if any) of the embedded tokens.
             for r in 0..t {
-                kernels::layer_norm(
-                    isa,
-                    &x[r * d..(r + 1) * d],
-                    norm_g,
-                    norm_b,
-                    LN_EPS,
-                    &mut feat[r * d..(r + 1) * d],
-                );
+                let (src, dst) = (&x[r * d..(r + 1) * d], &mut feat[r * d..(r + 1) * d]);
+                match norm {
+                    Some((ng, nb)) => kernels::layer_norm(isa, src, ng, nb, LN_EPS, dst),
+                    None => dst.copy_from_slice(src),
+                }
             }
         }
         if let Some(tr) = trace {
@@ -833,20 +860,23 @@ impl FastNetwork {
     }
 }
 
-/// The `after` step of a row-split GEMM: LayerNorm of the finished rows of `src`
-/// into the same rows of `dst` (`[T, d]`).
+/// The `after` step of a row-split GEMM: LayerNorm `(gamma, beta)` of the finished
+/// rows of `src` into the same rows of `dst` (`[T, d]`), or a copy when `ln` is `None`.
 fn ln_rows<'a>(
     isa: Isa,
     d: usize,
-    gamma: &'a [f32],
-    beta: &'a [f32],
+    ln: Option<(&'a [f32], &'a [f32])>,
     dst: SendPtr,
 ) -> impl Fn(std::ops::Range<usize>, &mut [f32]) + Sync + 'a {
     move |rows, src| {
         for (i, r) in rows.enumerate() {
             // SAFETY: each task writes only its own rows of `dst`, a `[T, d]` buffer.
             let o = unsafe { std::slice::from_raw_parts_mut(dst.get().add(r * d), d) };
-            kernels::layer_norm(isa, &src[i * d..(i + 1) * d], gamma, beta, LN_EPS, o);
+            let x = &src[i * d..(i + 1) * d];
+            match ln {
+                Some((gamma, beta)) => kernels::layer_norm(isa, x, gamma, beta, LN_EPS, o),
+                None => o.copy_from_slice(x),
+            }
         }
     }
 }
@@ -861,7 +891,7 @@ fn stage_name(i: usize, depth: usize) -> String {
         "qkv",
         "attention (scores, softmax, x V)",
         "proj + residual + norm2",
-        "fc1 + GELU",
+        "fc1 + GELU / SwiGLU",
         "fc2 + residual + next norm",
     ];
     if i == 0 {
@@ -972,6 +1002,7 @@ mod tests {
     fn matches_naive_reference_on_reduced_configs() {
         let configs = [
             ModelConfig {
+                family: Default::default(),
                 embed_dim: 40,
                 depth: 2,
                 num_heads: 2,
@@ -982,6 +1013,7 @@ mod tests {
                 head_channels: 24,
             },
             ModelConfig {
+                family: Default::default(),
                 embed_dim: 64,
                 depth: 1,
                 num_heads: 4,
@@ -993,6 +1025,7 @@ mod tests {
             },
             // Odd map side (5): the head's im2col path instead of Winograd.
             ModelConfig {
+                family: Default::default(),
                 embed_dim: 24,
                 depth: 1,
                 num_heads: 2,
@@ -1048,6 +1081,7 @@ mod tests {
     #[test]
     fn rejects_wrong_input_sizes_and_bad_configs() {
         let cfg = ModelConfig {
+            family: Default::default(),
             embed_dim: 16,
             depth: 1,
             num_heads: 2,

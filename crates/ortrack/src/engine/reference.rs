@@ -88,7 +88,13 @@ pub(crate) fn forward(
     let mut tok = embed(z, cfg.template_size, &pz);
     tok.extend(embed(x, cfg.search_size, &px_));
     let t = cfg.num_tokens();
-    let (nh, hd, hid) = (cfg.num_heads, cfg.head_dim(), cfg.mlp_ratio * d);
+    let (nh, hd, hid, fc1w) = (
+        cfg.num_heads,
+        cfg.head_dim(),
+        cfg.mlp_hidden(),
+        cfg.mlp_fc1_width(),
+    );
+    let eva = cfg.family == crate::network::BackboneFamily::Eva;
     for i in 0..cfg.depth {
         let n = |s: &str| format!("backbone.blocks.{i}.{s}");
         let mut h = tok.clone();
@@ -98,11 +104,19 @@ pub(crate) fn forward(
             &p64(src, &n("norm1.weight"), &[d]),
             &p64(src, &n("norm1.bias"), &[d]),
         );
+        let qkv_bias = if eva {
+            let mut b = p64(src, &n("attn.q_bias"), &[d]);
+            b.extend(std::iter::repeat_n(0.0, d));
+            b.extend(p64(src, &n("attn.v_bias"), &[d]));
+            b
+        } else {
+            p64(src, &n("attn.qkv.bias"), &[3 * d])
+        };
         let qkv = linear(
             &h,
             d,
             &p64(src, &n("attn.qkv.weight"), &[3 * d, d]),
-            &p64(src, &n("attn.qkv.bias"), &[3 * d]),
+            &qkv_bias,
         );
         let mut att = vec![0f64; t * d];
         for hh in 0..nh {
@@ -149,11 +163,25 @@ pub(crate) fn forward(
         let mut f1 = linear(
             &h,
             d,
-            &p64(src, &n("mlp.fc1.weight"), &[hid, d]),
-            &p64(src, &n("mlp.fc1.bias"), &[hid]),
+            &p64(src, &n("mlp.fc1.weight"), &[fc1w, d]),
+            &p64(src, &n("mlp.fc1.bias"), &[fc1w]),
         );
-        f1.iter_mut()
-            .for_each(|v| *v = super::kernels::gelu_ref(*v));
+        if eva {
+            // SwiGLU: silu(first half) * second half, per token.
+            f1 = f1
+                .chunks_exact(fc1w)
+                .flat_map(|r| {
+                    let (g, v) = r.split_at(hid);
+                    g.iter()
+                        .zip(v)
+                        .map(|(g, v)| g / (1.0 + (-g).exp()) * v)
+                        .collect::<Vec<_>>()
+                })
+                .collect();
+        } else {
+            f1.iter_mut()
+                .for_each(|v| *v = super::kernels::gelu_ref(*v));
+        }
         let f2 = linear(
             &f1,
             hid,
@@ -162,12 +190,14 @@ pub(crate) fn forward(
         );
         tok.iter_mut().zip(&f2).for_each(|(a, b)| *a += b);
     }
-    layer_norm(
-        &mut tok,
-        d,
-        &p64(src, "backbone.norm.weight", &[d]),
-        &p64(src, "backbone.norm.bias", &[d]),
-    );
+    if cfg.has_final_norm() {
+        layer_norm(
+            &mut tok,
+            d,
+            &p64(src, "backbone.norm.weight", &[d]),
+            &p64(src, "backbone.norm.bias", &[d]),
+        );
+    }
     // Head, NCHW.
     let fs = cfg.search_feat_size();
     let s = fs * fs;

@@ -1,5 +1,7 @@
 //! The ViT backbone: patch embedding, position embeddings, pre-norm blocks, final norm
-//! (docs/spec.md, section 2), on the joint template + search token sequence.
+//! (docs/spec.md, section 2), on the joint template + search token sequence. The
+//! same modules build the EVA-02 family ([`BackboneFamily::Eva`]): separate q / v
+//! attention biases, a SwiGLU MLP and no final norm.
 
 use candle_core::{Module, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
@@ -7,6 +9,10 @@ use rand::RngCore;
 
 use super::layers::{drop_path, softmax_last_dim, LayerNorm, Linear};
 use super::ModelConfig;
+use crate::network::BackboneFamily;
+
+/// Std of timm's truncated-normal init of the ViT / EVA-02 linear layers.
+const INIT_STD: f64 = 0.02;
 
 /// LayerNorm epsilon of the ViT (timm's `partial(nn.LayerNorm, eps=1e-6)`).
 pub const LN_EPS: f64 = 1e-6;
@@ -62,22 +68,50 @@ impl PatchEmbed {
     }
 }
 
+/// EVA-02's attention biases: `q_bias` and `v_bias` parameters, the key's a zero
+/// buffer (a key bias is a no-op under softmax), assembled as `[q, 0, v]`.
+#[derive(Debug, Clone)]
+struct SplitQkvBias {
+    q: Tensor,
+    v: Tensor,
+}
+
+impl SplitQkvBias {
+    fn assembled(&self) -> Result<Tensor> {
+        Tensor::cat(&[&self.q, &self.q.zeros_like()?, &self.v], 0)
+    }
+}
+
 /// Multi-head self-attention with a fused `qkv` projection.
 #[derive(Debug, Clone)]
 pub struct Attention {
     qkv: Linear,
+    /// EVA-02: the bias of `qkv` (which then has none).
+    split_bias: Option<SplitQkvBias>,
     proj: Linear,
     num_heads: usize,
     scale: f64,
 }
 
 impl Attention {
-    /// Loads `qkv` and `proj` under `vb`.
-    pub fn new(vb: VarBuilder, cfg: &ModelConfig) -> Result<Self> {
+    /// Loads `qkv` and `proj` (and EVA-02's `q_bias` / `v_bias`) under `vb`; a fresh
+    /// `proj` weight of block `layer` is initialised as the family's reference does.
+    pub fn new(vb: VarBuilder, cfg: &ModelConfig, layer: usize) -> Result<Self> {
         let d = cfg.embed_dim;
+        let (qkv, split_bias) = match cfg.family {
+            BackboneFamily::Vit => (Linear::new(vb.pp("qkv"), d, 3 * d)?, None),
+            BackboneFamily::Eva => (
+                Linear::no_bias(vb.pp("qkv"), d, 3 * d, INIT_STD)?,
+                Some(SplitQkvBias {
+                    q: vb.get_with_hints(d, "q_bias", Init::Const(0.0))?,
+                    v: vb.get_with_hints(d, "v_bias", Init::Const(0.0))?,
+                }),
+            ),
+        };
         Ok(Self {
-            qkv: Linear::new(vb.pp("qkv"), d, 3 * d)?,
-            proj: Linear::new(vb.pp("proj"), d, d)?,
+            qkv,
+            split_bias,
+            proj: Linear::with_init_std(vb.pp("proj"), d, d, residual_init_std(cfg, layer))?,
             num_heads: cfg.num_heads,
             scale: (cfg.head_dim() as f64).powf(-0.5),
         })
@@ -88,11 +122,11 @@ impl Attention {
         let (b, n, d) = x.dims3()?;
         let h = self.num_heads;
         let hd = d / h;
-        let qkv = self
-            .qkv
-            .forward(x)?
-            .reshape((b, n, 3, h, hd))?
-            .permute((2, 0, 3, 1, 4))?; // [3, B, H, N, hd]
+        let qkv = match &self.split_bias {
+            None => self.qkv.forward(x)?,
+            Some(sb) => self.qkv.forward_with_bias(x, &sb.assembled()?)?,
+        };
+        let qkv = qkv.reshape((b, n, 3, h, hd))?.permute((2, 0, 3, 1, 4))?; // [3, B, H, N, hd]
         let q = qkv.get(0)?.contiguous()?;
         let k = qkv.get(1)?.contiguous()?;
         let v = qkv.get(2)?.contiguous()?;
@@ -107,27 +141,54 @@ impl Attention {
     }
 }
 
-/// The MLP: `fc1`, exact (erf) GELU, `fc2`.
+/// timm's init of a residual branch's output projection (`attn.proj`, `mlp.fc2`) in
+/// block `layer`: 0.02 for ViT, divided by `sqrt(2 (layer + 1))` for EVA-02
+/// (`Eva.fix_init_weight`). Only used when the weight is created, not loaded.
+fn residual_init_std(cfg: &ModelConfig, layer: usize) -> f64 {
+    match cfg.family {
+        BackboneFamily::Vit => INIT_STD,
+        BackboneFamily::Eva => INIT_STD / (2.0 * (layer + 1) as f64).sqrt(),
+    }
+}
+
+/// The MLP: `fc1`, exact (erf) GELU, `fc2` (ViT); or SwiGLU (EVA-02): `fc1` gives
+/// gate and value halves, `fc2(silu(gate) * value)`.
 #[derive(Debug, Clone)]
 pub struct Mlp {
     fc1: Linear,
     fc2: Linear,
+    swiglu: bool,
 }
 
 impl Mlp {
-    /// Loads `fc1` and `fc2` under `vb`.
-    pub fn new(vb: VarBuilder, cfg: &ModelConfig) -> Result<Self> {
+    /// Loads `fc1` and `fc2` under `vb` (block `layer`, for the init of a fresh `fc2`).
+    pub fn new(vb: VarBuilder, cfg: &ModelConfig, layer: usize) -> Result<Self> {
         let d = cfg.embed_dim;
-        let hidden = d * cfg.mlp_ratio;
         Ok(Self {
-            fc1: Linear::new(vb.pp("fc1"), d, hidden)?,
-            fc2: Linear::new(vb.pp("fc2"), hidden, d)?,
+            fc1: Linear::new(vb.pp("fc1"), d, cfg.mlp_fc1_width())?,
+            fc2: Linear::with_init_std(
+                vb.pp("fc2"),
+                cfg.mlp_hidden(),
+                d,
+                residual_init_std(cfg, layer),
+            )?,
+            swiglu: cfg.family == BackboneFamily::Eva,
         })
     }
 
     /// `[.., D]` -> `[.., D]`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.fc2.forward(&self.fc1.forward(x)?.gelu_erf()?)
+        let h = self.fc1.forward(x)?;
+        if !self.swiglu {
+            return self.fc2.forward(&h.gelu_erf()?);
+        }
+        let last = h.rank() - 1;
+        let half = h.dim(last)? / 2;
+        let gate = h.narrow(last, 0, half)?;
+        let value = h.narrow(last, half, half)?;
+        // SiLU from elementary ops (each with a backward pass): g / (1 + exp(-g)).
+        let silu = (&gate / (gate.neg()?.exp()? + 1.0)?)?;
+        self.fc2.forward(&(silu * value)?)
     }
 }
 
@@ -144,13 +205,13 @@ pub struct Block {
 }
 
 impl Block {
-    /// Loads the block under `vb` (`norm1`, `attn`, `norm2`, `mlp`).
-    pub fn new(vb: VarBuilder, cfg: &ModelConfig) -> Result<Self> {
+    /// Loads block `layer` under `vb` (`norm1`, `attn`, `norm2`, `mlp`).
+    pub fn new(vb: VarBuilder, cfg: &ModelConfig, layer: usize) -> Result<Self> {
         Ok(Self {
             norm1: LayerNorm::new(vb.pp("norm1"), cfg.embed_dim, LN_EPS)?,
-            attn: Attention::new(vb.pp("attn"), cfg)?,
+            attn: Attention::new(vb.pp("attn"), cfg, layer)?,
             norm2: LayerNorm::new(vb.pp("norm2"), cfg.embed_dim, LN_EPS)?,
-            mlp: Mlp::new(vb.pp("mlp"), cfg)?,
+            mlp: Mlp::new(vb.pp("mlp"), cfg, layer)?,
             drop_path: 0.0,
         })
     }
@@ -182,7 +243,8 @@ pub struct BackboneOutput {
     pub patch_embed_x: Tensor,
     /// Output of every block, `[B, Nz + Nx, D]` each.
     pub block_outputs: Vec<Tensor>,
-    /// After the final LayerNorm: `backbone_feat`, `[B, Nz + Nx, D]`.
+    /// After the final LayerNorm (EVA-02: the last block's output): `backbone_feat`,
+    /// `[B, Nz + Nx, D]`.
     pub feat: Tensor,
 }
 
@@ -193,7 +255,8 @@ pub struct Backbone {
     pos_embed_z: Tensor,
     pos_embed_x: Tensor,
     blocks: Vec<Block>,
-    norm: LayerNorm,
+    /// The final LayerNorm (none in EVA-02).
+    norm: Option<LayerNorm>,
 }
 
 impl Backbone {
@@ -201,7 +264,7 @@ impl Backbone {
     pub fn new(vb: VarBuilder, cfg: &ModelConfig) -> Result<Self> {
         let d = cfg.embed_dim;
         let blocks = (0..cfg.depth)
-            .map(|i| Block::new(vb.pp("blocks").pp(i), cfg))
+            .map(|i| Block::new(vb.pp("blocks").pp(i), cfg, i))
             .collect::<Result<Vec<_>>>()?;
         Ok(Self {
             patch_embed: PatchEmbed::new(vb.pp("patch_embed"), cfg)?,
@@ -217,7 +280,11 @@ impl Backbone {
                 Init::Const(0.0),
             )?,
             blocks,
-            norm: LayerNorm::new(vb.pp("norm"), d, LN_EPS)?,
+            norm: if cfg.has_final_norm() {
+                Some(LayerNorm::new(vb.pp("norm"), d, LN_EPS)?)
+            } else {
+                None
+            },
         })
     }
 
@@ -257,7 +324,10 @@ impl Backbone {
             t = b.forward(&t, rng.as_mut().map(|r| &mut **r as &mut dyn RngCore))?;
             block_outputs.push(t.clone());
         }
-        let feat = self.norm.forward(&t)?;
+        let feat = match &self.norm {
+            Some(n) => n.forward(&t)?,
+            None => t,
+        };
         Ok(BackboneOutput {
             patch_embed_z,
             patch_embed_x,

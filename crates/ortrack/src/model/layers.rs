@@ -25,22 +25,39 @@ pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
 #[derive(Debug, Clone)]
 pub struct Linear {
     weight: Tensor,
-    bias: Tensor,
+    bias: Option<Tensor>,
 }
 
 impl Linear {
     /// Loads `weight` and `bias` under `vb`.
     pub fn new(vb: VarBuilder, in_dim: usize, out_dim: usize) -> Result<Self> {
+        Self::with_init_std(vb, in_dim, out_dim, LINEAR_INIT_STD)
+    }
+
+    /// As [`Linear::new`], initialising a fresh weight with standard deviation `std`.
+    pub fn with_init_std(vb: VarBuilder, in_dim: usize, out_dim: usize, std: f64) -> Result<Self> {
+        let mut l = Self::no_bias(vb.clone(), in_dim, out_dim, std)?;
+        l.bias = Some(vb.get_with_hints(out_dim, "bias", Init::Const(0.0))?);
+        Ok(l)
+    }
+
+    /// `Linear(in, out, bias=False)`: loads `weight` only.
+    pub fn no_bias(vb: VarBuilder, in_dim: usize, out_dim: usize, std: f64) -> Result<Self> {
         let weight = vb.get_with_hints(
             (out_dim, in_dim),
             "weight",
             Init::Randn {
                 mean: 0.0,
-                stdev: LINEAR_INIT_STD,
+                stdev: std,
             },
         )?;
-        let bias = vb.get_with_hints(out_dim, "bias", Init::Const(0.0))?;
-        Ok(Self { weight, bias })
+        Ok(Self { weight, bias: None })
+    }
+
+    /// `x W^T + bias` with an explicit bias `[out]` (EVA-02's assembled qkv bias).
+    pub fn forward_with_bias(&self, x: &Tensor, bias: &Tensor) -> Result<Tensor> {
+        let y = self.forward(x)?;
+        y.broadcast_add(bias)
     }
 }
 
@@ -49,10 +66,10 @@ impl Module for Linear {
         let dims = x.dims();
         let in_dim = dims[dims.len() - 1];
         let rows = x.elem_count() / in_dim;
-        let y = x
-            .reshape((rows, in_dim))?
-            .matmul(&self.weight.t()?)?
-            .broadcast_add(&self.bias)?;
+        let mut y = x.reshape((rows, in_dim))?.matmul(&self.weight.t()?)?;
+        if let Some(b) = &self.bias {
+            y = y.broadcast_add(b)?;
+        }
         let mut out_shape = dims.to_vec();
         *out_shape.last_mut().expect("rank >= 1") = self.weight.dim(0)?;
         y.reshape(out_shape)

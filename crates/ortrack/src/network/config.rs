@@ -2,12 +2,41 @@
 
 use serde::{Deserialize, Serialize};
 
+/// Which ViT-tiny family the backbone's blocks follow.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BackboneFamily {
+    /// DeiT / ViT (ORTrack-DeiT, ORTrack-ViT): fused `qkv` with one bias, GELU MLP
+    /// of `mlp_ratio x D`, a final LayerNorm (`backbone.norm`).
+    #[default]
+    Vit,
+    /// EVA-02 (ORTrack-Eva): `qkv` without bias plus separate `q_bias` / `v_bias`
+    /// (the key has none), a SwiGLU MLP whose packed `fc1` gives gate (first half)
+    /// and value of `mlp_ratio x D x 2 / 3` hidden units each, and no final norm
+    /// (`backbone_feat` is the last block's output). Its rotary embedding is built
+    /// but never applied by the reference, so it is not part of the network.
+    Eva,
+}
+
+impl BackboneFamily {
+    /// The family's name (`vit`, `eva`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            BackboneFamily::Vit => "vit",
+            BackboneFamily::Eva => "eva",
+        }
+    }
+}
+
 /// Architecture of an ORTrack network (docs/spec.md, section 2).
 ///
-/// The same struct describes the teachers (ORTrack-DeiT / -ViT, 12 blocks), the
+/// The same struct describes the teachers (ORTrack-DeiT / -ViT / -Eva, 12 blocks), the
 /// students (ORTrack-D-*, 6 blocks) and reduced models such as the bundled demo model.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ModelConfig {
+    /// Block family (DeiT/ViT or EVA-02); configs written before Eva existed are ViT.
+    #[serde(default)]
+    pub family: BackboneFamily,
     /// Token width D (192 for ViT-tiny / DeiT-tiny).
     pub embed_dim: usize,
     /// Number of transformer blocks.
@@ -31,6 +60,7 @@ impl ModelConfig {
     /// ORTrack-DeiT: the 12-block DeiT-tiny teacher.
     pub fn ortrack_deit() -> Self {
         Self {
+            family: BackboneFamily::Vit,
             embed_dim: 192,
             depth: 12,
             num_heads: 3,
@@ -48,6 +78,52 @@ impl ModelConfig {
             depth: 6,
             ..Self::ortrack_deit()
         }
+    }
+
+    /// ORTrack-Eva: the 12-block EVA-02-tiny teacher (patch 14, 112 / 224 px crops,
+    /// 8x8 + 16x16 tokens, head 192 channels).
+    pub fn ortrack_eva() -> Self {
+        Self {
+            family: BackboneFamily::Eva,
+            embed_dim: 192,
+            depth: 12,
+            num_heads: 3,
+            mlp_ratio: 4,
+            patch_size: 14,
+            template_size: 112,
+            search_size: 224,
+            head_channels: 192,
+        }
+    }
+
+    /// ORTrack-D-Eva: the 6-block student distilled from ORTrack-Eva.
+    pub fn ortrack_d_eva() -> Self {
+        Self {
+            depth: 6,
+            ..Self::ortrack_eva()
+        }
+    }
+
+    /// Hidden width of the MLP: `mlp_ratio x D` (ViT), or per SwiGLU half
+    /// `floor(mlp_ratio x D x 2 / 3)` (EVA-02, timm's `mlp_ratio = 4 x 2 / 3`: 512 for D 192).
+    pub fn mlp_hidden(&self) -> usize {
+        match self.family {
+            BackboneFamily::Vit => self.mlp_ratio * self.embed_dim,
+            BackboneFamily::Eva => self.mlp_ratio * self.embed_dim * 2 / 3,
+        }
+    }
+
+    /// Output width of `mlp.fc1`: the hidden width, twice it for SwiGLU (gate and value).
+    pub fn mlp_fc1_width(&self) -> usize {
+        match self.family {
+            BackboneFamily::Vit => self.mlp_hidden(),
+            BackboneFamily::Eva => 2 * self.mlp_hidden(),
+        }
+    }
+
+    /// Whether the backbone ends with a LayerNorm (`backbone.norm`).
+    pub fn has_final_norm(&self) -> bool {
+        self.family == BackboneFamily::Vit
     }
 
     /// Side of the template token grid (8 for 128 / 16).
@@ -101,5 +177,21 @@ mod tests {
         assert_eq!(c.head_dim(), 64);
         assert_eq!(c.head_widths(), [256, 128, 64, 32]);
         assert_eq!(ModelConfig::ortrack_d_deit().depth, 6);
+        assert_eq!(c.mlp_hidden(), 768);
+        let e = ModelConfig::ortrack_eva();
+        assert_eq!((e.num_template_tokens(), e.num_search_tokens()), (64, 256));
+        assert_eq!((e.mlp_hidden(), e.mlp_fc1_width()), (512, 1024));
+        assert_eq!(e.head_widths(), [192, 96, 48, 24]);
+        assert!(!e.has_final_norm() && c.has_final_norm());
+    }
+
+    #[test]
+    fn configs_without_a_family_are_vit() {
+        let mut v = serde_json::to_value(ModelConfig::ortrack_deit()).unwrap();
+        v.as_object_mut().unwrap().remove("family");
+        let c: ModelConfig = serde_json::from_value(v).unwrap();
+        assert_eq!(c, ModelConfig::ortrack_deit());
+        let e = serde_json::to_string(&ModelConfig::ortrack_eva()).unwrap();
+        assert!(e.contains(r#""family":"eva""#), "{e}");
     }
 }

@@ -9,7 +9,7 @@ pub mod config;
 pub mod profile;
 pub mod schema;
 
-pub use config::ModelConfig;
+pub use config::{BackboneFamily, ModelConfig};
 pub use schema::{parameter_specs, ParamKind, ParamSpec};
 
 /// The center head's outputs for one search crop (batch 1), row-major over the

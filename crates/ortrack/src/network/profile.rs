@@ -14,7 +14,9 @@
 //! BatchNorm2d and LayerNorm count 4 per element (thop's `count_normalization` for an
 //! affine norm); the attention products are functional `matmul` calls and are **not
 //! counted**; parameters are those of leaf modules, so the backbone's own
-//! `nn.Parameter`s `pos_embed_z` / `pos_embed_x` are not counted either.
+//! `nn.Parameter`s `pos_embed_z` / `pos_embed_x` (and EVA-02's `q_bias` / `v_bias`,
+//! parameters of the attention module, not of a leaf) are not counted either. The
+//! SwiGLU gate (`chunk`, SiLU, product) is element-wise and uncounted in both.
 
 use super::schema::{branch_out_channels, parameter_specs, ParamKind, HEAD_BRANCHES};
 use super::ModelConfig;
@@ -52,7 +54,7 @@ pub fn profile(cfg: &ModelConfig) -> Profile {
     let nz = cfg.num_template_tokens() as u64;
     let nx = cfg.num_search_tokens() as u64;
     let p = cfg.patch_size as u64;
-    let hidden = d * cfg.mlp_ratio as u64;
+    let (hidden, fc1) = (cfg.mlp_hidden() as u64, cfg.mlp_fc1_width() as u64);
     let cells = nx; // head maps: one output per search token
     let mut comps: Vec<ComponentProfile> = Vec::new();
     let mut push = |name: String, macs: u64| {
@@ -65,7 +67,7 @@ pub fn profile(cfg: &ModelConfig) -> Profile {
     push("patch_embed".into(), (nz + nx) * 3 * p * p * d);
     push("pos_embed".into(), 0);
     let attn_products = 2 * n * n * d; // q kᵀ and attn v over all heads
-    let block_linear = n * d * 3 * d + n * d * d + 2 * n * d * hidden;
+    let block_linear = n * d * 3 * d + n * d * d + n * d * fc1 + n * hidden * d;
     for i in 0..cfg.depth {
         push(format!("blocks.{i}"), block_linear + attn_products);
     }
@@ -93,13 +95,14 @@ pub fn profile(cfg: &ModelConfig) -> Profile {
             .find(|c| c.name == s.component)
             .expect("every spec has a component");
         c.params += s.numel() as u64;
-        if s.component != "pos_embed" {
+        let non_leaf = s.name.ends_with("attn.q_bias") || s.name.ends_with("attn.v_bias");
+        if s.component != "pos_embed" && !non_leaf {
             thop_params += s.numel() as u64;
         }
     }
     let params = comps.iter().map(|c| c.params).sum();
     let macs: u64 = comps.iter().map(|c| c.macs).sum();
-    let layer_norms = 2 * cfg.depth as u64 + 1;
+    let layer_norms = 2 * cfg.depth as u64 + u64::from(cfg.has_final_norm());
     let thop_macs =
         macs - cfg.depth as u64 * attn_products + 4 * layer_norms * n * d + 4 * head_bn_elems;
     Profile {
@@ -130,5 +133,26 @@ mod tests {
         // A block of ViT-tiny on 320 tokens: 141.6M linear + 39.3M attention MACs.
         assert_eq!(t.components[2].macs, 141_557_760 + 39_321_600);
         assert_eq!(t.components.len(), 2 + 12 + 1 + 3);
+    }
+
+    #[test]
+    fn eva_counts() {
+        let e = profile(&ModelConfig::ortrack_eva());
+        // 7,217,633 values in ortrack_eva.pth.tar - cls_token - ImageNet pos_embed
+        // - fc_norm (unused) - BN running stats (2 x 3 x 360) - 12 num_batches_tracked.
+        assert_eq!(
+            e.params,
+            7_217_633 - 192 - 257 * 192 - 2 * 192 - 2 * 3 * 360 - 12
+        );
+        assert_eq!(e.thop_params, e.params - 320 * 192 - 12 * 2 * 192);
+        // A block on 320 tokens: qkv 35.4M + proj 11.8M + fc1 62.9M + fc2 31.5M linear
+        // MACs, plus 39.3M in the two attention products.
+        assert_eq!(
+            e.components[2].macs,
+            320 * 192 * (576 + 192 + 1024) + 320 * 512 * 192 + 39_321_600
+        );
+        assert_eq!(e.components.len(), 2 + 12 + 1 + 3);
+        let s = profile(&ModelConfig::ortrack_d_eva());
+        assert!(s.macs < e.macs && s.params < e.params);
     }
 }

@@ -2,7 +2,7 @@
 //! reads, with its PyTorch key, shape and component. Used to validate checkpoints
 //! before building the model, to list unused checkpoint entries, and by `profile`.
 
-use super::ModelConfig;
+use super::{BackboneFamily, ModelConfig};
 
 /// What a tensor is to the network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -84,16 +84,36 @@ pub fn parameter_specs(cfg: &ModelConfig) -> Vec<ParamSpec> {
         Trainable,
         "pos_embed",
     );
-    let hidden = d * cfg.mlp_ratio;
+    let (hidden, fc1) = (cfg.mlp_hidden(), cfg.mlp_fc1_width());
+    let eva = cfg.family == BackboneFamily::Eva;
     for i in 0..cfg.depth {
         let comp = format!("blocks.{i}");
         let b = format!("backbone.blocks.{i}");
+        add(format!("{b}.norm1.weight"), vec![d], Trainable, &comp);
+        add(format!("{b}.norm1.bias"), vec![d], Trainable, &comp);
+        if eva {
+            // EVA-02: the qkv Linear has no bias; q and v have their own, k none.
+            add(format!("{b}.attn.q_bias"), vec![d], Trainable, &comp);
+            add(format!("{b}.attn.v_bias"), vec![d], Trainable, &comp);
+            add(
+                format!("{b}.attn.qkv.weight"),
+                vec![3 * d, d],
+                Trainable,
+                &comp,
+            );
+        } else {
+            add(
+                format!("{b}.attn.qkv.weight"),
+                vec![3 * d, d],
+                Trainable,
+                &comp,
+            );
+            add(format!("{b}.attn.qkv.bias"), vec![3 * d], Trainable, &comp);
+        }
         for (m, out, inp) in [
-            ("norm1", d, 0),
-            ("attn.qkv", 3 * d, d),
             ("attn.proj", d, d),
             ("norm2", d, 0),
-            ("mlp.fc1", hidden, d),
+            ("mlp.fc1", fc1, d),
             ("mlp.fc2", d, hidden),
         ] {
             let wshape = if inp == 0 { vec![out] } else { vec![out, inp] };
@@ -101,8 +121,10 @@ pub fn parameter_specs(cfg: &ModelConfig) -> Vec<ParamSpec> {
             add(format!("{b}.{m}.bias"), vec![out], Trainable, &comp);
         }
     }
-    add("backbone.norm.weight".into(), vec![d], Trainable, "norm");
-    add("backbone.norm.bias".into(), vec![d], Trainable, "norm");
+    if cfg.has_final_norm() {
+        add("backbone.norm.weight".into(), vec![d], Trainable, "norm");
+        add("backbone.norm.bias".into(), vec![d], Trainable, "norm");
+    }
     for br in HEAD_BRANCHES {
         let comp = format!("box_head.{br}");
         let mut cin = d;
@@ -160,5 +182,22 @@ mod tests {
             parameter_specs(&ModelConfig::ortrack_d_deit()).len() + 14,
             170
         );
+    }
+
+    #[test]
+    fn the_eva_checkpoint_sizes_are_reproduced() {
+        // ortrack_eva.pth.tar: 254 entries, 7,217,633 values = ours plus cls_token
+        // (192), the ImageNet pos_embed (257 x 192), fc_norm (2 x 192), all unused by
+        // the reference forward, and 12 num_batches_tracked (one value each).
+        for (cfg, entries, values) in [
+            (ModelConfig::ortrack_eva(), 254, 7_217_633),
+            (ModelConfig::ortrack_d_eva(), 176, 4_548_065),
+        ] {
+            let s = parameter_specs(&cfg);
+            let all: usize = s.iter().map(ParamSpec::numel).sum();
+            assert_eq!(all + 192 + 257 * 192 + 2 * 192 + 12, values);
+            assert_eq!(s.len() + 4 + 12, entries);
+            assert!(s.iter().all(|p| !p.name.starts_with("backbone.norm.")));
+        }
     }
 }

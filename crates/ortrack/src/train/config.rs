@@ -574,19 +574,32 @@ impl RunConfig {
     pub fn model_config(&self) -> Result<ModelConfig, String> {
         let b = &self.model.backbone;
         let ty = b.r#type.to_ascii_lowercase();
-        let base = if ty.contains("distill") || self.model.is_distill {
+        let distill = ty.contains("distill") || self.model.is_distill;
+        let sized = b.embed_dim.is_some() && b.depth.is_some() && b.num_heads.is_some();
+        let base = if ty.starts_with("eva") {
+            if !(ty.contains("tiny") && ty.contains("patch14")) && !sized {
+                return Err(format!(
+                    "MODEL.BACKBONE.TYPE `{}`: expected the EVA-02-tiny patch-14 backbone (eva02_tiny_patch14_224), or give EMBED_DIM, DEPTH and NUM_HEADS",
+                    b.r#type
+                ));
+            }
+            if distill {
+                ModelConfig::ortrack_d_eva()
+            } else {
+                ModelConfig::ortrack_eva()
+            }
+        } else if distill {
             ModelConfig::ortrack_d_deit()
-        } else if (ty.contains("tiny") && ty.contains("patch16"))
-            || (b.embed_dim.is_some() && b.depth.is_some() && b.num_heads.is_some())
-        {
+        } else if (ty.contains("tiny") && ty.contains("patch16")) || sized {
             ModelConfig::ortrack_deit()
         } else {
             return Err(format!(
-                "MODEL.BACKBONE.TYPE `{}`: expected a ViT/DeiT-tiny patch-16 backbone, or give EMBED_DIM, DEPTH and NUM_HEADS",
+                "MODEL.BACKBONE.TYPE `{}`: expected a ViT/DeiT-tiny patch-16 or EVA-02-tiny patch-14 backbone, or give EMBED_DIM, DEPTH and NUM_HEADS",
                 b.r#type
             ));
         };
         let cfg = ModelConfig {
+            family: base.family,
             embed_dim: b.embed_dim.unwrap_or(base.embed_dim),
             depth: b.depth.unwrap_or(base.depth),
             num_heads: b.num_heads.unwrap_or(base.num_heads),

@@ -1022,6 +1022,7 @@ pub(crate) mod tests {
 
     pub(crate) fn tiny_config() -> ModelConfig {
         ModelConfig {
+            family: Default::default(),
             embed_dim: 8,
             depth: 1,
             num_heads: 1,
