@@ -430,3 +430,47 @@ fn tracker_matches_the_reference_run_6_blocks() {
         tracking_check("eva6");
     }
 }
+
+/// ImageNet initialisation from the half-precision timm EVA-02-tiny file: the ORTrack
+/// checkpoints' backbones were built from it by the reference's own loading, so after
+/// our load every backbone tensor equals theirs bit for bit, except `pos_embed_z/x`
+/// (not in the file: they stay zero, as in the reference before its training).
+#[test]
+fn imagenet_init_from_the_timm_eva_file_reproduces_the_reference_load() {
+    let Some(dir) =
+        eva_dir("eva_parity::imagenet_init_from_the_timm_eva_file_reproduces_the_reference_load")
+    else {
+        return;
+    };
+    let file = Weights::load(dir.join("checkpoints/eva02_tiny_random.pth")).unwrap();
+    assert_eq!(file.len(), 162);
+    for model in ["eva12", "eva6"] {
+        let ckpt = Weights::load(checkpoint(&dir, model)).unwrap();
+        let cfg = ckpt.config().unwrap();
+        let varmap = candle_nn::VarMap::new();
+        let vb = candle_nn::VarBuilder::from_varmap(&varmap, candle_core::DType::F32, &Device::Cpu);
+        OrTrack::new(vb, &cfg).unwrap();
+        let vars = ortrack::train::trainer::named_vars(&varmap);
+        ortrack::train::init::init_fresh(&vars, 0).unwrap();
+        let n = ortrack::train::init::load_imagenet(
+            &vars,
+            &file,
+            ortrack::train::init::PosEmbedInit::Zero,
+        )
+        .unwrap();
+        // Patch embedding (2) + 13 tensors per block: two LayerNorms, q/v biases,
+        // qkv, proj, fc1, fc2 (weights and biases).
+        assert_eq!(n, 2 + 13 * cfg.depth, "{model}");
+        for (name, var) in &vars {
+            if !name.starts_with("backbone.") {
+                continue;
+            }
+            let got: Vec<f32> = var.flatten_all().unwrap().to_vec1().unwrap();
+            if name.contains("pos_embed") {
+                assert!(got.iter().all(|&v| v == 0.0), "{model} {name}");
+            } else {
+                assert_eq!(got, ckpt.get(name).unwrap().data, "{model} {name}");
+            }
+        }
+    }
+}

@@ -6,15 +6,20 @@
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
 use ortrack::model::{OrTrack, OrTrackOutput};
-use ortrack::network::{parameter_specs, ModelConfig, ParamKind};
+use ortrack::network::{parameter_specs, BackboneFamily, ModelConfig, ParamKind};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 /// The real op set (patch embedding, pre-norm blocks, 4-stage conv/BN head on a 4x4
 /// map) at reduced sizes so that a forward + backward takes milliseconds.
 fn tiny(depth: usize) -> ModelConfig {
+    tiny_of(BackboneFamily::Vit, depth)
+}
+
+/// [`tiny`] of either block family (EVA-02: q/v biases, SwiGLU, no final norm).
+fn tiny_of(family: BackboneFamily, depth: usize) -> ModelConfig {
     ModelConfig {
-        family: Default::default(),
+        family,
         embed_dim: 64,
         depth,
         num_heads: 2,
@@ -124,8 +129,8 @@ fn feeds_batch_norm(name: &str) -> bool {
     name.starts_with("box_head.conv") && name.ends_with(".0.bias") && !name.contains("conv5")
 }
 
-fn coverage(depth: usize) {
-    let cfg = tiny(depth);
+fn coverage(family: BackboneFamily, depth: usize) {
+    let cfg = tiny_of(family, depth);
     let dev = Device::Cpu;
     let vm = VarMap::new();
     let mut model = OrTrack::new(VarBuilder::from_varmap(&vm, DType::F32, &dev), &cfg).unwrap();
@@ -199,18 +204,55 @@ fn coverage(depth: usize) {
 
 #[test]
 fn every_trainable_parameter_gets_a_gradient_12_blocks() {
-    coverage(12);
+    coverage(BackboneFamily::Vit, 12);
 }
 
 #[test]
 fn every_trainable_parameter_gets_a_gradient_6_blocks() {
-    coverage(6);
+    coverage(BackboneFamily::Vit, 6);
+}
+
+#[test]
+fn every_trainable_eva_parameter_gets_a_gradient_12_blocks() {
+    coverage(BackboneFamily::Eva, 12);
+}
+
+#[test]
+fn every_trainable_eva_parameter_gets_a_gradient_6_blocks() {
+    coverage(BackboneFamily::Eva, 6);
 }
 
 #[test]
 fn gradients_match_finite_differences() {
+    finite_differences(
+        BackboneFamily::Vit,
+        &[
+            ("backbone.blocks.1.attn.qkv.weight", 1000),
+            ("backbone.blocks.1.mlp.fc1.bias", 11),
+            ("backbone.norm.bias", 9),
+        ],
+    );
+}
+
+#[test]
+fn eva_gradients_match_finite_differences() {
+    finite_differences(
+        BackboneFamily::Eva,
+        &[
+            ("backbone.blocks.1.attn.qkv.weight", 1000),
+            ("backbone.blocks.0.attn.q_bias", 7),
+            ("backbone.blocks.1.attn.v_bias", 30),
+            // Gate half (row 3) and value half (row 170 of 2 x 170) of the packed fc1.
+            ("backbone.blocks.0.mlp.fc1.weight", 3 * 64 + 5),
+            ("backbone.blocks.1.mlp.fc1.weight", 170 * 64 + 9),
+            ("backbone.blocks.1.mlp.fc2.weight", 77),
+        ],
+    );
+}
+
+fn finite_differences(family: BackboneFamily, backbone: &[(&str, usize)]) {
     // float64 so that central differences are accurate to ~1e-8 relative.
-    let cfg = tiny(2);
+    let cfg = tiny_of(family, 2);
     let dev = Device::Cpu;
     let vm = VarMap::new();
     let model = OrTrack::new(VarBuilder::from_varmap(&vm, DType::F64, &dev), &cfg).unwrap();
@@ -235,19 +277,19 @@ fn gradients_match_finite_differences() {
             model.forward(&z, &x).unwrap()
         };
         let grads = loss(&o, 1).backward().unwrap();
-        for (name, idx) in [
+        for &(name, idx) in [
             ("backbone.patch_embed.proj.weight", 77),
             ("backbone.pos_embed_z", 5),
-            ("backbone.blocks.1.attn.qkv.weight", 1000),
             ("backbone.blocks.0.norm1.weight", 3),
-            ("backbone.blocks.1.mlp.fc1.bias", 11),
-            ("backbone.norm.bias", 9),
             ("box_head.conv1_ctr.0.weight", 123),
             ("box_head.conv2_size.1.weight", 4),
             ("box_head.conv4_offset.1.bias", 2),
             ("box_head.conv5_size.bias", 1),
             ("box_head.conv5_offset.weight", 7),
-        ] {
+        ]
+        .iter()
+        .chain(backbone)
+        {
             let v = var(&vm, name);
             let analytic = grads
                 .get(v.as_tensor())

@@ -149,3 +149,67 @@ fn resumed_teacher_run_matches_and_a_student_distils_from_it() {
     let student = OrTrack::load(sdir.join("checkpoints/ep0001.safetensors"), &Device::Cpu).unwrap();
     assert_eq!(student.config().depth, 1);
 }
+
+/// The Eva family trains end to end: a 2-block EVA-02 teacher with ORR (m_C), then a
+/// 1-block D-Eva student distilled from it with AFKD, starting from the teacher's
+/// first block and head (the smoke run of the Eva issue).
+#[test]
+fn an_eva_teacher_trains_and_a_d_eva_student_distils_from_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("got10k");
+    write_got10k(&data, 2, 20);
+    // Patch 14 as EVA-02, on 28 / 56 px crops (2x2 + 4x4 tokens).
+    let eva = |extra: &[&str]| {
+        let mut set: Vec<String> = [
+            "MODEL.BACKBONE.TYPE=eva02_tiny_patch14_224",
+            "MODEL.BACKBONE.STRIDE=14",
+            "DATA.TEMPLATE.SIZE=28",
+            "DATA.SEARCH.SIZE=56",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        set.extend(extra.iter().map(|s| s.to_string()));
+        RunConfig::from_yaml(TINY, "tiny-eva", &set).unwrap()
+    };
+    let cfg = eva(&[]);
+    let model = cfg.model_config().unwrap();
+    assert_eq!(model.family, ortrack::network::BackboneFamily::Eva);
+    let tdir = tmp.path().join("teacher");
+    let s = session::train(&cfg, &options(&data, &tdir, None, false)).unwrap();
+    assert_eq!(s.global_step, 8);
+    assert!(curve(&tdir).iter().all(|(_, l, _)| l.is_finite()));
+    let teacher = tdir.join("checkpoints/ep0002.safetensors");
+    let w = Weights::load(&teacher).unwrap();
+    assert_eq!(w.config().unwrap(), model);
+    assert!(w.get("backbone.blocks.1.attn.q_bias").is_some());
+    assert!(w.get("backbone.norm.weight").is_none());
+
+    let scfg = eva(&[
+        "MODEL.BACKBONE.DEPTH=1",
+        "TRAIN.EPOCH=1",
+        "TRAIN.AFKD.KD=0.01",
+    ]);
+    let sdir = tmp.path().join("student");
+    let st = session::distill(
+        &scfg,
+        &options(&data, &sdir, None, false),
+        &teacher,
+        StudentInit::Teacher,
+    )
+    .unwrap();
+    assert_eq!(st.global_step, 4);
+    let text = std::fs::read_to_string(sdir.join("metrics.jsonl")).unwrap();
+    let first: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
+    assert!(first["loss_afkd"].as_f64().unwrap() > 0.0);
+    let student = OrTrack::load(sdir.join("checkpoints/ep0001.safetensors"), &Device::Cpu).unwrap();
+    assert_eq!(
+        student.config().family,
+        ortrack::network::BackboneFamily::Eva
+    );
+    assert_eq!(student.config().depth, 1);
+    // Both run on the fast engine too.
+    for ckpt in [teacher, sdir.join("checkpoints/ep0001.safetensors")] {
+        ortrack::engine::FastNetwork::load(&ckpt, 1).unwrap();
+    }
+}

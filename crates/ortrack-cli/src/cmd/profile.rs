@@ -52,13 +52,15 @@ pub fn run(args: Args) -> Result<()> {
         return Ok(());
     }
     println!(
-        "{what}: D={} depth={} heads={} patch={} template={} search={} head channels={}",
+        "{what}: {} family, D={} depth={} heads={} patch={} template={} search={} MLP hidden={} head channels={}",
+        cfg.family.as_str(),
         cfg.embed_dim,
         cfg.depth,
         cfg.num_heads,
         cfg.patch_size,
         cfg.template_size,
         cfg.search_size,
+        cfg.mlp_hidden(),
         cfg.head_channels
     );
     println!("{:<16} {:>12} {:>16}", "component", "params", "MACs/frame");
@@ -91,12 +93,17 @@ pub fn run(args: Args) -> Result<()> {
     );
     println!(
         "thop convention (paper Table 1): {:.3}M params, {:.3} GMac: thop sees nn.Module leaves only,\n\
-         so the attention matmuls ({:.3} GMac) and the backbone-level pos_embed_z/x ({} params)\n\
-         are not counted, while BatchNorm/LayerNorm add 4 ops per element.",
+         so the attention matmuls ({:.3} GMac) and the parameters held outside leaf modules\n\
+         ({} params: pos_embed_z/x{}) are not counted, while BatchNorm/LayerNorm add 4 ops per element.",
         p.thop_params as f64 / 1e6,
         p.thop_macs as f64 / 1e9,
         (cfg.depth * 2 * cfg.num_tokens() * cfg.num_tokens() * cfg.embed_dim) as f64 / 1e9,
-        p.params - p.thop_params
+        p.params - p.thop_params,
+        if cfg.family == ortrack::network::BackboneFamily::Eva {
+            ", EVA-02's attn.q_bias/v_bias"
+        } else {
+            ""
+        }
     );
     Ok(())
 }

@@ -665,7 +665,9 @@ fn is_state_dict(d: &[(Value, Value)]) -> bool {
 
 fn find_state_dict(root: &Value) -> Option<&[(Value, Value)]> {
     let Value::Dict(d) = root else { return None };
-    for key in ["net", "model", "state_dict"] {
+    // The tracker's `net`, then timm's wrappers in the order its EVA-02 filter
+    // unwraps them (`model_ema`, `model`, `module`, `state_dict`).
+    for key in ["net", "model_ema", "model", "module", "state_dict"] {
         if let Some((_, Value::Dict(sd))) = d
             .iter()
             .find(|(k, _)| matches!(k, Value::Str(s) if s == key))

@@ -731,6 +731,8 @@ mod tests {
             "ortrack_deit.yaml",
             "ortrack_vit.yaml",
             "ortrack_d_deit.yaml",
+            "ortrack_eva.yaml",
+            "ortrack_d_eva.yaml",
             "smoke.yaml",
             "smoke_distill.yaml",
         ] {
@@ -744,6 +746,41 @@ mod tests {
         assert_eq!(deit.train.lr_drop_epoch, 240);
         assert_eq!(deit.train.drop_path_rate, 0.0);
         assert_eq!(deit.data.train.datasets_name.len(), 4);
+    }
+
+    #[test]
+    fn eva_configs_describe_the_eva_networks() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        for (file, want) in [
+            ("configs/ortrack_eva.yaml", ModelConfig::ortrack_eva()),
+            ("configs/ortrack_d_eva.yaml", ModelConfig::ortrack_d_eva()),
+        ] {
+            let c = RunConfig::load(&root.join(file), &[]).unwrap();
+            assert_eq!(c.model_config().unwrap(), want, "{file}");
+            assert_eq!(c.train.drop_path_rate, 0.0, "{file}");
+        }
+        // The reference's own YAMLs (copied into the Eva fixtures) give the same networks.
+        if let Some(dir) = ortrack_testing::full_fixtures_dir() {
+            for (file, want) in [
+                ("eva02_tiny_patch14_224.yaml", ModelConfig::ortrack_eva()),
+                (
+                    "eva02_tiny_distilled_patch14_224.yaml",
+                    ModelConfig::ortrack_d_eva(),
+                ),
+            ] {
+                let c = RunConfig::load(&dir.join("eva/config").join(file), &[]).unwrap();
+                assert_eq!(c.model_config().unwrap(), want, "{file}");
+            }
+        }
+        let e = RunConfig::from_yaml(
+            "MODEL:\n  BACKBONE:\n    TYPE: eva02_base_patch16_224\n",
+            "t",
+            &[],
+        )
+        .unwrap()
+        .model_config()
+        .unwrap_err();
+        assert!(e.contains("EVA-02-tiny"), "{e}");
     }
 
     #[test]

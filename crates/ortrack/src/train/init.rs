@@ -6,10 +6,15 @@
 //!   PyTorch's default conv biases, BatchNorm weight 1 / bias 0, linear layers
 //!   timm-style truncated normal (std 0.02) with zero bias, LayerNorm 1 / 0,
 //!   `pos_embed_z/x` zero;
+//!   EVA-02 blocks follow timm's `Eva` init: `attn.proj` / `mlp.fc2` weights of block
+//!   `i` divided by `sqrt(2 (i + 1))`, `q_bias` / `v_bias` zero;
 //! - [`load_imagenet`]: patch embedding, the first `depth` blocks and the final
 //!   norm from a DeiT-tiny ImageNet checkpoint (keys without the `backbone.`
-//!   prefix), optionally `pos_embed_z/x` resized from its `pos_embed`
-//!   ([`resize_pos_embed`], bicubic as `F.interpolate`);
+//!   prefix), or from a timm EVA-02-tiny state dict read through
+//!   [`eva_imagenet_keys`] (the reference's `checkpoint_filter_fn`), optionally
+//!   `pos_embed_z/x` resized from its `pos_embed` ([`resize_pos_embed`], bicubic as
+//!   `F.interpolate`); the file's blocks past the model's depth are ignored, and
+//!   the log says how many;
 //! - [`load_from_network`]: the same names from another network's weights (a
 //!   student from its teacher's first blocks).
 
@@ -60,6 +65,7 @@ fn set(var: &Var, name: &str, data: Vec<f32>) -> Result<(), InitError> {
 pub fn init_fresh(vars: &[(String, Var)], seed: u64) -> Result<(), InitError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let trunc = Normal::new(0.0f64, 0.02).expect("valid normal");
+    let eva = vars.iter().any(|(n, _)| n.ends_with("attn.q_bias"));
     for (name, var) in vars {
         let dims = var.dims().to_vec();
         let n = var.elem_count();
@@ -86,12 +92,14 @@ pub fn init_fresh(vars: &[(String, Var)], seed: u64) -> Result<(), InitError> {
         } else if dims.len() == 1 {
             vec![0.0; n] // biases, norm shifts
         } else {
-            // Linear and patch-embedding weights: truncated normal at +-2 std.
+            // Linear and patch-embedding weights: truncated normal at +-2 std,
+            // EVA-02's residual projections rescaled by depth.
+            let scale = if eva { eva_residual_scale(name) } else { 1.0 };
             (0..n)
                 .map(|_| loop {
                     let v = trunc.sample(&mut rng);
                     if v.abs() <= 0.04 {
-                        break v as f32;
+                        break (v * scale) as f32;
                     }
                 })
                 .collect()
@@ -99,6 +107,72 @@ pub fn init_fresh(vars: &[(String, Var)], seed: u64) -> Result<(), InitError> {
         set(var, name, data)?;
     }
     Ok(())
+}
+
+/// `1 / sqrt(2 (i + 1))` for `backbone.blocks.{i}.attn.proj.weight` and
+/// `.mlp.fc2.weight` (timm `Eva.fix_init_weight`), else 1.
+fn eva_residual_scale(name: &str) -> f64 {
+    let Some(rest) = name.strip_prefix("backbone.blocks.") else {
+        return 1.0;
+    };
+    match rest.split_once('.') {
+        Some((i, "attn.proj.weight" | "mlp.fc2.weight")) => i
+            .parse::<usize>()
+            .map_or(1.0, |i| 1.0 / (2.0 * (i + 1) as f64).sqrt()),
+        _ => 1.0,
+    }
+}
+
+/// A timm EVA-02 state dict in the names of ORTrack's Eva backbone, as the
+/// reference's `checkpoint_filter_fn` maps it: rotary-embedding buffers dropped;
+/// `mlp.w12` -> `mlp.fc1`, `mlp.w3` -> `mlp.fc2`; separate `mlp.w1` / `mlp.w2` (gate /
+/// value) packed into `mlp.fc1` (gate first) where the reference would silently
+/// leave `fc1` at its random init; a masked-image-modelling file's `mask_token` /
+/// `lm_head.*` dropped and its `norm.*` read as `fc_norm.*`; the classifier `head.*`
+/// dropped. `mlp.ffn_ln` / `attn.inner_attn_ln` (sub-norms, absent in EVA-02-tiny,
+/// whose blocks have none) are kept under timm's new names and so are not loaded.
+pub fn eva_imagenet_keys(weights: &Weights) -> Weights {
+    let mim = weights.get("mask_token").is_some();
+    let mut out = Weights::from_tensors(weights.source(), Vec::new(), None);
+    for (key, t) in weights.iter() {
+        if key.contains("rope")
+            || key.starts_with("head.")
+            || (mim && (key == "mask_token" || key.starts_with("lm_head.")))
+        {
+            continue;
+        }
+        let mut k = key
+            .replace("mlp.ffn_ln", "mlp.norm")
+            .replace("attn.inner_attn_ln", "attn.norm")
+            .replace("mlp.w12", "mlp.fc1")
+            .replace("mlp.w3", "mlp.fc2");
+        if mim && k.starts_with("norm.") {
+            k = format!("fc_{k}");
+        }
+        out.insert(k, t.clone());
+    }
+    // Unpacked SwiGLU projections: gate (w1) then value (w2) rows, as the packed fc1.
+    let blocks: Vec<String> = out
+        .names()
+        .filter_map(|n| n.strip_suffix(".mlp.w1.weight").map(str::to_string))
+        .collect();
+    for b in blocks {
+        for part in ["weight", "bias"] {
+            let (g, v) = (format!("{b}.mlp.w1.{part}"), format!("{b}.mlp.w2.{part}"));
+            if let (Some(gt), Some(vt)) = (out.remove(&g), out.remove(&v)) {
+                if gt.shape[1..] == vt.shape[1..] {
+                    let mut shape = gt.shape.clone();
+                    shape[0] += vt.shape[0];
+                    let data = gt.data.iter().chain(&vt.data).copied().collect();
+                    out.insert(format!("{b}.mlp.fc1.{part}"), WeightTensor { shape, data });
+                } else {
+                    out.insert(g, gt);
+                    out.insert(v, vt);
+                }
+            }
+        }
+    }
+    out
 }
 
 /// Fan-in of the convolution whose bias is `bias_name`, if it is one.
@@ -127,6 +201,48 @@ pub fn load_imagenet(
     weights: &Weights,
     pos: PosEmbedInit,
 ) -> Result<usize, InitError> {
+    let eva_net = vars.iter().any(|(n, _)| n.ends_with("attn.q_bias"));
+    let eva_file = weights.names().any(|n| n.ends_with("attn.q_bias"));
+    if eva_net != eva_file {
+        let family = |eva: bool| if eva { "EVA-02" } else { "ViT/DeiT" };
+        return Err(InitError::Weights {
+            source_file: weights.source().to_string(),
+            message: format!(
+                "an ImageNet {} backbone for an ORTrack network of the {} family",
+                family(eva_file),
+                family(eva_net)
+            ),
+        });
+    }
+    let mapped;
+    let weights = if eva_file {
+        mapped = eva_imagenet_keys(weights);
+        &mapped
+    } else {
+        weights
+    };
+    let depth = vars
+        .iter()
+        .filter_map(|(n, _)| block_index(n.strip_prefix("backbone.")?))
+        .max()
+        .map_or(0, |i| i + 1);
+    let ignored: Vec<&str> = weights
+        .names()
+        .filter(|k| block_index(k).is_some_and(|i| i >= depth))
+        .collect();
+    if !ignored.is_empty() {
+        let blocks = ignored
+            .iter()
+            .filter_map(|k| block_index(k))
+            .max()
+            .unwrap_or(0)
+            + 1;
+        tracing::info!(
+            "{}: the network has {depth} blocks; blocks {depth}..{blocks} of the file ({} tensors) are ignored",
+            weights.source(),
+            ignored.len()
+        );
+    }
     let mut copied = 0;
     for (name, var) in vars {
         let Some(key) = name.strip_prefix("backbone.") else {
@@ -157,6 +273,11 @@ pub fn load_imagenet(
         copied += 1;
     }
     Ok(copied)
+}
+
+/// `i` of a `blocks.{i}.*` key.
+fn block_index(key: &str) -> Option<usize> {
+    key.strip_prefix("blocks.")?.split('.').next()?.parse().ok()
 }
 
 /// Copies every variable whose name is in `weights` with the same shape (a student
@@ -389,5 +510,92 @@ mod tests {
         assert!(v(&a[3].1).iter().all(|&x| x == 1.0));
         assert!(v(&a[4].1).iter().all(|x| x.abs() <= 0.04));
         assert!(v(&a[5].1).iter().all(|&x| x == 0.0));
+    }
+
+    fn wt(shape: &[usize], v: f32) -> WeightTensor {
+        WeightTensor {
+            shape: shape.to_vec(),
+            data: vec![v; shape.iter().product()],
+        }
+    }
+
+    #[test]
+    fn eva_keys_are_mapped_as_the_reference_filter_maps_them() {
+        let file = Weights::from_tensors(
+            "mim.pth",
+            vec![
+                ("mask_token".to_string(), wt(&[1, 1, 4], 0.0)),
+                ("lm_head.weight".to_string(), wt(&[8, 4], 0.0)),
+                ("norm.weight".to_string(), wt(&[4], 2.0)),
+                ("rope.freqs".to_string(), wt(&[2], 0.0)),
+                ("head.weight".to_string(), wt(&[10, 4], 0.0)),
+                ("blocks.0.mlp.w12.weight".to_string(), wt(&[6, 4], 1.0)),
+                ("blocks.0.mlp.w3.weight".to_string(), wt(&[4, 3], 3.0)),
+                ("blocks.1.mlp.w1.weight".to_string(), wt(&[3, 4], 4.0)),
+                ("blocks.1.mlp.w2.weight".to_string(), wt(&[3, 4], 5.0)),
+                ("blocks.1.mlp.w1.bias".to_string(), wt(&[3], 6.0)),
+                ("blocks.1.mlp.w2.bias".to_string(), wt(&[3], 7.0)),
+                ("blocks.1.attn.q_bias".to_string(), wt(&[4], 8.0)),
+            ],
+            None,
+        );
+        let m = eva_imagenet_keys(&file);
+        let mut names: Vec<&str> = m.names().collect();
+        names.sort_unstable();
+        assert_eq!(
+            names,
+            [
+                "blocks.0.mlp.fc1.weight",
+                "blocks.0.mlp.fc2.weight",
+                "blocks.1.attn.q_bias",
+                "blocks.1.mlp.fc1.bias",
+                "blocks.1.mlp.fc1.weight",
+                "fc_norm.weight",
+            ]
+        );
+        // w1 (gate) rows first, then w2 (value).
+        let fc1 = m.get("blocks.1.mlp.fc1.weight").unwrap();
+        assert_eq!(fc1.shape, [6, 4]);
+        assert_eq!((fc1.data[0], fc1.data[12]), (4.0, 5.0));
+        assert_eq!(
+            m.get("blocks.1.mlp.fc1.bias").unwrap().data,
+            [6.0, 6.0, 6.0, 7.0, 7.0, 7.0]
+        );
+    }
+
+    #[test]
+    fn eva_fresh_init_scales_the_residual_projections_by_depth() {
+        let vars = vec![
+            ("backbone.blocks.0.attn.q_bias".to_string(), var(&[64])),
+            (
+                "backbone.blocks.0.mlp.fc1.weight".to_string(),
+                var(&[64, 64]),
+            ),
+            (
+                "backbone.blocks.0.mlp.fc2.weight".to_string(),
+                var(&[64, 64]),
+            ),
+            (
+                "backbone.blocks.7.attn.proj.weight".to_string(),
+                var(&[64, 64]),
+            ),
+        ];
+        init_fresh(&vars, 1).unwrap();
+        let std = |x: &Var| -> f64 {
+            let v: Vec<f32> = x.flatten_all().unwrap().to_vec1().unwrap();
+            (v.iter().map(|&a| (a as f64).powi(2)).sum::<f64>() / v.len() as f64).sqrt()
+        };
+        let base = std(&vars[1].1);
+        // Truncation at 2 std leaves ~0.88 of the std; the ratios are what matter.
+        assert!((std(&vars[2].1) / base - 0.5f64.sqrt()).abs() < 0.05);
+        assert!((std(&vars[3].1) / base - 16f64.sqrt().recip()).abs() < 0.02);
+        assert!(std(&vars[0].1) == 0.0, "q_bias starts at zero");
+        // A ViT network keeps one std everywhere.
+        let vit = vec![(
+            "backbone.blocks.7.attn.proj.weight".to_string(),
+            var(&[64, 64]),
+        )];
+        init_fresh(&vit, 1).unwrap();
+        assert!((std(&vit[0].1) / base - 1.0).abs() < 0.05);
     }
 }
