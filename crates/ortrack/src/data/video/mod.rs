@@ -147,6 +147,26 @@ pub struct SourceFrame<'a> {
     pub file: Option<&'a Path>,
 }
 
+impl<'a> SourceFrame<'a> {
+    /// The frame numbered `*next`, which then advances: every source counts
+    /// its frames this way. `timestamp` maps the index to the frame's time.
+    fn numbered(
+        next: &mut usize,
+        timestamp: impl FnOnce(usize) -> Option<f64>,
+        image: &'a FrameBuf,
+        file: Option<&'a Path>,
+    ) -> Self {
+        let index = *next;
+        *next += 1;
+        Self {
+            index,
+            timestamp: timestamp(index),
+            image,
+            file,
+        }
+    }
+}
+
 /// Frames from a directory, a video file or a Y4M stream, in order.
 ///
 /// ```no_run
@@ -263,14 +283,14 @@ impl DirSource {
             .dir
             .load(index)
             .map_err(|source| VideoError::Frame { index, source })?;
-        self.next += 1;
         let image = self.image.insert(img);
-        Ok(Some(SourceFrame {
-            index,
-            timestamp: None,
+        let file = Some(self.dir.files()[index].as_path());
+        Ok(Some(SourceFrame::numbered(
+            &mut self.next,
+            |_| None,
             image,
-            file: Some(&self.dir.files()[index]),
-        }))
+            file,
+        )))
     }
 }
 
@@ -331,17 +351,16 @@ impl Y4mSource {
         };
         let rgb = rgb_buffer(&mut self.rgb, w, hh);
         colour::yuv420_to_rgb(&yuv, h.colour, rgb.as_raw_mut());
-        let index = self.next;
-        self.next += 1;
-        let timestamp = h
-            .frame_rate
-            .map(|(n, d)| index as f64 * d as f64 / n as f64);
-        Ok(Some(SourceFrame {
-            index,
+        let timestamp = |index: usize| {
+            h.frame_rate
+                .map(|(n, d)| index as f64 * d as f64 / n as f64)
+        };
+        Ok(Some(SourceFrame::numbered(
+            &mut self.next,
             timestamp,
-            image: rgb,
-            file: None,
-        }))
+            rgb,
+            None,
+        )))
     }
 }
 
@@ -517,15 +536,13 @@ impl Mp4Source {
                 if self.keep_planes {
                     std::mem::swap(&mut self.planes, &mut self.flushed_planes[i]);
                 }
-                let index = self.next;
-                self.next += 1;
-                let timestamp = self.reader.presentation_times.get(index).copied();
-                return Ok(Some(SourceFrame {
-                    index,
-                    timestamp,
-                    image: &self.flushed[i],
-                    file: None,
-                }));
+                let times = &self.reader.presentation_times;
+                return Ok(Some(SourceFrame::numbered(
+                    &mut self.next,
+                    |index| times.get(index).copied(),
+                    &self.flushed[i],
+                    None,
+                )));
             }
             let more = self
                 .reader
@@ -591,15 +608,13 @@ impl Mp4Source {
             self.sample_index += 1;
             if got {
                 let img = self.rgb.as_ref().expect("converted");
-                let index = self.next;
-                self.next += 1;
-                let timestamp = self.reader.presentation_times.get(index).copied();
-                return Ok(Some(SourceFrame {
-                    index,
-                    timestamp,
-                    image: img,
-                    file: None,
-                }));
+                let times = &self.reader.presentation_times;
+                return Ok(Some(SourceFrame::numbered(
+                    &mut self.next,
+                    |index| times.get(index).copied(),
+                    img,
+                    None,
+                )));
             }
         }
     }
