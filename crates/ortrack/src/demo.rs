@@ -12,18 +12,18 @@
 //! for every tracker, so neither tracker reaches 100 % on an occluded sequence.
 
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
-use image::RgbImage;
 use serde::Serialize;
 
 use crate::backend::LoadError;
 use crate::data::draw::{draw_box, draw_label};
 use crate::data::synth::{self, OcclusionLevel, SynthConfig, SynthError, SynthFrame};
-use crate::data::{Frame, FrameBuf, FrameWriter, FrameWriterError, FrameWriterOptions};
+use crate::data::video::{Frames, SourceFrame, VideoError};
+use crate::data::{FrameBuf, FrameWriter, FrameWriterError, FrameWriterOptions};
 use crate::eval::metrics::{self, BBox, MetricsError, Protocol, Scores};
 use crate::network::TrackingNetwork;
-use crate::tracker::{Tracker, TrackerError, TrackerParams};
+use crate::tracker::run::{self as track_loop, RunOptions, TrackError};
+use crate::tracker::{Tracker, TrackerParams};
 
 /// Seed of the demo sequence (disjoint from the bundled model's training seed
 /// and from the benchmark preset's 20250611).
@@ -49,7 +49,7 @@ pub enum DemoError {
         frame: usize,
         /// What the tracker reported.
         #[source]
-        source: TrackerError,
+        source: TrackError,
     },
     /// The network could not be built.
     #[error("building the network: {0}")]
@@ -68,6 +68,12 @@ pub enum DemoError {
         #[source]
         source: MetricsError,
     },
+    /// A signal stopped the run ([`crate::cancel`]).
+    #[error(transparent)]
+    Interrupted(#[from] crate::cancel::Interrupted),
+    /// The tracking loop stopped for another reason (its sink failed).
+    #[error(transparent)]
+    Run(track_loop::RunError),
     /// Writing an output file failed.
     #[error("writing {path}: {reason}")]
     Write {
@@ -133,51 +139,88 @@ impl TrackedSequence {
     }
 }
 
-/// Tracks `frames` with `network` under `params`, initialised on frame 0's
-/// ground truth.
-pub fn track_frames(
+/// Rendered frames as the tracking loop reads them: each frame's pixels (the
+/// image moved, not copied) with its ground truth ([`gt_box`]).
+struct SynthFrames<I> {
+    frames: I,
+    image: Option<FrameBuf>,
+}
+
+impl<I: Iterator<Item = SynthFrame>> Frames for SynthFrames<I> {
+    fn next_frame(&mut self) -> Result<Option<SourceFrame<'_>>, VideoError> {
+        let Some(f) = self.frames.next() else {
+            return Ok(None);
+        };
+        let ground_truth = Some(gt_box(&f));
+        let index = f.index;
+        let image = self.image.insert(FrameBuf::from(f.image));
+        Ok(Some(SourceFrame {
+            index,
+            timestamp: None,
+            image,
+            file: None,
+            ground_truth,
+        }))
+    }
+}
+
+/// Tracks `frames` (a sequence from its frame 0) with `network` under
+/// `params` in the library's tracking loop ([`crate::tracker::run`]),
+/// initialised on the first frame's ground truth. `on_frame` sees each frame
+/// (its [`SourceFrame::ground_truth`] is the frame's [`gt_box`]) with the
+/// tracker's box.
+pub fn track_frames<I>(
     name: &str,
     network: Box<dyn TrackingNetwork>,
     params: TrackerParams,
-    frames: impl IntoIterator<Item = SynthFrame>,
-    mut on_frame: impl FnMut(&SynthFrame, &BBox),
-) -> Result<TrackedSequence, DemoError> {
-    let mut tracker = Tracker::new(network, params).map_err(|source| DemoError::Track {
+    frames: I,
+    mut on_frame: impl FnMut(&SourceFrame<'_>, &BBox),
+) -> Result<TrackedSequence, DemoError>
+where
+    I: IntoIterator<Item = SynthFrame>,
+    I::IntoIter: Send,
+{
+    let track_err = |frame, source| DemoError::Track {
         sequence: name.to_string(),
-        frame: 0,
+        frame,
         source,
-    })?;
+    };
+    let mut tracker =
+        Tracker::new(network, params).map_err(|e| track_err(0, Box::new(e) as TrackError))?;
     let mut seq = TrackedSequence {
         name: name.to_string(),
         gt: Vec::new(),
         boxes: Vec::new(),
         times: Vec::new(),
     };
-    for f in frames {
-        let gt = gt_box(&f);
-        let img = &f.image;
-        let view = Frame::packed(img.as_raw(), img.width() as usize, img.height() as usize)
-            .expect("an RgbImage is a packed RGB buffer");
-        let err = |source| DemoError::Track {
-            sequence: name.to_string(),
-            frame: f.index,
-            source,
-        };
-        let t0 = Instant::now();
-        let b = if f.index == 0 {
-            if !metrics::is_valid_gt(&gt) {
-                return Err(DemoError::NoInitialBox(name.to_string()));
-            }
-            tracker.initialize(&view, gt).map_err(err)?;
-            gt
-        } else {
-            tracker.track(&view).map_err(err)?.bbox
-        };
-        seq.times.push(t0.elapsed().as_secs_f64());
-        on_frame(&f, &b);
-        seq.gt.push(gt);
-        seq.boxes.push(b);
+    let mut frames = frames.into_iter().peekable();
+    let Some(first) = frames.peek() else {
+        return Ok(seq);
+    };
+    let init = gt_box(first);
+    if !metrics::is_valid_gt(&init) {
+        return Err(DemoError::NoInitialBox(name.to_string()));
     }
+    let mut source = SynthFrames {
+        frames,
+        image: None,
+    };
+    let opts = RunOptions {
+        init,
+        ..RunOptions::default()
+    };
+    track_loop::run(&mut source, &mut tracker, &opts, |r, f| {
+        on_frame(f, &r.bbox);
+        seq.gt.push(f.ground_truth.unwrap_or([f64::NAN; 4]));
+        seq.boxes.push(r.bbox);
+        seq.times.push(r.seconds);
+        Ok(())
+    })
+    .map_err(|e| match e {
+        track_loop::RunError::Tracker { frame, source, .. } => track_err(frame, source),
+        track_loop::RunError::Interrupted(i) => DemoError::Interrupted(i),
+        e => DemoError::Run(e),
+    })?;
     Ok(seq)
 }
 
@@ -267,17 +310,16 @@ pub const TRACKER_COLOUR: [u8; 3] = [255, 40, 40];
 
 /// Halves an image (2x2 box filter, rounded; an odd last row or column is
 /// dropped).
-pub fn half_size(img: &RgbImage) -> FrameBuf {
-    let (w, h) = ((img.width() / 2).max(1), (img.height() / 2).max(1));
-    let mut out = Vec::with_capacity(3 * (w * h) as usize);
+pub fn half_size(img: &FrameBuf) -> FrameBuf {
+    let view = img.view();
+    let (iw, ih) = (img.width(), img.height());
+    let (w, h) = ((iw / 2).max(1), (ih / 2).max(1));
+    let mut out = Vec::with_capacity(3 * w * h);
     for y in 0..h {
         for x in 0..w {
             let mut s = [0u32; 3];
             for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                let p = img.get_pixel(
-                    (2 * x + dx).min(img.width() - 1),
-                    (2 * y + dy).min(img.height() - 1),
-                );
+                let p = view.pixel((2 * x + dx).min(iw - 1), (2 * y + dy).min(ih - 1));
                 for c in 0..3 {
                     s[c] += p[c] as u32;
                 }
@@ -285,7 +327,7 @@ pub fn half_size(img: &RgbImage) -> FrameBuf {
             out.extend(s.map(|v| ((v + 2) / 4) as u8));
         }
     }
-    FrameBuf::from_raw(out, w as usize, h as usize).expect("the buffer has w * h * 3 bytes")
+    FrameBuf::from_raw(out, w, h).expect("the buffer has w * h * 3 bytes")
 }
 
 /// A video of a run for `demo.gif` / `demo.mp4`: every `stride`-th frame (at half
@@ -316,18 +358,21 @@ impl AnnotatedRun {
         })
     }
 
-    /// Adds frame `f` with the tracker's box `b` (if it is a kept frame).
-    pub fn add(&mut self, f: &SynthFrame, b: &BBox) -> Result<(), DemoError> {
+    /// Adds frame `f` (as [`track_frames`] hands it over) with the tracker's
+    /// box `b` (if it is a kept frame); the ground-truth box is
+    /// `f.ground_truth`, none drawn where it is `None` or `NaN`.
+    pub fn add(&mut self, f: &SourceFrame<'_>, b: &BBox) -> Result<(), DemoError> {
         if !f.index.is_multiple_of(self.stride) {
             return Ok(());
         }
         let (mut img, k) = if self.half {
-            (half_size(&f.image), 0.5)
+            (half_size(f.image), 0.5)
         } else {
-            (FrameBuf::from(f.image.clone()), 1.0)
+            (f.image.clone(), 1.0)
         };
         let scaled = |b: &BBox| b.map(|v| v * k);
-        draw_box(&mut img, scaled(&gt_box(f)), GT_COLOUR, 1);
+        let gt = f.ground_truth.unwrap_or([f64::NAN; 4]);
+        draw_box(&mut img, scaled(&gt), GT_COLOUR, 1);
         draw_box(&mut img, scaled(b), TRACKER_COLOUR, 2);
         draw_label(&mut img, 4, 4, &format!("#{}", f.index), [255, 255, 255], 2);
         let name = format!("{:06}", f.index);
@@ -354,8 +399,8 @@ mod tests {
 
     #[test]
     fn half_size_averages_two_by_two_blocks() {
-        let img = RgbImage::from_fn(4, 2, |x, _| image::Rgb([(x * 10) as u8, 0, 255]));
-        let h = half_size(&img);
+        let img = image::RgbImage::from_fn(4, 2, |x, _| image::Rgb([(x * 10) as u8, 0, 255]));
+        let h = half_size(&FrameBuf::from(img));
         assert_eq!((h.width(), h.height()), (2, 1));
         assert_eq!(h.view().pixel(0, 0), [5, 0, 255]);
         assert_eq!(h.view().pixel(1, 0), [25, 0, 255]);

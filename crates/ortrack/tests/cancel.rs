@@ -10,6 +10,7 @@ use ortrack::eval::datasets::Sequence;
 use ortrack::eval::metrics::BBox;
 use ortrack::eval::results::read_boxes;
 use ortrack::eval::runner::{run_benchmark, RunError, SequenceTracker, TrackError};
+use ortrack::tracker::Prediction;
 
 static CALLS: AtomicUsize = AtomicUsize::new(0);
 
@@ -21,11 +22,14 @@ impl SequenceTracker for Still {
         self.0 = bbox;
         Ok(())
     }
-    fn track(&mut self, _: &Frame<'_>) -> Result<BBox, TrackError> {
+    fn track(&mut self, _: &Frame<'_>) -> Result<Prediction, TrackError> {
         if CALLS.fetch_add(1, Ordering::SeqCst) + 1 == 5 {
             ortrack::cancel::request(15);
         }
-        Ok(self.0)
+        Ok(Prediction {
+            bbox: self.0,
+            score: 1.0,
+        })
     }
 }
 

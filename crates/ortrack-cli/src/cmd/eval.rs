@@ -6,10 +6,8 @@ use std::path::PathBuf;
 use anyhow::{anyhow, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use ortrack::backend::EngineKind;
-use ortrack::data::Frame;
 use ortrack::eval::datasets::{self, same_sequence, BenchmarkKind, LoadOptions};
-use ortrack::eval::metrics::BBox;
-use ortrack::eval::runner::{run_benchmark, SequenceTracker, TrackError};
+use ortrack::eval::runner::{run_benchmark, TrackError};
 use ortrack::network::TrackingNetwork;
 use ortrack::tracker::Tracker;
 
@@ -46,18 +44,6 @@ pub struct Args {
     /// The tracker's state-update guards.
     #[command(flatten)]
     pub tracker: crate::cmd::TrackerArgs,
-}
-
-/// The online tracker as the runner drives it.
-struct EvalTracker(Tracker<Box<dyn TrackingNetwork>>);
-
-impl SequenceTracker for EvalTracker {
-    fn initialize(&mut self, frame: &Frame<'_>, bbox: BBox) -> Result<(), TrackError> {
-        Ok(self.0.initialize(frame, bbox)?)
-    }
-    fn track(&mut self, frame: &Frame<'_>) -> Result<BBox, TrackError> {
-        Ok(self.0.track(frame)?.bbox)
-    }
 }
 
 /// Runs `ortrack eval`.
@@ -107,9 +93,9 @@ pub fn run(args: Args) -> Result<()> {
         &sequences,
         &args.output,
         jobs,
-        || -> Result<EvalTracker, TrackError> {
+        || -> Result<Tracker<Box<dyn TrackingNetwork>>, TrackError> {
             let net = ortrack::backend::network_from_weights(&weights, engine, threads)?;
-            Ok(EvalTracker(Tracker::new(net, params)?))
+            Ok(Tracker::new(net, params)?)
         },
         Some(&bar),
     )?;

@@ -305,12 +305,12 @@ pub fn run(args: Args) -> Result<()> {
     })?);
     let (mut tracked, mut track_secs) = (0usize, 0.0f64);
     let mut timestamps = Vec::new();
-    let result = ortrack::tracker::run::run(&mut source, &mut tracker, &opts, |r, frame, file| {
-        let name = file.map_or_else(
+    let result = ortrack::tracker::run::run(&mut source, &mut tracker, &opts, |r, f| {
+        let name = f.file.map_or_else(
             || PathBuf::from(format!("{:06}", r.index)),
             Path::to_path_buf,
         );
-        out.record(r, frame, &name, timed)?;
+        out.record(r, f.image, &name, timed)?;
         if args.json {
             timestamps.push((r.index, r.timestamp));
         }

@@ -104,6 +104,18 @@ impl FrameDir {
         })
     }
 
+    /// Frames listed elsewhere (a benchmark's sequence table), in the order
+    /// given; [`Self::dir`] is the first file's folder. The files are not
+    /// checked here: one that is missing fails when it is loaded.
+    pub fn from_files(files: Vec<PathBuf>) -> Self {
+        let dir = files
+            .first()
+            .and_then(|f| f.parent())
+            .map(Path::to_path_buf)
+            .unwrap_or_default();
+        Self { dir, files }
+    }
+
     /// The directory.
     pub fn dir(&self) -> &Path {
         &self.dir
@@ -119,7 +131,7 @@ impl FrameDir {
         self.files.len()
     }
 
-    /// Whether there are no frames (never true for an opened directory).
+    /// Whether there are no frames (never true for a directory [`Self::open`]ed).
     pub fn is_empty(&self) -> bool {
         self.files.is_empty()
     }

@@ -11,4 +11,4 @@ pub mod video;
 pub use frame::{Frame, FrameBuf, FrameError};
 pub use frame_dir::{FrameDir, FrameDirError};
 pub use frame_writer::{FrameWriter, FrameWriterError, FrameWriterOptions};
-pub use video::{FrameSource, SourceFrame, VideoError};
+pub use video::{FrameSource, Frames, SourceFrame, VideoError};

@@ -2,11 +2,11 @@
 //! in parallel across sequences, results in the pytracking layout
 //! (`<seq>.txt` tab-separated boxes, `<seq>_time.txt` seconds per frame),
 //! written atomically; sequences already complete are skipped, so an
-//! interrupted run resumes where it stopped.
+//! interrupted run resumes where it stopped. Each sequence is tracked by the
+//! library's one tracking loop, [`crate::tracker::run`].
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
-use std::time::Instant;
 
 use indicatif::ProgressBar;
 use rayon::prelude::*;
@@ -16,19 +16,10 @@ use super::metrics::BBox;
 use super::results::{
     format_boxes, format_times, read_boxes, read_numbers, write_atomic, BoxFileError,
 };
-use crate::data::{Frame, FrameBuf};
-
-/// Error type trackers report through [`SequenceTracker`].
-pub type TrackError = Box<dyn std::error::Error + Send + Sync>;
-
-/// What the runner needs from a tracker: start on a frame with a box, then
-/// one box per following frame.
-pub trait SequenceTracker {
-    /// Starts tracking the target `bbox` (`[x, y, w, h]`) in `frame`.
-    fn initialize(&mut self, frame: &Frame<'_>, bbox: BBox) -> Result<(), TrackError>;
-    /// The target's box in the next frame.
-    fn track(&mut self, frame: &Frame<'_>) -> Result<BBox, TrackError>;
-}
+use crate::data::video::{DirSource, VideoError};
+use crate::data::FrameDir;
+use crate::tracker::run::{self as track_loop, RunOptions};
+pub use crate::tracker::run::{SequenceTracker, TrackError};
 
 /// Failure of an evaluation run.
 #[derive(Debug, thiserror::Error)]
@@ -136,30 +127,32 @@ pub fn track_sequence<T: SequenceTracker>(
     }
     let mut boxes = Vec::with_capacity(seq.frames.len());
     let mut times = Vec::with_capacity(seq.frames.len());
-    for (i, path) in seq.frames.iter().enumerate() {
-        crate::cancel::check()?;
-        let img = FrameBuf::load(path).map_err(|source| RunError::Frame {
-            sequence: seq.name.clone(),
-            source,
-        })?;
-        let frame = img.view();
-        let t0 = Instant::now();
-        let tracker_err = |source| RunError::Tracker {
-            sequence: seq.name.clone(),
-            frame: i + 1,
-            source,
-        };
-        if i == 0 {
-            tracker.initialize(&frame, init).map_err(tracker_err)?;
-            boxes.push(init);
-        } else {
-            boxes.push(tracker.track(&frame).map_err(tracker_err)?);
-        }
-        times.push(t0.elapsed().as_secs_f64());
+    let mut source = DirSource::new(FrameDir::from_files(seq.frames.clone()));
+    let opts = RunOptions {
+        init,
+        ..RunOptions::default()
+    };
+    track_loop::run(&mut source, tracker, &opts, |r, _| {
+        boxes.push(r.bbox);
+        times.push(r.seconds);
         if let Some(p) = progress {
             p.inc(1);
         }
-    }
+        Ok(())
+    })
+    .map_err(|e| match e {
+        track_loop::RunError::Source(VideoError::Frame { source, .. }) => RunError::Frame {
+            sequence: seq.name.clone(),
+            source,
+        },
+        track_loop::RunError::Tracker { frame, source, .. } => RunError::Tracker {
+            sequence: seq.name.clone(),
+            frame: frame + 1,
+            source,
+        },
+        track_loop::RunError::Interrupted(i) => RunError::Interrupted(i),
+        e => seq_err(e.to_string()),
+    })?;
     Ok((boxes, times))
 }
 
@@ -233,6 +226,8 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::data::Frame;
+    use crate::tracker::Prediction;
     use std::sync::atomic::{AtomicUsize, Ordering};
 
     /// A tracker that predicts the init box shifted by one pixel per frame,
@@ -247,13 +242,16 @@ mod tests {
             self.b = bbox;
             Ok(())
         }
-        fn track(&mut self, f: &Frame<'_>) -> Result<BBox, TrackError> {
+        fn track(&mut self, f: &Frame<'_>) -> Result<Prediction, TrackError> {
             self.calls.fetch_add(1, Ordering::SeqCst);
             if f.row(0)[..3] == [255, 0, 0] {
                 return Err("red frame".into());
             }
             self.b[0] += 1.0;
-            Ok(self.b)
+            Ok(Prediction {
+                bbox: self.b,
+                score: 1.0,
+            })
         }
     }
 

@@ -1,6 +1,10 @@
-//! The tracking loop that front ends call: frames from a [`FrameSource`] in,
-//! one [`FrameRecord`] (box, confidence, times) per frame out, handed to a
-//! sink that writes or draws it.
+//! The tracking loop that every front end calls (`ortrack track`, the
+//! evaluation runner [`crate::eval::runner`], the demo [`crate::demo`]):
+//! frames from a [`Frames`] source in (a [`crate::data::FrameSource`], a
+//! benchmark sequence's files, frames rendered in memory), one
+//! [`FrameRecord`] (box, confidence, times) per frame out, handed to a sink
+//! that writes, draws or collects it. The loop polls [`crate::cancel`]
+//! before each frame.
 //!
 //! Two pacing modes:
 //! - **every frame** (the default): each frame is tracked, as fast as the
@@ -18,10 +22,40 @@ use std::path::{Path, PathBuf};
 use std::sync::{Condvar, Mutex};
 use std::time::{Duration, Instant};
 
-use super::{Tracker, TrackerError};
-use crate::data::video::{FrameSource, VideoError};
-use crate::data::FrameBuf;
+use super::{Prediction, StepTiming, Tracker};
+use crate::data::video::{Frames, SourceFrame, VideoError};
+use crate::data::{Frame, FrameBuf};
 use crate::network::TrackingNetwork;
+
+/// Error type trackers report through [`SequenceTracker`].
+pub type TrackError = Box<dyn std::error::Error + Send + Sync>;
+
+/// What the loop drives: start on a frame with a box, then one prediction
+/// per following frame. [`Tracker`] is the tracker; tests use stand-ins.
+pub trait SequenceTracker {
+    /// Starts tracking the target `bbox` (`[x, y, w, h]`) in `frame`.
+    fn initialize(&mut self, frame: &Frame<'_>, bbox: [f64; 4]) -> Result<(), TrackError>;
+    /// The target's box and confidence in the next frame.
+    fn track(&mut self, frame: &Frame<'_>) -> Result<Prediction, TrackError>;
+    /// Where the last [`Self::track`] spent its time (zero if not measured).
+    fn last_timing(&self) -> StepTiming {
+        StepTiming::default()
+    }
+}
+
+impl<N: TrackingNetwork> SequenceTracker for Tracker<N> {
+    fn initialize(&mut self, frame: &Frame<'_>, bbox: [f64; 4]) -> Result<(), TrackError> {
+        Ok(Tracker::initialize(self, frame, bbox)?)
+    }
+
+    fn track(&mut self, frame: &Frame<'_>) -> Result<Prediction, TrackError> {
+        Ok(Tracker::track(self, frame)?)
+    }
+
+    fn last_timing(&self) -> StepTiming {
+        Tracker::last_timing(self)
+    }
+}
 
 /// How to run.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -79,7 +113,7 @@ pub struct RunSummary {
     pub tracked: usize,
     /// Real-time mode: frames dropped because the tracker was busy.
     pub dropped: usize,
-    /// Time in [`Tracker::track`].
+    /// Time in [`SequenceTracker::track`].
     pub track_time: Duration,
     /// Of which the network's forward passes.
     pub network: Duration,
@@ -107,7 +141,7 @@ pub enum RunError {
         /// Its file, for a frames directory.
         file: Option<PathBuf>,
         /// Why.
-        source: TrackerError,
+        source: TrackError,
     },
     /// The source has fewer frames than `init_frame + 1`.
     #[error("--init-frame {init_frame}: the source has only {frames} frame(s)")]
@@ -126,17 +160,21 @@ pub enum RunError {
     Interrupted(#[from] crate::cancel::Interrupted),
 }
 
-/// Where records go: called once per record with the frame it was made on
-/// (and the frame's file, for a frames directory).
+/// What a sink returns: an error stops the run ([`RunError::Sink`]).
 pub type SinkResult = Result<(), Box<dyn std::error::Error + Send + Sync>>;
 
-/// Runs `tracker` over `source` with `opts`, calling `sink` for each record.
-pub fn run<N: TrackingNetwork>(
-    source: &mut FrameSource,
-    tracker: &mut Tracker<N>,
+/// Runs `tracker` over `source` with `opts`, calling `sink` once per record
+/// with the frame it was made on (its pixels, file, ground truth).
+pub fn run<S, T>(
+    source: &mut S,
+    tracker: &mut T,
     opts: &RunOptions,
-    sink: impl FnMut(&FrameRecord, &FrameBuf, Option<&Path>) -> SinkResult,
-) -> Result<RunSummary, RunError> {
+    sink: impl FnMut(&FrameRecord, &SourceFrame<'_>) -> SinkResult,
+) -> Result<RunSummary, RunError>
+where
+    S: Frames + Send + ?Sized,
+    T: SequenceTracker + ?Sized,
+{
     if opts.realtime {
         run_realtime(source, tracker, opts, sink)
     } else {
@@ -145,8 +183,8 @@ pub fn run<N: TrackingNetwork>(
 }
 
 /// Initialises or tracks on one frame; updates `summary`.
-fn step<N: TrackingNetwork>(
-    tracker: &mut Tracker<N>,
+fn step<T: SequenceTracker + ?Sized>(
+    tracker: &mut T,
     opts: &RunOptions,
     summary: &mut RunSummary,
     index: usize,
@@ -160,12 +198,12 @@ fn step<N: TrackingNetwork>(
     };
     let t = Instant::now();
     if summary.frames == 0 {
-        tracker.initialize(&image.view(), opts.init).map_err(fail)?;
+        SequenceTracker::initialize(tracker, &image.view(), opts.init).map_err(fail)?;
         return Ok((opts.init, 1.0, t.elapsed().as_secs_f64()));
     }
-    let p = tracker.track(&image.view()).map_err(fail)?;
+    let p = SequenceTracker::track(tracker, &image.view()).map_err(fail)?;
     let dt = t.elapsed();
-    let timing = tracker.last_timing();
+    let timing = SequenceTracker::last_timing(tracker);
     summary.tracked += 1;
     summary.track_time += dt;
     summary.network += timing.network;
@@ -173,12 +211,16 @@ fn step<N: TrackingNetwork>(
     Ok((p.bbox, p.score, dt.as_secs_f64()))
 }
 
-fn run_every_frame<N: TrackingNetwork>(
-    source: &mut FrameSource,
-    tracker: &mut Tracker<N>,
+fn run_every_frame<S, T>(
+    source: &mut S,
+    tracker: &mut T,
     opts: &RunOptions,
-    mut sink: impl FnMut(&FrameRecord, &FrameBuf, Option<&Path>) -> SinkResult,
-) -> Result<RunSummary, RunError> {
+    mut sink: impl FnMut(&FrameRecord, &SourceFrame<'_>) -> SinkResult,
+) -> Result<RunSummary, RunError>
+where
+    S: Frames + ?Sized,
+    T: SequenceTracker + ?Sized,
+{
     let mut summary = RunSummary::default();
     let mut seen = 0;
     loop {
@@ -205,7 +247,7 @@ fn run_every_frame<N: TrackingNetwork>(
             is_init: summary.frames == 0,
         };
         summary.frames += 1;
-        sink(&record, f.image, f.file).map_err(RunError::Sink)?;
+        sink(&record, &f).map_err(RunError::Sink)?;
     }
     if summary.frames == 0 {
         return Err(RunError::NoInitFrame {
@@ -223,6 +265,7 @@ struct Slot {
     arrived: Instant,
     image: FrameBuf,
     file: Option<PathBuf>,
+    ground_truth: Option<[f64; 4]>,
 }
 
 #[derive(Default)]
@@ -249,12 +292,16 @@ fn copy_into(dst: &mut Option<FrameBuf>, src: &FrameBuf) -> FrameBuf {
     }
 }
 
-fn run_realtime<N: TrackingNetwork>(
-    source: &mut FrameSource,
-    tracker: &mut Tracker<N>,
+fn run_realtime<S, T>(
+    source: &mut S,
+    tracker: &mut T,
     opts: &RunOptions,
-    mut sink: impl FnMut(&FrameRecord, &FrameBuf, Option<&Path>) -> SinkResult,
-) -> Result<RunSummary, RunError> {
+    mut sink: impl FnMut(&FrameRecord, &SourceFrame<'_>) -> SinkResult,
+) -> Result<RunSummary, RunError>
+where
+    S: Frames + Send + ?Sized,
+    T: SequenceTracker + ?Sized,
+{
     let shared = Mutex::new(Shared::default());
     let ready = Condvar::new();
     let paced = !source.is_stream();
@@ -303,6 +350,7 @@ fn run_realtime<N: TrackingNetwork>(
                         arrived: Instant::now(),
                         image,
                         file: f.file.map(Path::to_path_buf),
+                        ground_truth: f.ground_truth,
                     });
                     drop(s);
                     ready.notify_one();
@@ -354,7 +402,14 @@ fn run_realtime<N: TrackingNetwork>(
                     is_init: summary.frames == 0,
                 };
                 summary.frames += 1;
-                sink(&record, &slot.image, file).map_err(RunError::Sink)?;
+                let frame = SourceFrame {
+                    index: slot.index,
+                    timestamp: slot.timestamp,
+                    image: &slot.image,
+                    file,
+                    ground_truth: slot.ground_truth,
+                };
+                sink(&record, &frame).map_err(RunError::Sink)?;
                 let mut s = lock();
                 if s.spare.is_none() {
                     s.spare = Some(slot.image);
@@ -378,4 +433,151 @@ fn run_realtime<N: TrackingNetwork>(
         }
         Ok(summary)
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Frames made in memory, each with a ground-truth box.
+    struct Painted {
+        frames: Vec<FrameBuf>,
+        next: usize,
+    }
+
+    impl Frames for Painted {
+        fn next_frame(&mut self) -> Result<Option<SourceFrame<'_>>, VideoError> {
+            let index = self.next;
+            let Some(image) = self.frames.get(index) else {
+                return Ok(None);
+            };
+            self.next += 1;
+            Ok(Some(SourceFrame {
+                index,
+                timestamp: Some(index as f64 / 10.0),
+                image,
+                file: None,
+                ground_truth: Some([index as f64, 0.0, 4.0, 4.0]),
+            }))
+        }
+    }
+
+    /// Moves the box one pixel right per frame with a falling score; fails
+    /// on a frame whose top-left pixel is red.
+    struct Drift([f64; 4], usize);
+
+    impl SequenceTracker for Drift {
+        fn initialize(&mut self, _: &Frame<'_>, bbox: [f64; 4]) -> Result<(), TrackError> {
+            self.0 = bbox;
+            Ok(())
+        }
+
+        fn track(&mut self, f: &Frame<'_>) -> Result<Prediction, TrackError> {
+            if f.pixel(0, 0) == [255, 0, 0] {
+                return Err("red frame".into());
+            }
+            self.0[0] += 1.0;
+            self.1 += 1;
+            Ok(Prediction {
+                bbox: self.0,
+                score: 1.0 / (1 + self.1) as f32,
+            })
+        }
+    }
+
+    fn painted(colours: &[[u8; 3]]) -> Painted {
+        Painted {
+            frames: colours
+                .iter()
+                .map(|&c| FrameBuf::filled(8, 6, c).unwrap())
+                .collect(),
+            next: 0,
+        }
+    }
+
+    #[test]
+    fn any_frames_and_any_tracker_run_in_the_loop() {
+        let mut source = painted(&[[0, 0, 255]; 5]);
+        let mut tracker = Drift([0.0; 4], 0);
+        let opts = RunOptions {
+            init: [1.0, 2.0, 3.0, 4.0],
+            init_frame: 1,
+            max_frames: Some(3),
+            ..RunOptions::default()
+        };
+        let mut seen = Vec::new();
+        let summary = run(&mut source, &mut tracker, &opts, |r, f| {
+            assert_eq!(r.index, f.index);
+            assert_eq!(r.timestamp, f.timestamp);
+            seen.push((r.index, r.bbox, r.score, r.is_init, f.ground_truth));
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(summary.frames, 3);
+        assert_eq!(summary.tracked, 2);
+        let gt = |i: usize| Some([i as f64, 0.0, 4.0, 4.0]);
+        assert_eq!(
+            seen,
+            vec![
+                (1, [1.0, 2.0, 3.0, 4.0], 1.0, true, gt(1)),
+                (2, [2.0, 2.0, 3.0, 4.0], 0.5, false, gt(2)),
+                (3, [3.0, 2.0, 3.0, 4.0], 1.0 / 3.0, false, gt(3)),
+            ]
+        );
+    }
+
+    #[test]
+    fn a_tracker_error_names_the_frame_after_the_earlier_records() {
+        let mut source = painted(&[[0, 0, 255], [0, 0, 255], [255, 0, 0], [0, 0, 255]]);
+        let mut tracker = Drift([0.0; 4], 0);
+        let opts = RunOptions {
+            init: [1.0, 2.0, 3.0, 4.0],
+            ..RunOptions::default()
+        };
+        let mut records = 0;
+        let e = run(&mut source, &mut tracker, &opts, |_, _| {
+            records += 1;
+            Ok(())
+        })
+        .unwrap_err();
+        assert_eq!(records, 2);
+        match e {
+            RunError::Tracker { frame, file, .. } => assert_eq!((frame, file), (2, None)),
+            other => panic!("expected a tracker error, got {other}"),
+        }
+        assert_eq!(
+            e_text(&mut painted(&[]), &opts),
+            "--init-frame 0: the source has only 0 frame(s)"
+        );
+    }
+
+    fn e_text(source: &mut Painted, opts: &RunOptions) -> String {
+        let mut tracker = Drift([0.0; 4], 0);
+        run(source, &mut tracker, opts, |_, _| Ok(()))
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn real_time_mode_hands_the_ground_truth_through_the_slot() {
+        let mut source = painted(&[[0, 0, 255]; 3]);
+        let mut tracker = Drift([0.0; 4], 0);
+        let opts = RunOptions {
+            init: [1.0, 2.0, 3.0, 4.0],
+            realtime: true,
+            default_fps: 1000.0,
+            ..RunOptions::default()
+        };
+        let mut gts = Vec::new();
+        run(&mut source, &mut tracker, &opts, |r, f| {
+            assert!(r.latency.is_some());
+            gts.push((f.index, f.ground_truth));
+            Ok(())
+        })
+        .unwrap();
+        assert!(!gts.is_empty());
+        for (i, g) in gts {
+            assert_eq!(g, Some([i as f64, 0.0, 4.0, 4.0]));
+        }
+    }
 }

@@ -145,6 +145,9 @@ pub struct SourceFrame<'a> {
     pub image: &'a FrameBuf,
     /// The image file, for a frames directory.
     pub file: Option<&'a Path>,
+    /// The target's true box `[x, y, w, h]` in this frame, where the frames
+    /// come with one (a synthetic scene); `None` for a video or a directory.
+    pub ground_truth: Option<[f64; 4]>,
 }
 
 impl<'a> SourceFrame<'a> {
@@ -163,7 +166,48 @@ impl<'a> SourceFrame<'a> {
             timestamp: timestamp(index),
             image,
             file,
+            ground_truth: None,
         }
+    }
+}
+
+/// Frames in order, each borrowed until the next call: what the tracking loop
+/// ([`crate::tracker::run`]) reads. A [`FrameSource`] is one, a [`DirSource`]
+/// over a list of files ([`FrameDir::from_files`], a benchmark sequence) is
+/// another; frames made in memory (the demo's synthetic scene) can be a third.
+pub trait Frames {
+    /// The next frame, or `None` at the end.
+    fn next_frame(&mut self) -> Result<Option<SourceFrame<'_>>, VideoError>;
+
+    /// The frame rate the frames declare, if any (real-time pacing).
+    fn frame_rate(&self) -> Option<f64> {
+        None
+    }
+
+    /// Whether frames arrive from a live stream rather than from something
+    /// that can be read at any speed.
+    fn is_stream(&self) -> bool {
+        false
+    }
+}
+
+impl Frames for FrameSource {
+    fn next_frame(&mut self) -> Result<Option<SourceFrame<'_>>, VideoError> {
+        FrameSource::next_frame(self)
+    }
+
+    fn frame_rate(&self) -> Option<f64> {
+        FrameSource::frame_rate(self)
+    }
+
+    fn is_stream(&self) -> bool {
+        FrameSource::is_stream(self)
+    }
+}
+
+impl Frames for DirSource {
+    fn next_frame(&mut self) -> Result<Option<SourceFrame<'_>>, VideoError> {
+        DirSource::next_frame(self)
     }
 }
 
