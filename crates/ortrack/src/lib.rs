@@ -28,7 +28,7 @@
 //!
 //! | module | what it holds |
 //! | --- | --- |
-//! | [`data`] | frames in (images, sequences, video, the synthetic benchmark) and annotated frames out |
+//! | [`data`] | frames in (images, sequences, video, the synthetic benchmark), box files and dataset formats, annotated frames out |
 //! | [`preprocess`] | crops (`sample_target`), OpenCV-exact resizing, normalisation |
 //! | [`network`] | the contract: `ModelConfig`, the parameter schema, `TrackingNetwork`, `HeadMaps`, profile |
 //! | [`checkpoint`] | reading and writing weights: `.pth` / `.pth.tar`, safetensors, `.npz` |
@@ -38,7 +38,7 @@
 //! | [`isa`] | the CPU instruction-set token every SIMD path dispatches on |
 //! | [`files`] | the one writer of output files (atomic, links followed, `-` for stdout) |
 //! | [`cancel`] | SIGINT / SIGTERM as a flag the long loops poll |
-//! | [`tracker`] | the online tracker and the tracking loop over a frame source |
+//! | [`tracker`] | the online tracker and the one tracking loop (track, eval, demo) over any frame source |
 //! | [`eval`] | benchmark readers, metrics, analysis, plots |
 //! | [`train`] | sampling, augmentation, masking, losses, training loops |
 //! | [`bundled`] | the bundled demo model and its tracker parameters |

@@ -1,6 +1,9 @@
-//! Frames and boxes in: image loading, frame views, sequences on disk and the
-//! synthetic occlusion benchmark.
+//! Frames and boxes in: image loading, frame views, sequences on disk, the
+//! one box-file reader ([`boxfile`]) and the dataset formats that evaluation
+//! and training share ([`datasets`]), and the synthetic occlusion benchmark.
 
+pub mod boxfile;
+pub mod datasets;
 pub mod draw;
 pub mod frame;
 pub mod frame_dir;

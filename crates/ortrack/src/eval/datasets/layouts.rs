@@ -7,8 +7,9 @@ use serde::Deserialize;
 use super::{
     io_err, list_dir, same_sequence, Benchmark, BenchmarkKind, DatasetError, LoadOptions, Sequence,
 };
+use crate::data::datasets::{got10k, lasot, read_list};
 use crate::eval::metrics::BBox;
-use crate::eval::results::{read_ground_truth, read_numbers};
+use crate::eval::results::read_ground_truth;
 
 /// UAV123's 12 attribute flags, in the order of `anno/UAV123/att/<seq>.txt`.
 pub const UAV123_ATTRIBUTES: [&str; 12] = [
@@ -462,23 +463,10 @@ fn visdrone(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetErr
     Ok(out)
 }
 
-fn flags_per_frame(path: &Path) -> Result<Vec<bool>, DatasetError> {
-    Ok(read_numbers_in_line(path)?
-        .into_iter()
-        .map(|v| v != 0.0)
-        .collect())
-}
-
 fn lasot(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetError> {
     let list = root.join("testing_set.txt");
     let names: Vec<String> = if list.is_file() {
-        std::fs::read_to_string(&list)
-            .map_err(io_err(&list))?
-            .lines()
-            .map(str::trim)
-            .filter(|l| !l.is_empty())
-            .map(String::from)
-            .collect()
+        read_list(&list)?
     } else {
         let mut v = Vec::new();
         for (class, cdir) in list_dir(root)? {
@@ -506,31 +494,14 @@ fn lasot(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetError>
         if !wanted(opts, &name) {
             continue;
         }
-        let class = name.rsplit_once('-').map(|(c, _)| c).unwrap_or(&name);
-        let dir = root.join(class).join(&name);
-        let gt = read_ground_truth(&require_file(dir.join("groundtruth.txt"), "annotation")?)?;
-        let occ = flags_per_frame(&require_file(
-            dir.join("full_occlusion.txt"),
-            "occlusion flags",
-        )?)?;
-        let oov = flags_per_frame(&require_file(
-            dir.join("out_of_view.txt"),
-            "out-of-view flags",
-        )?)?;
-        if occ.len() != gt.len() || oov.len() != gt.len() {
-            return Err(DatasetError::Invalid {
-                path: dir,
-                why: format!(
-                    "{} boxes, {} occlusion flags, {} out-of-view flags",
-                    gt.len(),
-                    occ.len(),
-                    oov.len()
-                ),
-            });
-        }
-        let visible = occ.iter().zip(&oov).map(|(o, v)| !o && !v).collect();
-        let frames = numbered(&dir.join("img"), "", 8, "jpg", 1..=gt.len());
-        let mut s = sequence(name, frames, gt, Vec::new());
+        let dir = lasot::sequence_dir(root, &name);
+        let anno = lasot::read(&dir)?;
+        // The toolkit's visibility: neither fully occluded nor out of view.
+        let visible = anno.seen();
+        let frames = (0..anno.boxes.len())
+            .map(|i| lasot::frame_path(&dir, i))
+            .collect();
+        let mut s = sequence(name, frames, anno.boxes, Vec::new());
         s.target_visible = Some(visible);
         out.push(s);
     }
@@ -545,13 +516,7 @@ fn got10k_val(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetE
     };
     let list = base.join("list.txt");
     let names: Vec<String> = if list.is_file() {
-        std::fs::read_to_string(&list)
-            .map_err(io_err(&list))?
-            .lines()
-            .map(str::trim)
-            .filter(|l| !l.is_empty())
-            .map(String::from)
-            .collect()
+        read_list(&list)?
     } else {
         list_dir(&base)?
             .into_iter()
@@ -573,20 +538,13 @@ fn got10k_val(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetE
         if !wanted(opts, &name) {
             continue;
         }
-        let gt = read_ground_truth(&gt_path)?;
-        let absence = dir.join("absence.label");
-        let visible = if absence.is_file() {
-            Some(
-                read_numbers(&absence)?
-                    .into_iter()
-                    .map(|a| a == 0.0)
-                    .collect(),
-            )
-        } else {
-            None
-        };
-        let frames = numbered(&dir, "", 8, "jpg", 1..=gt.len());
-        let mut s = sequence(name, frames, gt, Vec::new());
+        let anno = got10k::read(&dir)?;
+        // The toolkit's visibility: the target is not absent.
+        let visible = anno.absent.map(|a| a.iter().map(|&x| !x).collect());
+        let frames = (0..anno.boxes.len())
+            .map(|i| got10k::frame_path(&dir, i))
+            .collect();
+        let mut s = sequence(name, frames, anno.boxes, Vec::new());
         s.target_visible = visible;
         out.push(s);
     }

@@ -1,6 +1,8 @@
 //! Benchmark readers: the on-disk layouts of the UAV benchmarks (docs/spec.md,
 //! section 6) and of the generic layouts (OTB, LaSOT, GOT-10k), read into
-//! [`Sequence`]s of frame paths, ground-truth boxes and attribute flags.
+//! [`Sequence`]s of frame paths, ground-truth boxes and attribute flags. The
+//! LaSOT and GOT-10k files are parsed by [`crate::data::datasets`], the
+//! parsers training shares; boxes by [`crate::data::boxfile`].
 //!
 //! NaN rows and absent targets are normal data. A stray folder, a missing
 //! annotation or a missing frame is an error that names it.
@@ -9,6 +11,7 @@ use std::path::{Path, PathBuf};
 
 use super::metrics::BBox;
 use super::results::{read_ground_truth, BoxFileError};
+use crate::data::datasets::AnnotationError;
 
 /// One sequence of a benchmark.
 #[derive(Debug, Clone, PartialEq)]
@@ -77,6 +80,19 @@ pub enum DatasetError {
         /// The requested name.
         name: String,
     },
+}
+
+impl From<AnnotationError> for DatasetError {
+    fn from(e: AnnotationError) -> Self {
+        match e {
+            AnnotationError::File(e) => DatasetError::File(e),
+            AnnotationError::Missing { what, path } => DatasetError::Missing { what, path },
+            AnnotationError::Length { path, got, frames } => DatasetError::Invalid {
+                path,
+                why: format!("{got} values for {frames} annotated frames"),
+            },
+        }
+    }
 }
 
 pub(crate) fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {

@@ -12,8 +12,7 @@
 use std::path::{Path, PathBuf};
 
 use super::{
-    box_valid, check_len, read_boxes, read_flags, sorted_entries, DataError, SequenceAnno,
-    TrackingDataset,
+    box_valid, check_len, read_boxes_f32, sorted_entries, DataError, SequenceAnno, TrackingDataset,
 };
 
 /// Sequences in the generic folder layout.
@@ -93,7 +92,7 @@ impl TrackingDataset for FolderDataset {
     fn sequence_anno(&self, seq: usize) -> Result<SequenceAnno, DataError> {
         let (_, dir, frames) = &self.sequences[seq];
         let gt = dir.join("groundtruth.txt");
-        let boxes = read_boxes(&gt)?;
+        let boxes = read_boxes_f32(&gt)?;
         if frames.len() != boxes.len() {
             return Err(DataError::Layout {
                 path: dir.clone(),
@@ -106,7 +105,7 @@ impl TrackingDataset for FolderDataset {
         }
         let absence = dir.join("absence.label");
         let absent = if absence.is_file() {
-            let a = read_flags(&absence)?;
+            let a = crate::data::boxfile::read_flags(&absence)?;
             check_len(&absence, a.len(), boxes.len())?;
             a
         } else {

@@ -9,14 +9,13 @@
 //! A frame is visible when the target is not absent, its cover is above 0 (when
 //! `cover.label` exists) and its box is valid, as pytracking's reader decides.
 //! Splits (`VotTrain`, ...) are pytracking's: line indices into `list.txt`, shipped in
-//! `assets/data_specs/`.
+//! `assets/data_specs/`. The files are read by the one GOT-10k parser,
+//! [`crate::data::datasets::got10k`], which evaluation shares.
 
 use std::path::{Path, PathBuf};
 
-use super::{
-    box_valid, check_len, read_boxes, read_flags, read_text, DataError, SequenceAnno,
-    TrackingDataset,
-};
+use super::{box_valid, boxes_f32, DataError, SequenceAnno, TrackingDataset};
+use crate::data::datasets::{got10k, read_list};
 
 /// Which sequences of the training set.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -71,11 +70,7 @@ impl Got10k {
             root.to_path_buf()
         };
         let list_path = root.join("list.txt");
-        let all: Vec<String> = read_text(&list_path)?
-            .lines()
-            .map(|l| l.trim().to_string())
-            .filter(|l| !l.is_empty())
-            .collect();
+        let all: Vec<String> = read_list(&list_path)?;
         let sequences = match split.indices() {
             None => all,
             Some(text) => {
@@ -132,36 +127,21 @@ impl TrackingDataset for Got10k {
     }
 
     fn sequence_anno(&self, seq: usize) -> Result<SequenceAnno, DataError> {
-        let dir = self.root.join(&self.sequences[seq]);
-        let boxes = read_boxes(&dir.join("groundtruth.txt"))?;
-        let absence_path = dir.join("absence.label");
-        let absent = if absence_path.is_file() {
-            let a = read_flags(&absence_path)?;
-            check_len(&absence_path, a.len(), boxes.len())?;
-            a
-        } else {
-            vec![0; boxes.len()]
-        };
-        let cover_path = dir.join("cover.label");
-        let cover = if cover_path.is_file() {
-            let c = read_flags(&cover_path)?;
-            check_len(&cover_path, c.len(), boxes.len())?;
-            Some(c)
-        } else {
-            None
-        };
+        let anno = got10k::read(&self.root.join(&self.sequences[seq]))?;
+        let boxes = boxes_f32(&anno.boxes);
+        let (absent, cover) = (anno.absent.as_deref(), anno.cover.as_deref());
         let visible = (0..boxes.len())
             .map(|i| {
-                absent[i] == 0 && cover.as_ref().is_none_or(|c| c[i] > 0) && box_valid(&boxes[i])
+                !absent.is_some_and(|a| a[i])
+                    && cover.is_none_or(|c| c[i] > 0)
+                    && box_valid(&boxes[i])
             })
             .collect();
         Ok(SequenceAnno { boxes, visible })
     }
 
     fn frame_path(&self, seq: usize, frame: usize) -> PathBuf {
-        self.root
-            .join(&self.sequences[seq])
-            .join(format!("{:08}.jpg", frame + 1))
+        got10k::frame_path(&self.root.join(&self.sequences[seq]), frame)
     }
 }
 

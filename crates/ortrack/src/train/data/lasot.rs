@@ -6,13 +6,13 @@
 //! names of `assets/data_specs/lasot_train_split.txt` (pytracking's list); sequences
 //! of the split that are not on disk are an error, so a partial copy is noticed.
 //! A frame is visible when it is neither fully occluded nor out of view and its box
-//! is valid.
+//! is valid. The files are read by the one LaSOT parser, [`crate::data::datasets::lasot`],
+//! which evaluation shares.
 
 use std::path::{Path, PathBuf};
 
-use super::{
-    box_valid, check_len, read_boxes, read_flags, DataError, SequenceAnno, TrackingDataset,
-};
+use super::{box_valid, boxes_f32, DataError, SequenceAnno, TrackingDataset};
+use crate::data::datasets::lasot;
 
 /// The shipped train split (sequence names).
 pub const TRAIN_SPLIT: &str = include_str!("../../../assets/data_specs/lasot_train_split.txt");
@@ -63,8 +63,7 @@ impl Lasot {
     }
 
     fn seq_dir_of(&self, name: &str) -> PathBuf {
-        let class = name.rsplit_once('-').map_or(name, |(c, _)| c);
-        self.root.join(class).join(name)
+        lasot::sequence_dir(&self.root, name)
     }
 
     fn seq_dir(&self, seq: usize) -> PathBuf {
@@ -73,8 +72,7 @@ impl Lasot {
 
     /// The object class of sequence `seq` (the name before the last `-`).
     pub fn class_name(&self, seq: usize) -> &str {
-        let n = &self.sequences[seq];
-        n.rsplit_once('-').map_or(n.as_str(), |(c, _)| c)
+        lasot::class_name(&self.sequences[seq])
     }
 }
 
@@ -92,29 +90,18 @@ impl TrackingDataset for Lasot {
     }
 
     fn sequence_anno(&self, seq: usize) -> Result<SequenceAnno, DataError> {
-        let dir = self.seq_dir(seq);
-        let boxes = read_boxes(&dir.join("groundtruth.txt"))?;
-        let mut hidden = vec![false; boxes.len()];
-        for f in ["full_occlusion.txt", "out_of_view.txt"] {
-            let p = dir.join(f);
-            let flags = read_flags(&p)?;
-            check_len(&p, flags.len(), boxes.len())?;
-            for (h, v) in hidden.iter_mut().zip(flags) {
-                *h |= v != 0;
-            }
-        }
+        let anno = lasot::read(&self.seq_dir(seq))?;
+        let boxes = boxes_f32(&anno.boxes);
         let visible = boxes
             .iter()
-            .zip(&hidden)
-            .map(|(b, &h)| !h && box_valid(b))
+            .zip(anno.seen())
+            .map(|(b, seen)| seen && box_valid(b))
             .collect();
         Ok(SequenceAnno { boxes, visible })
     }
 
     fn frame_path(&self, seq: usize, frame: usize) -> PathBuf {
-        self.seq_dir(seq)
-            .join("img")
-            .join(format!("{:08}.jpg", frame + 1))
+        lasot::frame_path(&self.seq_dir(seq), frame)
     }
 }
 

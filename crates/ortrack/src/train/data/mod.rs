@@ -27,6 +27,9 @@ pub mod trackingnet;
 
 use std::path::{Path, PathBuf};
 
+use crate::data::boxfile::BoxFileError;
+use crate::data::datasets::AnnotationError;
+
 pub use loader::{Batch, BatchStream, Loader, LoaderConfig, PairSource, Sample};
 pub use processing::{Processing, ProcessingConfig, Rejection, TrainingPair};
 pub use sampler::{FramePair, Sampler, SamplerConfig};
@@ -45,6 +48,10 @@ pub enum DataError {
         /// The I/O error.
         source: std::io::Error,
     },
+    /// A box or flag file is malformed (the crate's one box-file reader,
+    /// [`crate::data::boxfile`], names `file:line`).
+    #[error(transparent)]
+    File(#[from] BoxFileError),
     /// A line of an annotation file is malformed.
     #[error("{path}:{line}: {message}")]
     Parse {
@@ -96,6 +103,25 @@ pub enum DataError {
     /// Masking failed.
     #[error(transparent)]
     Masking(#[from] crate::train::masking::MaskingError),
+}
+
+impl From<AnnotationError> for DataError {
+    fn from(e: AnnotationError) -> Self {
+        match e {
+            AnnotationError::File(BoxFileError::Io { path, source }) => {
+                DataError::Io { path, source }
+            }
+            AnnotationError::File(e) => DataError::File(e),
+            AnnotationError::Missing { what, path } => DataError::Layout {
+                path,
+                message: format!("{what} not found"),
+            },
+            AnnotationError::Length { path, got, frames } => DataError::Layout {
+                path,
+                message: format!("{got} values for {frames} annotated frames"),
+            },
+        }
+    }
 }
 
 /// The per-frame annotation of one sequence: boxes and target visibility.
@@ -173,69 +199,16 @@ pub fn load_frame(path: &Path) -> Result<RgbFrame, DataError> {
     Ok(img.into_rgb8())
 }
 
-pub(crate) fn read_text(path: &Path) -> Result<String, DataError> {
-    std::fs::read_to_string(path).map_err(|source| DataError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+/// Boxes as training holds them (`f32`).
+pub(crate) fn boxes_f32(boxes: &[[f64; 4]]) -> Vec<BoxXywh> {
+    boxes.iter().map(|b| b.map(|v| v as f32)).collect()
 }
 
-/// Splits an annotation line on commas, tabs or spaces.
-fn fields(line: &str) -> impl Iterator<Item = &str> {
-    line.split([',', '\t', ' ', ';']).filter(|s| !s.is_empty())
-}
-
-/// Reads a box file: one `x,y,w,h` per line (commas, tabs or spaces; `NaN` allowed).
-/// Blank lines at the end are ignored.
-pub fn read_boxes(path: &Path) -> Result<Vec<BoxXywh>, DataError> {
-    let text = read_text(path)?;
-    let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() {
-            continue;
-        }
-        let vals: Vec<&str> = fields(line).collect();
-        if vals.len() != 4 {
-            return Err(DataError::Parse {
-                path: path.to_path_buf(),
-                line: i + 1,
-                message: format!("expected 4 numbers x,y,w,h, found {:?}", line),
-            });
-        }
-        let mut b = [0f32; 4];
-        for (k, v) in vals.iter().enumerate() {
-            b[k] = v.parse::<f32>().map_err(|_| DataError::Parse {
-                path: path.to_path_buf(),
-                line: i + 1,
-                message: format!("expected a number, found {v:?}"),
-            })?;
-        }
-        out.push(b);
-    }
-    Ok(out)
-}
-
-/// Reads integer flags: one per line (GOT-10k `absence.label`, `cover.label`) or all
-/// on one comma-separated line (LaSOT `full_occlusion.txt`, `out_of_view.txt`).
-pub fn read_flags(path: &Path) -> Result<Vec<i64>, DataError> {
-    let text = read_text(path)?;
-    let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        for v in fields(line.trim()) {
-            let n = v
-                .parse::<f64>()
-                .ok()
-                .filter(|x| x.fract() == 0.0)
-                .ok_or_else(|| DataError::Parse {
-                    path: path.to_path_buf(),
-                    line: i + 1,
-                    message: format!("expected an integer flag, found {v:?}"),
-                })?;
-            out.push(n as i64);
-        }
-    }
-    Ok(out)
+/// Reads a box file with the crate's one box-file reader
+/// ([`crate::data::boxfile::read_boxes`]: exactly `x, y, w, h` per line,
+/// `NaN` allowed, errors naming `file:line`) as `f32` boxes.
+pub(crate) fn read_boxes_f32(path: &Path) -> Result<Vec<BoxXywh>, DataError> {
+    Ok(boxes_f32(&crate::data::boxfile::read_boxes(path)?))
 }
 
 /// Checks that a flag file has one value per frame.
@@ -330,17 +303,18 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("gt.txt");
         testutil::write(&p, "1,2,3,4\n5\t6\t7\t8\nNaN,NaN,NaN,NaN\n\n");
-        let b = read_boxes(&p).unwrap();
+        let b = read_boxes_f32(&p).unwrap();
         assert_eq!(b.len(), 3);
         assert_eq!(b[1], [5.0, 6.0, 7.0, 8.0]);
         assert!(!box_valid(&b[2]));
         testutil::write(&p, "1,2,3\n");
-        let e = read_boxes(&p).unwrap_err().to_string();
+        let e = read_boxes_f32(&p).unwrap_err().to_string();
         assert!(e.contains("gt.txt:1"), "{e}");
+        let flags = crate::data::boxfile::read_flags;
         testutil::write(&p, "0,1,0,1\n");
-        assert_eq!(read_flags(&p).unwrap(), vec![0, 1, 0, 1]);
+        assert_eq!(flags(&p).unwrap(), vec![0, 1, 0, 1]);
         testutil::write(&p, "0\n1\nx\n");
-        assert!(read_flags(&p).unwrap_err().to_string().contains(":3"));
+        assert!(flags(&p).unwrap_err().to_string().contains(":3"));
         assert!(open_dataset("imagenet", dir.path()).is_err());
     }
 }

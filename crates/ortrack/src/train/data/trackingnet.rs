@@ -9,7 +9,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use super::{box_valid, read_boxes, sorted_entries, DataError, SequenceAnno, TrackingDataset};
+use super::{box_valid, read_boxes_f32, sorted_entries, DataError, SequenceAnno, TrackingDataset};
 
 /// The shipped class map (`<seq>\t<class>` per line).
 pub const CLASS_MAP: &str = include_str!("../../../assets/data_specs/trackingnet_classmap.txt");
@@ -96,7 +96,7 @@ impl TrackingDataset for TrackingNet {
             .join(format!("TRAIN_{k}"))
             .join("anno")
             .join(format!("{name}.txt"));
-        let boxes = read_boxes(&p)?;
+        let boxes = read_boxes_f32(&p)?;
         let visible = boxes.iter().map(box_valid).collect();
         Ok(SequenceAnno { boxes, visible })
     }

@@ -1,0 +1,277 @@
+//! Box files, the one reader: ground-truth annotations of every benchmark and
+//! training set, raw tracking results (pytracking layout: `<seq>.txt`, one
+//! `x,y,w,h` per frame), time files and per-frame flag files.
+//!
+//! Input accepts the separators in use (tab, comma, space or semicolon,
+//! integer or float, `NaN` for absent targets) but nothing that would shift
+//! or corrupt rows silently: a blank line before the last row, a row with the
+//! wrong number of columns, or a value that is infinite or huge is an error
+//! naming `file:line`. Writing them is [`crate::eval::results`]'s job.
+
+use std::path::{Path, PathBuf};
+
+/// A box `[x, y, w, h]` in pixels.
+type BBox = [f64; 4];
+
+/// Largest coordinate magnitude a box file may hold (pixels). Anything
+/// larger is a corrupt file, and products such as `w * h` stay finite.
+pub const MAX_COORDINATE: f64 = 1e7;
+
+/// Failure to read or write a box or time file.
+#[derive(Debug, thiserror::Error)]
+pub enum BoxFileError {
+    /// The file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// A line does not hold the expected number of numbers.
+    #[error("{path}:{line}: expected {expected} numbers, found '{text}'")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// How many values a line must have.
+        expected: usize,
+        /// The offending line.
+        text: String,
+    },
+    /// A line is well formed but its content is refused.
+    #[error("{path}:{line}: {why}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// What is wrong.
+        why: String,
+    },
+    /// A ground-truth file holds no box.
+    #[error("{0}: the ground-truth file holds no box (expected one x,y,w,h line per frame)")]
+    EmptyGroundTruth(PathBuf),
+}
+
+pub(crate) fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> BoxFileError + '_ {
+    move |source| BoxFileError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+fn split_numbers(line: &str) -> impl Iterator<Item = &str> {
+    line.split(|c: char| c == ',' || c == '\t' || c == ';' || c.is_whitespace())
+        .filter(|s| !s.is_empty())
+}
+
+/// The non-blank lines of a row file with their 1-based line numbers.
+///
+/// A row file has one row per frame, so a blank line would shift every later
+/// row by one frame: blank lines are refused except at the end of the file.
+fn rows<'a>(text: &'a str, path: &Path) -> Result<Vec<(usize, &'a str)>, BoxFileError> {
+    let lines: Vec<&str> = text.lines().map(str::trim).collect();
+    let end = lines
+        .iter()
+        .rposition(|l| !l.is_empty())
+        .map_or(0, |i| i + 1);
+    let mut out = Vec::with_capacity(end);
+    for (i, line) in lines[..end].iter().enumerate() {
+        if line.is_empty() {
+            return Err(BoxFileError::Invalid {
+                path: path.to_path_buf(),
+                line: i + 1,
+                why: "blank line (every later row would shift one frame; \
+                      write NaN,NaN,NaN,NaN for a frame without a box)"
+                    .into(),
+            });
+        }
+        out.push((i + 1, *line));
+    }
+    Ok(out)
+}
+
+/// Parses one number: finite with magnitude at most [`MAX_COORDINATE`], or NaN.
+fn parse_value(s: &str, path: &Path, line: usize, what: &str) -> Result<f64, BoxFileError> {
+    let v: f64 = s.parse().map_err(|_| BoxFileError::Invalid {
+        path: path.to_path_buf(),
+        line,
+        why: format!("'{s}' is not a number"),
+    })?;
+    if v.is_infinite() || v.abs() > MAX_COORDINATE {
+        return Err(BoxFileError::Invalid {
+            path: path.to_path_buf(),
+            line,
+            why: format!(
+                "{what} '{s}' is out of range (at most {MAX_COORDINATE:e} in magnitude, or NaN)"
+            ),
+        });
+    }
+    Ok(v)
+}
+
+/// How many columns a box file's rows may hold.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BoxColumns {
+    /// Exactly `x, y, w, h` (tracking results).
+    Exact,
+    /// `x, y, w, h` then extra columns (some benchmarks' flags), the same
+    /// number on every row; the extra columns are ignored.
+    AtLeast,
+}
+
+/// Parses box lines from text; `path` names the source in errors.
+///
+/// Each line holds `x, y, w, h` (tab, comma, space or semicolon separated);
+/// `NaN`/`nan` marks a frame without a box. Refused, with `file:line`: a blank
+/// line before the last row, a value that is infinite or above
+/// [`MAX_COORDINATE`], and (under [`BoxColumns::Exact`]) any row that does not
+/// hold exactly 4 numbers, or (under [`BoxColumns::AtLeast`]) a row with fewer
+/// than 4 or with a different count from the first row.
+pub fn parse_boxes_with(
+    text: &str,
+    path: &Path,
+    columns: BoxColumns,
+) -> Result<Vec<BBox>, BoxFileError> {
+    let rows = rows(text, path)?;
+    let mut out = Vec::with_capacity(rows.len());
+    let mut first_count = None;
+    for (line, row) in rows {
+        let fields: Vec<&str> = split_numbers(row).collect();
+        let expected = match (columns, first_count) {
+            (BoxColumns::Exact, _) => 4,
+            (BoxColumns::AtLeast, Some(n)) => n,
+            (BoxColumns::AtLeast, None) => fields.len().max(4),
+        };
+        if fields.len() != expected {
+            return Err(BoxFileError::Parse {
+                path: path.to_path_buf(),
+                line,
+                expected,
+                text: row.chars().take(200).collect(),
+            });
+        }
+        first_count.get_or_insert(expected);
+        let mut b = [0.0f64; 4];
+        for (v, s) in b.iter_mut().zip(&fields) {
+            *v = parse_value(s, path, line, "value")?;
+        }
+        for s in &fields[4..] {
+            parse_value(s, path, line, "value")?;
+        }
+        out.push(b);
+    }
+    Ok(out)
+}
+
+/// Parses a tracking result: exactly 4 numbers per line (see [`parse_boxes_with`]).
+pub fn parse_boxes(text: &str, path: &Path) -> Result<Vec<BBox>, BoxFileError> {
+    parse_boxes_with(text, path, BoxColumns::Exact)
+}
+
+/// Reads a tracking result file (exactly `x, y, w, h` per line).
+pub fn read_boxes(path: &Path) -> Result<Vec<BBox>, BoxFileError> {
+    let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+    parse_boxes(&text, path)
+}
+
+/// Reads a ground-truth annotation file: 4 or more columns, the same count
+/// on every row, at least one row.
+pub fn read_ground_truth(path: &Path) -> Result<Vec<BBox>, BoxFileError> {
+    let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+    let boxes = parse_boxes_with(&text, path, BoxColumns::AtLeast)?;
+    if boxes.is_empty() {
+        return Err(BoxFileError::EmptyGroundTruth(path.to_path_buf()));
+    }
+    Ok(boxes)
+}
+
+/// Parses a file of one number per line (frame times in seconds, or flags):
+/// exactly one finite number per line, no blank line before the last.
+pub fn parse_numbers(text: &str, path: &Path) -> Result<Vec<f64>, BoxFileError> {
+    let rows = rows(text, path)?;
+    let mut out = Vec::with_capacity(rows.len());
+    for (line, row) in rows {
+        let fields: Vec<&str> = split_numbers(row).collect();
+        if fields.len() != 1 {
+            return Err(BoxFileError::Parse {
+                path: path.to_path_buf(),
+                line,
+                expected: 1,
+                text: row.chars().take(200).collect(),
+            });
+        }
+        let v = parse_value(fields[0], path, line, "number")?;
+        if v.is_nan() {
+            return Err(BoxFileError::Invalid {
+                path: path.to_path_buf(),
+                line,
+                why: "NaN where a number is expected".into(),
+            });
+        }
+        out.push(v);
+    }
+    Ok(out)
+}
+
+/// Reads a file of one number per line (see [`parse_numbers`]).
+pub fn read_numbers(path: &Path) -> Result<Vec<f64>, BoxFileError> {
+    let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+    parse_numbers(&text, path)
+}
+
+/// Reads a file of integer flags, one per frame, laid out either way the
+/// datasets use: one per line (GOT-10k `absence.label`, `cover.label`) or all
+/// on one comma-separated line (LaSOT `full_occlusion.txt`,
+/// `out_of_view.txt`); commas, tabs, spaces or semicolons separate them. A
+/// value that is not an integer is an error naming `file:line`.
+pub fn read_flags(path: &Path) -> Result<Vec<i64>, BoxFileError> {
+    let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        for v in split_numbers(line.trim()) {
+            let n = v
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.fract() == 0.0 && x.abs() <= MAX_COORDINATE)
+                .ok_or_else(|| BoxFileError::Invalid {
+                    path: path.to_path_buf(),
+                    line: i + 1,
+                    why: format!("expected an integer flag, found {v:?}"),
+                })?;
+            out.push(n as i64);
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flags_one_per_line_or_on_one_line() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("absence.label");
+        std::fs::write(&p, "0\n1\n0\n").unwrap();
+        assert_eq!(read_flags(&p).unwrap(), vec![0, 1, 0]);
+        std::fs::write(&p, "0,1,0,1\n").unwrap();
+        assert_eq!(read_flags(&p).unwrap(), vec![0, 1, 0, 1]);
+        std::fs::write(&p, "8\t3; 0 1").unwrap();
+        assert_eq!(read_flags(&p).unwrap(), vec![8, 3, 0, 1]);
+        for bad in ["0\n1\nx\n", "0\n1\n0.5\n", "0\n1\nnan\n", "0\n1\ninf\n"] {
+            std::fs::write(&p, bad).unwrap();
+            let e = read_flags(&p).unwrap_err().to_string();
+            assert!(
+                e.contains("absence.label:3: expected an integer flag"),
+                "{bad:?}: {e}"
+            );
+        }
+        let e = read_flags(&d.path().join("none.txt"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("none.txt"), "{e}");
+    }
+}
