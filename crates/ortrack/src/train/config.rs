@@ -777,10 +777,9 @@ mod tests {
             "t",
             &[],
         )
-        .unwrap()
-        .model_config()
-        .unwrap_err();
-        assert!(e.contains("EVA-02-tiny"), "{e}");
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("MODEL.BACKBONE.TYPE") && e.contains("EVA-02-tiny"), "{e}");
     }
 
     #[test]
