@@ -577,7 +577,7 @@ impl RunConfig {
         let distill = ty.contains("distill") || self.model.is_distill;
         let sized = b.embed_dim.is_some() && b.depth.is_some() && b.num_heads.is_some();
         let base = if ty.starts_with("eva") {
-            if !(ty.contains("tiny") && ty.contains("patch14")) && !sized {
+            if !(sized || ty.contains("tiny") && ty.contains("patch14")) {
                 return Err(format!(
                     "MODEL.BACKBONE.TYPE `{}`: expected the EVA-02-tiny patch-14 backbone (eva02_tiny_patch14_224), or give EMBED_DIM, DEPTH and NUM_HEADS",
                     b.r#type

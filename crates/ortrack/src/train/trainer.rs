@@ -1376,15 +1376,15 @@ pub(crate) mod tests {
                 let plane = |c: usize| &out[(i * 3 + c) * h * w..(i * 3 + c + 1) * h * w];
                 let (mut rows, mut cols) = (vec![false; h], vec![false; w]);
                 let mut n = 0;
-                for y in 0..h {
-                    for x in 0..w {
+                for (y, row) in rows.iter_mut().enumerate() {
+                    for (x, col) in cols.iter_mut().enumerate() {
                         let v = plane(0)[y * w + x];
                         assert!(v == own || v == next, "pixel from a third template");
                         for c in 1..3 {
                             assert_eq!(plane(c)[y * w + x], v, "channels differ");
                         }
                         if v == next {
-                            (rows[y], cols[x], n) = (true, true, n + 1);
+                            (*row, *col, n) = (true, true, n + 1);
                         }
                     }
                 }
