@@ -28,6 +28,7 @@ import random
 import shutil
 import subprocess
 import sys
+import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -121,20 +122,24 @@ def run(args):
                 check=True, env=env, capture_output=True, text=True,
             ).stdout
             (work / "evalsets" / f"{set_name}.json").write_text(summary)
+        # Ground truth under the names `ortrack eval` gives the UAV123-layout sequences
+        # (`uav_<name>`), and each sequence's occlusion level and attributes beside it.
         gt = GT / set_name
         gt.mkdir(parents=True, exist_ok=True)
         for f in sorted((root / "anno/UAV123").glob("*.txt")):
-            shutil.copyfile(f, gt / f.name)
+            shutil.copyfile(f, gt / f"uav_{f.name}")
         summary = json.loads((work / "evalsets" / f"{set_name}.json").read_text())
-        levels = {s["name"]: {"occlusion": s["occlusion"], "attributes": s["attributes"]} for s in summary["sequences"]}
-        (gt / "sequences.json").write_text(json.dumps(levels, indent=1, sort_keys=True) + "\n")
+        levels = {f"uav_{s['name']}": {"occlusion": s["occlusion"], "attributes": s["attributes"]}
+                  for s in summary["sequences"]}
+        (GT / f"{set_name}.json").write_text(json.dumps(levels, indent=1, sort_keys=True) + "\n")
         for name in variants:
             out = RESULTS / name / set_name
             sh([bin_, "eval", "--benchmark", "uav123-layout", "--root", root,
                 "--checkpoint", MODELS / f"{name}.safetensors", "--output", out,
                 "--jobs", str(args.jobs), "--threads", "1"], env=env)
+            # The eval runner's timing files: speed is not what this study measures.
             for t in out.glob("*_time.txt"):
-                t.unlink()  # speed is not what this study measures
+                t.unlink()
     rescore(args)
 
 
@@ -153,13 +158,19 @@ def bootstrap_ci(values, resamples, rng):
 
 
 def scores(bin_, plan, set_name):
-    """{variant: {sequence: per-sequence scores}} from `ortrack analyze`."""
-    cmd = [bin_, "analyze", "--anno", GT / set_name, "--json"]
-    for name in plan["variants"]:
-        cmd += ["--results", f"{RESULTS / name / set_name}={name}"]
-    out = subprocess.run([str(c) for c in cmd], check=True, capture_output=True, text=True).stdout
+    """{variant: {sequence: per-sequence scores}} from `ortrack analyze`, plus
+    `keep_initial_box`: the trivial tracker that never moves the initial box (the
+    floor any tracker must clear)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        for f in sorted((GT / set_name).glob("*.txt")):
+            lines = f.read_text().splitlines()
+            (Path(tmp) / f.name).write_text("\n".join([lines[0]] * len(lines)) + "\n")
+        cmd = [bin_, "analyze", "--anno", GT / set_name, "--json", "--results", f"{tmp}=keep_initial_box"]
+        for name in plan["variants"]:
+            cmd += ["--results", f"{RESULTS / name / set_name}={name}"]
+        out = subprocess.run([str(c) for c in cmd], check=True, capture_output=True, text=True).stdout
     doc = json.loads(out)
-    return {n: doc["trackers"][n]["per_sequence"] for n in plan["variants"]}
+    return {n: doc["trackers"][n]["per_sequence"] for n in [*plan["variants"], "keep_initial_box"]}
 
 
 def rescore(args):
@@ -167,16 +178,17 @@ def rescore(args):
     bin_ = ortrack_binary(args.ortrack)
     boot = plan["bootstrap"]
     variants = list(plan["variants"])
+    tracked = [*variants, "keep_initial_box"]
     groups = {"bench": [s for s, _ in eval_sets(plan) if s.startswith("bench_")],
               "heavy": [s for s, _ in eval_sets(plan) if s.startswith("heavy_")]}
     # Per group: per variant, the list of (sequence key, scores, occlusion level).
     table = {}
     for group, sets in groups.items():
-        rows = {v: [] for v in variants}
+        rows = {v: [] for v in tracked}
         for s in sets:
             per = scores(bin_, plan, s)
-            levels = json.loads((GT / s / "sequences.json").read_text())
-            for v in variants:
+            levels = json.loads((GT / f"{s}.json").read_text())
+            for v in tracked:
                 for seq, sc in sorted(per[v].items()):
                     rows[v].append((f"{s}/{seq}", sc, levels[seq]["occlusion"]))
         table[group] = rows
@@ -212,6 +224,15 @@ def rescore(args):
             entry["auc_heavy_ci95"] = bootstrap_ci(ha, boot["resamples"], rng)
             entry["precision_heavy"] = mean([x[1]["precision"] for x in h])
         res["variants"][v] = entry
+    kib, kibh = table["bench"]["keep_initial_box"], table["heavy"]["keep_initial_box"]
+    res["keep_initial_box"] = {
+        "about": "the trivial tracker that keeps the initial box on every frame",
+        "auc": mean([x[1]["auc"] for x in kib]), "precision": mean([x[1]["precision"] for x in kib]),
+        "auc_occluded": mean([x[1]["auc"] for x in kib if x[2] != "none"]),
+        "auc_heavy": mean([x[1]["auc"] for x in kibh]) if kibh else None,
+        "auc_by_occlusion": {lv: mean([x[1]["auc"] for x in kib if x[2] == lv]) for lv in LEVELS
+                             if any(x[2] == lv for x in kib)},
+    }
     for a, b in plan["paired"]:
         entry = {}
         for group, suffix in [("bench", ""), ("heavy", "_heavy")]:
@@ -230,6 +251,9 @@ def rescore(args):
                 entry["ci95_occluded"] = bootstrap_ci(d, boot["resamples"], rng)
         lo, hi = entry["ci95"]
         entry["effect"] = "no measured effect" if lo <= 0 <= hi else ("better" if lo > 0 else "worse")
+        paper = plan.get("paper", {}).get(f"{a}-{b}")
+        if paper:
+            entry["paper"] = paper
         res["paired"][f"{a}-{b}"] = entry
     (ROOT / "docs/ablations.json").write_text(json.dumps(res, indent=1) + "\n")
     write_tables(res)
@@ -261,19 +285,27 @@ def write_tables(res):
             f"| `{name}` | {v['about']} | {v['auc']:.1f} | {fmt_ci(v['auc_ci95'])} | {v['precision']:.1f} | "
             f"{v['auc_occluded']:.1f} | {v.get('auc_heavy', float('nan')):.1f} |"
         )
+    k = res["keep_initial_box"]
+    lines.append(
+        f"| keep the initial box | {k['about']} | {k['auc']:.1f} | | {k['precision']:.1f} | "
+        f"{k['auc_occluded']:.1f} | {k['auc_heavy']:.1f} |"
+    )
     lines += ["", "Paired differences (same sequences; an interval containing 0 is no measured effect):", "",
-              "| difference | AUC delta | 95% CI | Prec delta | 95% CI | AUC delta, occluded | AUC delta, heavy set | 95% CI | verdict |",
-              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+              "| difference | AUC delta | 95% CI | Prec delta | 95% CI | AUC delta, occluded | AUC delta, heavy set | 95% CI | verdict | paper (Succ. / Prec.) |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, p in P.items():
+        pp = p.get("paper")
+        paper = f"{pp['auc']:+.1f} / {pp['precision']:+.1f}, {pp['source']}" if pp else ""
         lines.append(
             f"| `{name}` | {p['auc_delta']:+.1f} | {fmt_ci(p['ci95'])} | {p['precision_delta']:+.1f} | "
             f"{fmt_ci(p['precision_ci95'])} | {p['auc_delta_occluded']:+.1f} | {p['auc_delta_heavy']:+.1f} | "
-            f"{fmt_ci(p['ci95_heavy'])} | {p['effect']} |"
+            f"{fmt_ci(p['ci95_heavy'])} | {p['effect']} | {paper} |"
         )
     lines += ["", "AUC by the sequence's occlusion level (bench seeds; 24 sequences per level):", "",
               "| variant | " + " | ".join(LEVELS) + " |", "| --- |" + " --- |" * len(LEVELS)]
-    for name, v in V.items():
-        lines.append(f"| `{name}` | " + " | ".join(f"{v['auc_by_occlusion'].get(lv, float('nan')):.1f}" for lv in LEVELS) + " |")
+    for name, v in [*V.items(), ("keep the initial box", res["keep_initial_box"])]:
+        label = name if name.startswith("keep") else f"`{name}`"
+        lines.append(f"| {label} | " + " | ".join(f"{v['auc_by_occlusion'].get(lv, float('nan')):.1f}" for lv in LEVELS) + " |")
     md = ROOT / "docs/ablations.md"
     text = md.read_text() if md.exists() else "<!-- tables:begin -->\n<!-- tables:end -->\n"
     begin, end = "<!-- tables:begin -->", "<!-- tables:end -->"

@@ -9,10 +9,11 @@ Run by hand (not in CI), from the repository root, after `cargo build --release`
     /work/venv-bench/bin/pip install numpy onnx onnxruntime   # torch optional
     /work/venv-bench/bin/python bench/baseline.py [--rounds 3] [--iters 30]
 
-The network is our own definition written from SPEC section 2: an ONNX graph built
+The network is our own definition written from docs/spec.md: an ONNX graph built
 with the `onnx` helper API (NCHW, exactly the reference's operator sequence:
-Conv patch embedding, LayerNormalization, MatMul attention with Softmax, erf GELU,
-Conv + BatchNormalization + ReLU head, clamped sigmoids), and, when `torch` is
+Conv patch embedding, LayerNormalization, MatMul attention with Softmax, erf GELU
+or, for the EVA-02 family (`--models eva12,eva6`), q/v attention biases, SwiGLU and
+no final norm, Conv + BatchNormalization + ReLU head, clamped sigmoids), and, when `torch` is
 importable, the same network as a small `torch.nn.Module`. The checkpoint's torch
 zip pickle is read without torch by a restricted unpickler. Both are checked
 against the fixture maps before any timing.
@@ -34,7 +35,13 @@ import numpy as np
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FIXTURES = os.environ.get("ORTRACK_FIXTURES", os.path.join(REPO, "..", "shared", "fixtures"))
-MODELS = {"deit12": "ortrack_deit.pth.tar", "deit6": "ortrack_d_deit.pth.tar"}
+# Model tag -> (checkpoint, forward fixture), relative to the fixtures folder.
+MODELS = {
+    "deit12": ("checkpoints/ortrack_deit.pth.tar", "forward/forward.safetensors"),
+    "deit6": ("checkpoints/ortrack_d_deit.pth.tar", "forward/forward.safetensors"),
+    "eva12": ("eva/checkpoints/ortrack_eva.pth.tar", "eva/forward/forward.safetensors"),
+    "eva6": ("eva/checkpoints/ortrack_d_eva.pth.tar", "eva/forward/forward.safetensors"),
+}
 BRANCHES = ["ctr", "offset", "size"]
 
 
@@ -104,18 +111,22 @@ def build_onnx(sd):
             return self[k]
 
     w = Lazy()
-    d = sd["backbone.patch_embed.proj.weight"].shape[0]
-    heads, hd = 3, d // 3
+    d, _, patch, _ = sd["backbone.patch_embed.proj.weight"].shape
+    heads, hd = d // 64, 64
+    eva = "backbone.blocks.0.attn.q_bias" in sd
+    nz, nx = sd["backbone.pos_embed_z"].shape[1], sd["backbone.pos_embed_x"].shape[1]
+    fz, fx = int(round(math.sqrt(nz))), int(round(math.sqrt(nx)))
 
     def embed(img, pos):
         y = op("Conv", [img, w["backbone.patch_embed.proj.weight"], w["backbone.patch_embed.proj.bias"]],
-               strides=[16, 16], kernel_shape=[16, 16])
+               strides=[patch, patch], kernel_shape=[patch, patch])
         y = op("Reshape", [y, const(np.array([1, d, -1], np.int64))])
         y = op("Transpose", [y], perm=[0, 2, 1])
         return op("Add", [y, w[pos]])
 
-    def linear(x, p):
-        return op("Add", [op("MatMul", [x, const(sd[p + ".weight"].T.copy())]), w[p + ".bias"]])
+    def linear(x, p, bias=None):
+        b = w[p + ".bias"] if bias is None else const(bias.astype(np.float32))
+        return op("Add", [op("MatMul", [x, const(sd[p + ".weight"].T.copy())]), b])
 
     def ln(x, p):
         return op("LayerNormalization", [x, w[p + ".weight"], w[p + ".bias"]], axis=-1, epsilon=1e-6)
@@ -123,7 +134,10 @@ def build_onnx(sd):
     t = op("Concat", [embed("template", "backbone.pos_embed_z"), embed("search", "backbone.pos_embed_x")], axis=1)
     for i in range(depth_of(sd)):
         b = f"backbone.blocks.{i}"
-        qkv = linear(ln(t, b + ".norm1"), b + ".attn.qkv")
+        qkv_bias = None
+        if eva:  # q and v biases, none for k
+            qkv_bias = np.concatenate([sd[b + ".attn.q_bias"], np.zeros(d, np.float32), sd[b + ".attn.v_bias"]])
+        qkv = linear(ln(t, b + ".norm1"), b + ".attn.qkv", qkv_bias)
         qkv = op("Reshape", [qkv, const(np.array([1, -1, 3, heads, hd], np.int64))])
         qkv = op("Transpose", [qkv], perm=[2, 0, 3, 1, 4])
         q, k, v = (op("Gather", [qkv, const(np.array(j, np.int64))], axis=0) for j in range(3))
@@ -132,12 +146,19 @@ def build_onnx(sd):
         o = op("Reshape", [op("Transpose", [o], perm=[0, 2, 1, 3]), const(np.array([1, -1, d], np.int64))])
         t = op("Add", [t, linear(o, b + ".attn.proj")])
         h = linear(ln(t, b + ".norm2"), b + ".mlp.fc1")
-        erf = op("Erf", [op("Mul", [h, const(np.float32(1 / math.sqrt(2)))])])
-        h = op("Mul", [op("Mul", [h, op("Add", [erf, const(np.float32(1))])]), const(np.float32(0.5))])
+        if eva:  # SwiGLU: silu(first half) * second half
+            half = sd[b + ".mlp.fc1.weight"].shape[0] // 2
+            sl = lambda a, e: op("Slice", [h, const(np.array([a], np.int64)), const(np.array([e], np.int64)),
+                                           const(np.array([2], np.int64))])
+            g, v = sl(0, half), sl(half, 2 * half)
+            h = op("Mul", [op("Mul", [g, op("Sigmoid", [g])]), v])
+        else:
+            erf = op("Erf", [op("Mul", [h, const(np.float32(1 / math.sqrt(2)))])])
+            h = op("Mul", [op("Mul", [h, op("Add", [erf, const(np.float32(1))])]), const(np.float32(0.5))])
         t = op("Add", [t, linear(h, b + ".mlp.fc2")])
-    feat = ln(t, "backbone.norm")
-    x = op("Slice", [feat, const(np.array([64], np.int64)), const(np.array([320], np.int64)), const(np.array([1], np.int64))])
-    x = op("Reshape", [op("Transpose", [x], perm=[0, 2, 1]), const(np.array([1, d, 16, 16], np.int64))])
+    feat = t if eva else ln(t, "backbone.norm")
+    x = op("Slice", [feat, const(np.array([nz], np.int64)), const(np.array([nz + nx], np.int64)), const(np.array([1], np.int64))])
+    x = op("Reshape", [op("Transpose", [x], perm=[0, 2, 1]), const(np.array([1, d, fx, fx], np.int64))])
     outs = []
     for br in BRANCHES:
         y = x
@@ -156,9 +177,9 @@ def build_onnx(sd):
     nodes.append(helper.make_node("Identity", [outs[1]], ["offset_map"]))
     graph = helper.make_graph(
         nodes, "ortrack",
-        [helper.make_tensor_value_info("template", TensorProto.FLOAT, [1, 3, 128, 128]),
-         helper.make_tensor_value_info("search", TensorProto.FLOAT, [1, 3, 256, 256])],
-        [helper.make_tensor_value_info(n, TensorProto.FLOAT, [1, c, 16, 16])
+        [helper.make_tensor_value_info("template", TensorProto.FLOAT, [1, 3, fz * patch, fz * patch]),
+         helper.make_tensor_value_info("search", TensorProto.FLOAT, [1, 3, fx * patch, fx * patch])],
+        [helper.make_tensor_value_info(n, TensorProto.FLOAT, [1, c, fx, fx])
          for n, c in [("score_map", 1), ("size_map", 2), ("offset_map", 2)]],
         inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
@@ -265,8 +286,6 @@ def main():
     ap.add_argument("--threads", default="1,2")
     ap.add_argument("--models", default="deit12,deit6")
     args = ap.parse_args()
-    fx = read_safetensors(os.path.join(FIXTURES, "forward", "forward.safetensors"))
-    z, x = fx["input.template"].copy(), fx["input.search"].copy()
     try:
         import torch
         have_torch = True
@@ -279,10 +298,14 @@ def main():
           + (f", torch {torch.__version__}" if have_torch else ""))
     rows = []
     for m in args.models.split(","):
-        ckpt = os.path.join(FIXTURES, "checkpoints", MODELS[m])
+        ckpt_rel, fx_rel = MODELS[m]
+        ckpt = os.path.join(FIXTURES, ckpt_rel)
+        fx = read_safetensors(os.path.join(FIXTURES, fx_rel))
+        z, x = fx["input.template"][:1].copy(), fx["input.search"][:1].copy()
         sd = load_state_dict(ckpt)
         model = build_onnx(sd)
-        tmodel = torch_model(sd) if have_torch else None
+        # The eager-PyTorch definition covers the DeiT family only.
+        tmodel = torch_model(sd) if have_torch and not m.startswith("eva") else None
         for threads in [int(t) for t in args.threads.split(",")]:
             sess = ort_session(model, threads)
             got = sess.run(None, {"template": z, "search": x})

@@ -30,7 +30,7 @@
 //! | --- | --- |
 //! | [`data`] | frames in (images, sequences, video, the synthetic benchmark), box files and dataset formats, annotated frames out |
 //! | [`preprocess`] | crops (`sample_target`), OpenCV-exact resizing, normalisation |
-//! | [`network`] | the contract: `ModelConfig`, the parameter schema, `TrackingNetwork`, `HeadMaps`, profile |
+//! | [`network`] | the contract: `ModelConfig` (DeiT/ViT or EVA-02 blocks), the parameter schema, `TrackingNetwork`, `HeadMaps`, profile |
 //! | [`checkpoint`] | reading and writing weights: `.pth` / `.pth.tar`, safetensors, `.npz` |
 //! | [`model`] | the network on candle (training, GPU, reference) |
 //! | [`engine`] | the fast CPU inference engine of the same network |
@@ -67,5 +67,5 @@ pub use backend::{load_network, network_from_weights, EngineKind, LoadError};
 pub use checkpoint::{Weights, WeightsError};
 pub use data::{Frame, FrameBuf, FrameDir};
 pub use isa::{Isa, IsaLevel};
-pub use network::{HeadMaps, ModelConfig, TrackingNetwork};
+pub use network::{BackboneFamily, HeadMaps, ModelConfig, TrackingNetwork};
 pub use tracker::{Prediction, Tracker, TrackerError, TrackerParams};

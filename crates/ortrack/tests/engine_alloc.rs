@@ -7,7 +7,7 @@
 //! One test only in this binary, so no other test allocates concurrently.
 
 use ortrack::engine::{FastNetwork, SyntheticWeights};
-use ortrack::network::ModelConfig;
+use ortrack::network::{BackboneFamily, ModelConfig};
 use ortrack::network::{HeadMaps, TrackingNetwork};
 
 #[global_allocator]
@@ -15,9 +15,10 @@ static GLOBAL: ortrack_testing::CountingAllocator = ortrack_testing::CountingAll
 
 #[test]
 fn forward_does_not_allocate_after_warm_up() {
-    // A reduced model keeps the test fast; the code path is the same for any size.
-    let cfg = ModelConfig {
-        family: Default::default(),
+    // Reduced models keep the test fast; the code path is the same for any size. Both
+    // block families: DeiT/ViT (patch 16) and EVA-02 (patch 14, SwiGLU, no final norm).
+    let vit = ModelConfig {
+        family: BackboneFamily::Vit,
         embed_dim: 64,
         depth: 2,
         num_heads: 2,
@@ -27,11 +28,18 @@ fn forward_does_not_allocate_after_warm_up() {
         search_size: 128,
         head_channels: 64,
     };
-    let w = SyntheticWeights::new(&cfg, 5);
-    for threads in [1, 2] {
-        let mut net = FastNetwork::new(&cfg, &w, threads).unwrap();
-        let z = vec![0.3f32; 3 * 64 * 64];
-        let x = vec![-0.2f32; 3 * 128 * 128];
+    let eva = ModelConfig {
+        family: BackboneFamily::Eva,
+        patch_size: 14,
+        template_size: 56,
+        search_size: 112,
+        ..vit.clone()
+    };
+    for (cfg, threads) in [(&vit, 1), (&vit, 2), (&eva, 1), (&eva, 2)] {
+        let w = SyntheticWeights::new(cfg, 5);
+        let mut net = FastNetwork::new(cfg, &w, threads).unwrap();
+        let z = vec![0.3f32; 3 * cfg.template_size * cfg.template_size];
+        let x = vec![-0.2f32; 3 * cfg.search_size * cfg.search_size];
         let mut out = HeadMaps::default();
         for _ in 0..3 {
             net.forward(&z, &x, &mut out).unwrap();
@@ -44,7 +52,8 @@ fn forward_does_not_allocate_after_warm_up() {
         });
         assert_eq!(
             n, 0,
-            "{n} heap allocations in {passes} forward passes at {threads} thread(s)"
+            "{n} heap allocations in {passes} forward passes at {threads} thread(s), {:?}",
+            cfg.family
         );
         // The passes did run: the maps are filled with valid probabilities.
         assert!(out.score.iter().all(|&s| (1e-4..=1.0 - 1e-4).contains(&s)));

@@ -1034,6 +1034,18 @@ mod tests {
                 template_size: 16,
                 search_size: 40,
                 head_channels: 16,
+            }, // EVA-02 blocks: q/v biases, SwiGLU with a hidden width (53) that is no
+            // multiple of a panel, no final norm; patch 7 and an odd map side (5).
+            ModelConfig {
+                family: BackboneFamily::Eva,
+                embed_dim: 40,
+                depth: 2,
+                num_heads: 2,
+                mlp_ratio: 2,
+                patch_size: 7,
+                template_size: 14,
+                search_size: 35,
+                head_channels: 24,
             },
         ];
         for (ci, cfg) in configs.iter().enumerate() {

@@ -779,7 +779,10 @@ mod tests {
         )
         .unwrap_err()
         .to_string();
-        assert!(e.contains("MODEL.BACKBONE.TYPE") && e.contains("EVA-02-tiny"), "{e}");
+        assert!(
+            e.contains("MODEL.BACKBONE.TYPE") && e.contains("EVA-02-tiny"),
+            "{e}"
+        );
     }
 
     #[test]
