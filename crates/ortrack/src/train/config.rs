@@ -359,9 +359,9 @@ impl RunConfig {
         let mut tree: Value = if text.trim().is_empty() {
             Value::Object(Default::default())
         } else {
-            serde_norway::from_str(text).map_err(|e| ConfigError::Yaml {
+            parse_yaml(text).map_err(|message| ConfigError::Yaml {
                 path: origin.to_string(),
-                message: e.to_string(),
+                message,
             })?
         };
         if tree.is_null() {
@@ -667,6 +667,44 @@ impl Range {
     }
 }
 
+/// YAML text as a JSON tree. YAML has `.nan` and `.inf`, JSON has neither (they would
+/// become `null` and fail later without a key), so a non-finite number is refused here,
+/// naming its key path.
+fn parse_yaml(text: &str) -> Result<Value, String> {
+    let yaml: serde_norway::Value = serde_norway::from_str(text).map_err(|e| e.to_string())?;
+    fn non_finite(v: &serde_norway::Value, path: &str) -> Option<String> {
+        match v {
+            serde_norway::Value::Number(n) => n.as_f64().filter(|f| !f.is_finite()).map(|f| {
+                format!(
+                    "{}: {f} is not a finite number",
+                    if path.is_empty() { "value" } else { path }
+                )
+            }),
+            serde_norway::Value::Sequence(s) => s
+                .iter()
+                .enumerate()
+                .find_map(|(i, x)| non_finite(x, &format!("{path}[{i}]"))),
+            serde_norway::Value::Mapping(m) => m.iter().find_map(|(k, x)| {
+                let k = k.as_str().map_or_else(|| format!("{k:?}"), str::to_string);
+                non_finite(
+                    x,
+                    &if path.is_empty() {
+                        k
+                    } else {
+                        format!("{path}.{k}")
+                    },
+                )
+            }),
+            serde_norway::Value::Tagged(t) => non_finite(&t.value, path),
+            _ => None,
+        }
+    }
+    if let Some(e) = non_finite(&yaml, "") {
+        return Err(e);
+    }
+    serde_json::to_value(yaml).map_err(|e| e.to_string())
+}
+
 /// Applies one `A.B.C=value` override to a YAML tree; the value is parsed as YAML.
 pub fn apply_override(tree: &mut Value, text: &str) -> Result<(), ConfigError> {
     let err = |message: String| ConfigError::Override {
@@ -683,7 +721,7 @@ pub fn apply_override(tree: &mut Value, text: &str) -> Result<(), ConfigError> {
     let value: Value = if value.trim().is_empty() {
         Value::String(String::new())
     } else {
-        serde_norway::from_str(value).map_err(|e| err(format!("value is not YAML: {e}")))?
+        parse_yaml(value).map_err(|e| err(format!("value is not a finite YAML value: {e}")))?
     };
     let parts: Vec<&str> = key.split('.').collect();
     let mut node = tree;
@@ -840,6 +878,30 @@ mod tests {
                 .to_string();
             assert!(e.contains(key) && e.contains("expected"), "{set}: {e}");
         }
+    }
+
+    #[test]
+    fn non_finite_yaml_numbers_are_refused_naming_the_key() {
+        for (yaml, key) in [
+            ("TRAIN:\n  LR: .nan\n", "TRAIN.LR"),
+            (
+                "TRAIN:\n  MASKING:\n    RATIO: .inf\n",
+                "TRAIN.MASKING.RATIO",
+            ),
+            ("DATA:\n  MEAN: [0.4, -.inf, 0.4]\n", "DATA.MEAN[1]"),
+        ] {
+            let e = RunConfig::from_yaml(yaml, "bad.yaml", &[])
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("bad.yaml") && e.contains(key) && e.contains("finite"),
+                "{e}"
+            );
+        }
+        let e = RunConfig::from_yaml("", "t", &["TRAIN.LR=.nan".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("TRAIN.LR") && e.contains("finite"), "{e}");
     }
 
     #[test]
