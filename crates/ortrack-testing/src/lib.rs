@@ -89,6 +89,32 @@ pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
         .fold(0.0, |m, d| if d.is_nan() || d > m { d } else { m })
 }
 
+/// Little-endian float32 values (a safetensors tensor's data).
+pub fn le_f32s(bytes: &[u8]) -> Vec<f32> {
+    bytes
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect()
+}
+
+/// The float32 tensor `name` of a fixture safetensors file (a panic naming it if it
+/// is missing or of another dtype).
+pub fn fixture_f32s(st: &safetensors::SafeTensors<'_>, name: &str) -> Vec<f32> {
+    let t = st
+        .tensor(name)
+        .unwrap_or_else(|e| panic!("fixture tensor {name}: {e}"));
+    assert_eq!(t.dtype(), safetensors::Dtype::F32, "fixture tensor {name}");
+    le_f32s(t.data())
+}
+
+/// `max |a_i - b_i|` of two `[x, y, w, h]` boxes, in pixels.
+pub fn max_box_diff(a: [f64; 4], b: [f64; 4]) -> f64 {
+    a.iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
 /// The reference tracker's run on the fixture sequence, as recorded in
 /// `tracking/tracking.json` for one model.
 #[derive(Debug, Clone)]

@@ -7,18 +7,8 @@ use ortrack::checkpoint::Weights;
 use ortrack::engine::FastNetwork;
 use ortrack::network::{argmax_first, HeadMaps, TrackingNetwork};
 use ortrack::{Isa, IsaLevel};
-use safetensors::{Dtype, SafeTensors};
-
-fn f32s(st: &SafeTensors<'_>, name: &str) -> Vec<f32> {
-    let t = st
-        .tensor(name)
-        .unwrap_or_else(|e| panic!("fixture tensor {name}: {e}"));
-    assert_eq!(t.dtype(), Dtype::F32, "{name}");
-    t.data()
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect()
-}
+use ortrack_testing::fixture_f32s as f32s;
+use safetensors::SafeTensors;
 
 fn check(model: &str, ckpt: &Path, full_trace: bool) {
     let dir = ortrack_testing::fixtures();

@@ -22,7 +22,9 @@ use ortrack::model::OrTrack;
 use ortrack::network::{argmax_first, BackboneFamily, HeadMaps, ModelConfig, TrackingNetwork};
 use ortrack::tracker::{Tracker, TrackerParams};
 use ortrack::Isa;
-use safetensors::{Dtype, SafeTensors};
+use ortrack_testing::fixture_f32s as f32s;
+use ortrack_testing::max_box_diff as max_diff;
+use safetensors::SafeTensors;
 
 /// Per-frame tracking tolerance in pixels (module comment).
 const TOL_PX: f64 = 1e-2;
@@ -39,17 +41,6 @@ fn checkpoint(dir: &Path, model: &str) -> PathBuf {
         "eva12" => "checkpoints/ortrack_eva.pth.tar",
         _ => "checkpoints/ortrack_d_eva.pth.tar",
     })
-}
-
-fn f32s(st: &SafeTensors<'_>, name: &str) -> Vec<f32> {
-    let t = st
-        .tensor(name)
-        .unwrap_or_else(|e| panic!("fixture tensor {name}: {e}"));
-    assert_eq!(t.dtype(), Dtype::F32, "{name}");
-    t.data()
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect()
 }
 
 fn close(tag: &str, name: &str, ours: &[f32], want: &[f32], tol: f32) {
@@ -349,13 +340,6 @@ fn rounding_distance(prev: [f64; 4]) -> f64 {
     to_int
         .min(corner(prev[0] + 0.5 * prev[2]))
         .min(corner(prev[1] + 0.5 * prev[3]))
-}
-
-fn max_diff(a: [f64; 4], b: [f64; 4]) -> f64 {
-    a.iter()
-        .zip(&b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max)
 }
 
 /// Both engines track the 30 frames from the initial box on their own state; and each

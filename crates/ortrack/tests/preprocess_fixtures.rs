@@ -4,6 +4,7 @@
 
 use ortrack::data::FrameBuf;
 use ortrack::preprocess::{sample_target, Normalizer};
+use ortrack_testing::le_f32s as f32s;
 use safetensors::SafeTensors;
 
 struct Fixture {
@@ -29,13 +30,6 @@ fn tensor<'a>(st: &'a SafeTensors<'a>, name: &str) -> &'a [u8] {
     st.tensor(name)
         .unwrap_or_else(|e| panic!("{name}: {e}"))
         .data()
-}
-
-fn f32s(bytes: &[u8]) -> Vec<f32> {
-    bytes
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
-        .collect()
 }
 
 #[test]

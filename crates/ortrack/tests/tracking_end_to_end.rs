@@ -12,6 +12,7 @@ use ortrack::data::{FrameBuf, FrameDir};
 use ortrack::engine::FastNetwork;
 use ortrack::network::TrackingNetwork;
 use ortrack::tracker::{Tracker, TrackerParams};
+use ortrack_testing::max_box_diff as max_diff;
 
 /// Per-frame tolerance in pixels (see the module comment).
 const TOL_PX: f64 = 1e-2;
@@ -44,13 +45,6 @@ fn networks(model: &str) -> Vec<(&'static str, Box<dyn TrackingNetwork>)> {
         "engine",
         Box::new(FastNetwork::load(checkpoint(model), 1).unwrap()) as Box<dyn TrackingNetwork>,
     )]
-}
-
-fn max_diff(a: [f64; 4], b: [f64; 4]) -> f64 {
-    a.iter()
-        .zip(&b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max)
 }
 
 /// Tracks all 30 frames from the initial box, propagating our own state.

@@ -11,14 +11,8 @@ use ortrack::network::ModelConfig;
 use ortrack::network::{HeadMaps, NetworkError, TrackingNetwork};
 use ortrack::tracker::decode::decode_windowed;
 use ortrack::tracker::{Tracker, TrackerParams};
+use ortrack_testing::le_f32s as f32s;
 use safetensors::SafeTensors;
-
-fn f32s(bytes: &[u8]) -> Vec<f32> {
-    bytes
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
-        .collect()
-}
 
 /// Returns the stored maps of frame `t` at call `t`.
 struct Replay {
