@@ -788,16 +788,6 @@ impl FastNetwork {
             }
             lap(times, &mut stage);
         }
-        if blocks.is_empty() {
-            // Depth 0: backbone_feat is the final norm (if any) of the embedded tokens.
-            for r in 0..t {
-                let (src, dst) = (&x[r * d..(r + 1) * d], &mut feat[r * d..(r + 1) * d]);
-                match norm {
-                    Some((ng, nb)) => kernels::layer_norm(isa, src, ng, nb, LN_EPS, dst),
-                    None => dst.copy_from_slice(src),
-                }
-            }
-        }
         if let Some(tr) = trace {
             tr.backbone_feat = feat.clone();
         }
@@ -923,7 +913,12 @@ fn validate(cfg: &ModelConfig) -> Result<(), EngineError> {
             cfg.template_size, cfg.search_size, cfg.patch_size
         ));
     }
-    if cfg.search_size == 0 || cfg.mlp_ratio == 0 || cfg.head_widths().contains(&0) {
+    // Depth 0 too: block 0's norm1 is fused into the patch embedding.
+    if cfg.depth == 0
+        || cfg.search_size == 0
+        || cfg.mlp_ratio == 0
+        || cfg.head_widths().contains(&0)
+    {
         return bad(format!("degenerate sizes in {cfg:?}"));
     }
     Ok(())
@@ -1126,6 +1121,15 @@ mod tests {
         };
         assert!(matches!(
             FastNetwork::new(&bad, &w, 1),
+            Err(EngineError::Config(_))
+        ));
+        // No blocks: refused, not a panic (block 0's norm1 is part of the embedding).
+        let shallow = ModelConfig {
+            depth: 0,
+            ..cfg.clone()
+        };
+        assert!(matches!(
+            FastNetwork::new(&shallow, &w, 1),
             Err(EngineError::Config(_))
         ));
         let wider = ModelConfig {
