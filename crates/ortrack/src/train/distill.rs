@@ -132,6 +132,40 @@ mod tests {
         assert!(backbone >= 3);
     }
 
+    /// Distils `student` from `teacher` on the square batches (seed 1) into a fresh
+    /// run directory, which is returned.
+    fn distil_squares(
+        cfg: &RunConfig,
+        student: &TinyNet,
+        svars: &VarMap,
+        teacher: &dyn TrainableNetwork,
+        batch_size: usize,
+        max_steps: Option<u64>,
+    ) -> tempfile::TempDir {
+        let dir = tempfile::tempdir().unwrap();
+        let mut data = SquareBatches {
+            seed: 1,
+            batch_size,
+        };
+        run(
+            cfg,
+            student,
+            svars,
+            &mut data,
+            None,
+            None,
+            Some(distillation(cfg, teacher)),
+            &RunOptions {
+                output: dir.path().to_path_buf(),
+                max_steps,
+                resume: false,
+                progress: false,
+            },
+        )
+        .unwrap();
+        dir
+    }
+
     #[test]
     fn distilling_pulls_student_features_towards_the_teacher() {
         let (_tv, teacher) = net(2);
@@ -144,27 +178,7 @@ mod tests {
         cfg.train.log_interval = 10;
         cfg.train.checkpoint_interval = 0;
         cfg.data.val.enabled = false;
-        let dir = tempfile::tempdir().unwrap();
-        let mut data = SquareBatches {
-            seed: 1,
-            batch_size: 4,
-        };
-        run(
-            &cfg,
-            &student,
-            &svars,
-            &mut data,
-            None,
-            None,
-            Some(distillation(&cfg, &teacher)),
-            &RunOptions {
-                output: dir.path().to_path_buf(),
-                max_steps: None,
-                resume: false,
-                progress: false,
-            },
-        )
-        .unwrap();
+        let dir = distil_squares(&cfg, &student, &svars, &teacher, 4, None);
         let text = std::fs::read_to_string(dir.path().join("metrics.jsonl")).unwrap();
         let dist: Vec<f64> = text
             .lines()
@@ -220,27 +234,7 @@ mod tests {
                 net: &tiny_teacher,
                 train_modes: Default::default(),
             };
-            let dir = tempfile::tempdir().unwrap();
-            let mut data = SquareBatches {
-                seed: 1,
-                batch_size: 2,
-            };
-            run(
-                &cfg,
-                &student,
-                &svars,
-                &mut data,
-                None,
-                None,
-                Some(distillation(&cfg, &teacher)),
-                &RunOptions {
-                    output: dir.path().to_path_buf(),
-                    max_steps: Some(3),
-                    resume: false,
-                    progress: false,
-                },
-            )
-            .unwrap();
+            distil_squares(&cfg, &student, &svars, &teacher, 2, Some(3));
             let modes = teacher.train_modes.into_inner();
             assert_eq!(modes.len(), 3, "{mode}: one teacher forward per step");
             assert!(modes.iter().all(|&m| m == want_train), "{mode}: {modes:?}");
