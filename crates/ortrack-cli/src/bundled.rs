@@ -8,6 +8,7 @@ use ortrack::backend::EngineKind;
 use ortrack::checkpoint::Weights;
 use ortrack::network::TrackingNetwork;
 use ortrack::tracker::TrackerParams;
+use ortrack::Precision;
 
 /// Where the bundled model lives in the repository.
 pub use ortrack::bundled::MODEL_PATH;
@@ -38,12 +39,17 @@ pub fn weights_or_bundled(checkpoint: Option<&Path>) -> Result<Weights> {
     }
 }
 
-/// The network on `weights`, run by engine `kind` with `threads` threads.
+/// The network on `weights`, run by engine `kind` in `precision` with `threads` threads.
 pub fn network(
     weights: &Weights,
     kind: EngineKind,
+    precision: Precision,
     threads: usize,
 ) -> Result<Box<dyn TrackingNetwork>> {
-    ortrack::backend::network_from_weights(weights, kind, threads)
-        .with_context(|| format!("building the {kind} network from {}", weights.source()))
+    ortrack::backend::network_from_weights(weights, kind, precision, threads).with_context(|| {
+        format!(
+            "building the {kind} {precision} network from {}",
+            weights.source()
+        )
+    })
 }

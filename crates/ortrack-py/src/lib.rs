@@ -175,7 +175,8 @@ struct State {
 /// ORTrack on numpy frames.
 ///
 /// ``Tracker(checkpoint=None, engine="fast", threads=1, hold_below=None,
-/// keep_size_below=None, max_size_step=None, reference_tracker=False, bgr=False)``
+/// keep_size_below=None, max_size_step=None, reference_tracker=False, bgr=False,
+/// precision="fp32")``
 ///
 /// Without a checkpoint it runs the bundled demo model (trained on synthetic
 /// scenes only) with the state-update guards tuned for it, exactly as
@@ -184,6 +185,8 @@ struct State {
 /// is the reference tracker. ``hold_below``, ``keep_size_below`` and
 /// ``max_size_step`` override single guards; ``reference_tracker=True`` turns
 /// all three off. ``threads`` is the engine's thread count (0: every core).
+/// ``precision="int8"`` runs the fast engine's linear layers in int8 (weights
+/// per output channel, activations per token; README "int8").
 ///
 /// Frames are numpy ``uint8`` arrays of shape ``(H, W, 3)``, RGB, or BGR (as
 /// OpenCV reads them) with ``bgr=True``. Packed RGB arrays, slices included,
@@ -194,6 +197,7 @@ struct PyTracker {
     state: Mutex<State>,
     model: String,
     engine: EngineKind,
+    precision: ortrack::Precision,
     threads: usize,
     params: TrackerParams,
     bgr: bool,
@@ -265,7 +269,7 @@ impl PyTracker {
     #[new]
     #[pyo3(signature = (checkpoint=None, engine="fast", threads=1, hold_below=None,
                         keep_size_below=None, max_size_step=None, reference_tracker=false,
-                        bgr=false))]
+                        bgr=false, precision="fp32"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -277,8 +281,10 @@ impl PyTracker {
         max_size_step: Option<f64>,
         reference_tracker: bool,
         bgr: bool,
+        precision: &str,
     ) -> PyResult<Self> {
         let kind: EngineKind = engine.parse().map_err(value_err)?;
+        let precision: ortrack::Precision = precision.parse().map_err(value_err)?;
         let threads = usize::try_from(threads).map_err(|_| {
             value_err(format!(
                 "threads must be >= 0 (0: every core), got {threads}"
@@ -328,9 +334,10 @@ impl PyTracker {
                     None => ortrack::bundled::weights()
                         .map_err(|e| format!("the bundled demo model: {e}"))?,
                 };
-                let net = ortrack::backend::network_from_weights(&weights, kind, threads).map_err(
-                    |e| format!("building the {kind} network from {}: {e}", weights.source()),
-                )?;
+                let net = ortrack::backend::network_from_weights(&weights, kind, precision, threads)
+                    .map_err(|e| {
+                        format!("building the {kind} network from {}: {e}", weights.source())
+                    })?;
                 Ok((net, weights.source().to_string()))
             })
             .map_err(value_err)?;
@@ -342,6 +349,7 @@ impl PyTracker {
             }),
             model,
             engine: kind,
+            precision,
             threads,
             params,
             bgr,
@@ -418,6 +426,12 @@ impl PyTracker {
         self.engine.to_string()
     }
 
+    /// The linear layers' arithmetic (``"fp32"`` or ``"int8"``).
+    #[getter]
+    fn precision(&self) -> String {
+        self.precision.to_string()
+    }
+
     /// The engine's thread count.
     #[getter]
     fn threads(&self) -> usize {
@@ -432,9 +446,10 @@ impl PyTracker {
 
     fn __repr__(&self) -> String {
         format!(
-            "ortrack.Tracker(model={:?}, engine={:?}, threads={}, bgr={})",
+            "ortrack.Tracker(model={:?}, engine={:?}, precision={:?}, threads={}, bgr={})",
             self.model,
             self.engine.to_string(),
+            self.precision.to_string(),
             self.threads,
             if self.bgr { "True" } else { "False" }
         )

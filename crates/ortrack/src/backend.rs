@@ -6,7 +6,7 @@
 use std::path::Path;
 
 use crate::checkpoint::{Weights, WeightsError};
-use crate::engine::{EngineError, FastNetwork};
+use crate::engine::{EngineError, FastNetwork, Precision};
 use crate::model::{ModelError, OrTrack};
 use crate::network::TrackingNetwork;
 
@@ -22,6 +22,9 @@ pub enum LoadError {
     /// The candle network could not be built.
     #[error(transparent)]
     Model(#[from] ModelError),
+    /// The combination of engine and options is not available.
+    #[error("{0}")]
+    Unsupported(String),
 }
 
 /// Which implementation of the ORTrack network runs the forward passes.
@@ -61,12 +64,16 @@ impl std::str::FromStr for EngineKind {
 /// The network the tracker, `track`, `eval`, `forward` and `bench` run: the
 /// checkpoint at `path` on engine `kind` with `threads` threads (the fast engine's
 /// pool size; candle sizes its own pool from the machine or `RAYON_NUM_THREADS`).
+///
+/// `precision` is the fast engine's ([`Precision::Int8`]: int8 linear layers);
+/// candle runs fp32 only.
 pub fn load_network(
     path: impl AsRef<Path>,
     kind: EngineKind,
+    precision: Precision,
     threads: usize,
 ) -> Result<Box<dyn TrackingNetwork>, LoadError> {
-    network_from_weights(&Weights::load(path)?, kind, threads)
+    network_from_weights(&Weights::load(path)?, kind, precision, threads)
 }
 
 /// [`load_network`] for weights already in memory (a bundled model, a checkpoint
@@ -74,13 +81,20 @@ pub fn load_network(
 pub fn network_from_weights(
     weights: &Weights,
     kind: EngineKind,
+    precision: Precision,
     threads: usize,
 ) -> Result<Box<dyn TrackingNetwork>, LoadError> {
     match kind {
         EngineKind::Fast => {
             let cfg = weights.config()?;
-            Ok(Box::new(FastNetwork::new(&cfg, weights, threads)?))
+            let isa = crate::Isa::detect();
+            Ok(Box::new(FastNetwork::with_precision(
+                &cfg, weights, threads, isa, precision,
+            )?))
         }
+        EngineKind::Candle if precision != Precision::Fp32 => Err(LoadError::Unsupported(format!(
+            "the candle engine runs fp32 only; --precision {precision} needs --engine fast"
+        ))),
         EngineKind::Candle => Ok(Box::new(OrTrack::from_weights(
             weights,
             &candle_core::Device::Cpu,

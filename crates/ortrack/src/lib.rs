@@ -9,9 +9,9 @@
 //! Tracking a sequence takes a network and a tracker:
 //!
 //! ```no_run
-//! use ortrack::{load_network, EngineKind, FrameDir, Tracker, TrackerParams};
+//! use ortrack::{load_network, EngineKind, FrameDir, Precision, Tracker, TrackerParams};
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
-//! let net = load_network("ORTrack-DeiT.pth.tar", EngineKind::Fast, 1)?;
+//! let net = load_network("ORTrack-DeiT.pth.tar", EngineKind::Fast, Precision::Fp32, 1)?;
 //! let mut tracker = Tracker::new(net, TrackerParams::default())?;
 //! let frames = FrameDir::open("sequence/img")?;
 //! tracker.initialize(&frames.load(0)?.view(), [237.0, 191.0, 46.0, 31.0])?;
@@ -66,6 +66,7 @@ pub mod train;
 pub use backend::{load_network, network_from_weights, EngineKind, LoadError};
 pub use checkpoint::{Weights, WeightsError};
 pub use data::{Frame, FrameBuf, FrameDir};
+pub use engine::Precision;
 pub use isa::{Isa, IsaLevel};
 pub use network::{BackboneFamily, HeadMaps, ModelConfig, TrackingNetwork};
 pub use tracker::{Prediction, Tracker, TrackerError, TrackerParams};

@@ -6,9 +6,10 @@
 //!
 //! One test only in this binary, so no other test allocates concurrently.
 
-use ortrack::engine::{FastNetwork, SyntheticWeights};
+use ortrack::engine::{FastNetwork, Precision, SyntheticWeights};
 use ortrack::network::{BackboneFamily, ModelConfig};
 use ortrack::network::{HeadMaps, TrackingNetwork};
+use ortrack::Isa;
 
 #[global_allocator]
 static GLOBAL: ortrack_testing::CountingAllocator = ortrack_testing::CountingAllocator::new();
@@ -35,9 +36,13 @@ fn forward_does_not_allocate_after_warm_up() {
         search_size: 112,
         ..vit.clone()
     };
-    for (cfg, threads) in [(&vit, 1), (&vit, 2), (&eva, 1), (&eva, 2)] {
+    let runs = [(&vit, 1), (&vit, 2), (&eva, 1), (&eva, 2)]
+        .into_iter()
+        .flat_map(|(c, t)| [(c, t, Precision::Fp32), (c, t, Precision::Int8)]);
+    for (cfg, threads, precision) in runs {
         let w = SyntheticWeights::new(cfg, 5);
-        let mut net = FastNetwork::new(cfg, &w, threads).unwrap();
+        let mut net =
+            FastNetwork::with_precision(cfg, &w, threads, Isa::detect(), precision).unwrap();
         let z = vec![0.3f32; 3 * cfg.template_size * cfg.template_size];
         let x = vec![-0.2f32; 3 * cfg.search_size * cfg.search_size];
         let mut out = HeadMaps::default();
@@ -52,7 +57,7 @@ fn forward_does_not_allocate_after_warm_up() {
         });
         assert_eq!(
             n, 0,
-            "{n} heap allocations in {passes} forward passes at {threads} thread(s), {:?}",
+            "{n} heap allocations in {passes} forward passes at {threads} thread(s), {:?} {precision}",
             cfg.family
         );
         // The passes did run: the maps are filled with valid probabilities.

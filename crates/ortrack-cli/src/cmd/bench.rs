@@ -18,6 +18,10 @@ pub struct Args {
     /// Inference engine.
     #[arg(long, default_value = "fast")]
     pub engine: EngineKind,
+    /// Arithmetic of the fast engine's linear layers: `fp32`, or `int8` (weights
+    /// per output channel, activations per token, int32 accumulation).
+    #[arg(long, default_value = "fp32")]
+    pub precision: ortrack::Precision,
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -75,7 +79,9 @@ pub fn run(args: Args) -> Result<()> {
             "--profile needs --engine fast"
         );
         let cfg = weights.config().with_context(load)?;
-        let mut net = FastNetwork::new(&cfg, &weights, threads).with_context(load)?;
+        let isa = ortrack::Isa::detect();
+        let mut net = FastNetwork::with_precision(&cfg, &weights, threads, isa, args.precision)
+            .with_context(load)?;
         let ms = time_forward(&mut net, args.warmup, 0, |_| {})?;
         debug_assert!(ms.is_empty());
         let mut all = Vec::with_capacity(args.iters);
@@ -92,13 +98,15 @@ pub fn run(args: Args) -> Result<()> {
         all
     } else {
         let mut net: Box<dyn TrackingNetwork> =
-            network_from_weights(&weights, args.engine, threads).with_context(load)?;
+            network_from_weights(&weights, args.engine, args.precision, threads)
+                .with_context(load)?;
         time_forward(net.as_mut(), args.warmup, args.iters, |_| {})?
     };
     let lat = Latency::from_samples(&ms).context("no timed passes")?;
     let rss = peak_rss_mb();
     let fps = if args.track_frames > 0 {
-        let net = network_from_weights(&weights, args.engine, threads).with_context(load)?;
+        let net = network_from_weights(&weights, args.engine, args.precision, threads)
+            .with_context(load)?;
         Some(track_fps(net, args.track_frames).context("end-to-end tracking")?)
     } else {
         None

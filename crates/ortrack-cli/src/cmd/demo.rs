@@ -29,6 +29,10 @@ pub struct Args {
     /// Inference engine: `fast` (this crate's CPU engine) or `candle`.
     #[arg(long, default_value = "fast")]
     pub engine: EngineKind,
+    /// Arithmetic of the fast engine's linear layers: `fp32`, or `int8` (weights
+    /// per output channel, activations per token, int32 accumulation).
+    #[arg(long, default_value = "fp32")]
+    pub precision: ortrack::Precision,
     /// Inference threads (0: all cores).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
@@ -95,12 +99,12 @@ fn run_in(a: Args) -> Result<()> {
         demo::track_synth(
             &cfg,
             params,
-            || ortrack::backend::network_from_weights(&weights, a.engine, threads),
+            || ortrack::backend::network_from_weights(&weights, a.engine, a.precision, threads),
             |s| bar.inc(s.boxes.len() as u64),
         )?
     } else {
         // Fail on an unusable checkpoint before rendering anything.
-        let net = crate::bundled::network(&weights, a.engine, threads)?;
+        let net = crate::bundled::network(&weights, a.engine, a.precision, threads)?;
         let gif_path = a.out.join("demo.gif");
         let mut gif = AnnotatedRun::create(&gif_path, 2, true)?;
         let assets = synth::SynthAssets::load(&cfg)?;

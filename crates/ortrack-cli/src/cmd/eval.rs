@@ -29,6 +29,10 @@ pub struct Args {
     /// reference implementation).
     #[arg(long, default_value = "fast")]
     pub engine: EngineKind,
+    /// Arithmetic of the fast engine's linear layers: `fp32`, or `int8` (weights
+    /// per output channel, activations per token, int32 accumulation).
+    #[arg(long, default_value = "fp32")]
+    pub precision: ortrack::Precision,
     /// Results folder (`<seq>.txt`, `<seq>_time.txt`); complete sequences are skipped.
     #[arg(long)]
     pub output: PathBuf,
@@ -80,21 +84,21 @@ pub fn run(args: Args) -> Result<()> {
     // Read the weights once; build one network up front so that a bad checkpoint
     // fails before any work starts.
     let weights = crate::bundled::weights_or_bundled(args.checkpoint.as_deref())?;
-    crate::bundled::network(&weights, args.engine, args.threads)?;
+    crate::bundled::network(&weights, args.engine, args.precision, args.threads)?;
     let jobs = crate::cmd::resolve_threads(args.jobs);
     let bar = ProgressBar::new(0);
     bar.set_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} frames  {per_sec}  ETA {eta}  {msg}")
             .expect("static progress template"),
     );
-    let (engine, threads) = (args.engine, args.threads);
+    let (engine, precision, threads) = (args.engine, args.precision, args.threads);
     let params = args.tracker.params(args.checkpoint.is_none());
     let summary = run_benchmark(
         &sequences,
         &args.output,
         jobs,
         || -> Result<Tracker<Box<dyn TrackingNetwork>>, TrackError> {
-            let net = ortrack::backend::network_from_weights(&weights, engine, threads)?;
+            let net = ortrack::backend::network_from_weights(&weights, engine, precision, threads)?;
             Ok(Tracker::new(net, params)?)
         },
         Some(&bar),

@@ -29,6 +29,10 @@ pub struct Args {
     /// reference implementation).
     #[arg(long, default_value = "fast")]
     pub engine: EngineKind,
+    /// Arithmetic of the fast engine's linear layers: `fp32`, or `int8` (weights
+    /// per output channel, activations per token, int32 accumulation).
+    #[arg(long, default_value = "fp32")]
+    pub precision: ortrack::Precision,
     /// Directory of PNG/JPEG frames, ordered by the number in their file names.
     #[arg(long)]
     pub frames: Option<PathBuf>,
@@ -108,6 +112,7 @@ fn load_network(args: &Args) -> Result<Box<dyn TrackingNetwork>> {
     crate::bundled::network(
         &weights,
         args.engine,
+        args.precision,
         crate::cmd::resolve_threads(args.threads),
     )
 }

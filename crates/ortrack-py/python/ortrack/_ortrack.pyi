@@ -20,6 +20,7 @@ class Tracker:
     guards (as ``ortrack track`` without ``--checkpoint``); with one: the
     reference tracker (guards off). ``threads=0`` uses every core. Frames are
     ``uint8`` arrays of shape ``(H, W, 3)``, RGB, or BGR with ``bgr=True``.
+    ``precision="int8"`` runs the fast engine's linear layers in int8.
 
     Raises ``FileNotFoundError`` for a missing checkpoint and ``ValueError`` for
     an unreadable one or a bad parameter.
@@ -35,6 +36,7 @@ class Tracker:
         max_size_step: Optional[float] = None,
         reference_tracker: bool = False,
         bgr: bool = False,
+        precision: str = "fp32",
     ) -> None: ...
     def initialize(self, frame: npt.NDArray[np.uint8], box: BoxLike) -> None:
         """Starts tracking the target in ``box`` (``[x, y, w, h]`` pixels).
@@ -62,6 +64,8 @@ class Tracker:
         """The checkpoint path, or the bundled model's name."""
     @property
     def engine(self) -> str: ...
+    @property
+    def precision(self) -> str: ...
     @property
     def threads(self) -> int: ...
     @property

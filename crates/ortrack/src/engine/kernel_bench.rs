@@ -170,5 +170,90 @@ pub fn kernel_report(reps: usize) -> String {
             cell(row[3])
         );
     }
+    out.push_str(&int8_report(isa, reps));
+    out
+}
+
+/// The int8 GEMM (quantisation of `A` included) against the fp32 GEMM, both split
+/// by rows as the network runs them, at the ORTrack-DeiT block shapes.
+fn int8_report(isa: Isa, reps: usize) -> String {
+    use super::qgemm::{PackedQ, QGemm, QMatMul, QRows};
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{:<22} {:>18} {:>18} {:>18} {:>18}",
+        "int8 vs fp32", "fp32 1t", "int8 1t", "fp32 2t", "int8 2t"
+    );
+    let (g, qg) = (Gemm::new(isa), QGemm::new(isa));
+    for (name, m, n, k) in [
+        ("qkv", 320, 576, 192),
+        ("proj", 320, 192, 192),
+        ("fc1", 320, 768, 192),
+        ("fc2", 320, 192, 768),
+        ("head conv1", 256, 768, 1728),
+    ] {
+        let a: Vec<f32> = (0..m * k).map(|i| (i % 17) as f32 * 0.01 - 0.08).collect();
+        let w: Vec<f32> = (0..k * n).map(|i| (i % 13) as f32 * 0.01 - 0.06).collect();
+        let pb = PackedB::from_linear(isa, &w, n, k, None);
+        let pq = PackedQ::from_linear(&w, n, k, None);
+        let mut q = QRows::zeros(m, k);
+        let mut c = vec![0f32; m * n];
+        let flop = 2.0 * (m * n * k) as f64;
+        let mut row = Vec::new();
+        for threads in [1usize, 2] {
+            let workers = Workers::new(threads).expect("engine threads");
+            workers.set_hot(true);
+            let mm = MatMul {
+                m,
+                a: &a,
+                lda: k,
+                b: &pb,
+                ldc: n,
+                accumulate: false,
+                act: Activation::None,
+            };
+            let f = median(
+                (0..reps)
+                    .map(|_| {
+                        let t = Instant::now();
+                        g.run_par_rows(&mm, &mut c, &workers, |_, _| {});
+                        t.elapsed().as_secs_f64()
+                    })
+                    .collect(),
+            );
+            let i8t = median(
+                (0..reps)
+                    .map(|_| {
+                        let t = Instant::now();
+                        for r in 0..m {
+                            q.quantize_row(isa, r, &a[r * k..(r + 1) * k]);
+                        }
+                        let mm = QMatMul {
+                            m,
+                            a: q.rows_from(0),
+                            b: &pq,
+                            ldc: n,
+                            accumulate: false,
+                            act: Activation::None,
+                        };
+                        qg.run_par_rows(&mm, &mut c, &workers, |_, _| {});
+                        t.elapsed().as_secs_f64()
+                    })
+                    .collect(),
+            );
+            row.push((f, flop / f / 1e9));
+            row.push((i8t, flop / i8t / 1e9));
+        }
+        let cell = |(s, gf): (f64, f64)| format!("{:7.1} us ({:5.1})", s * 1e6, gf);
+        let _ = writeln!(
+            out,
+            "{:<22} {:>18} {:>18} {:>18} {:>18}",
+            format!("{name} {m}x{n}x{k}"),
+            cell(row[0]),
+            cell(row[1]),
+            cell(row[2]),
+            cell(row[3])
+        );
+    }
     out
 }

@@ -227,6 +227,46 @@ multiversion! {
     }
 }
 
+multiversion! {
+    /// Symmetric int8 quantisation of one row (the int8 engine's activations),
+    /// stored with zero point 128: `scale = max |x| / 127`,
+    /// `q[i] = 128 + round_ties_even(x[i] / scale)` in `[1, 255]`, and `q` past
+    /// `x.len()` (depth padding) 128, i.e. zero. An all-zero row gets scale 0; a row
+    /// with a non-finite value gets a NaN scale (its products are NaN, as in fp32)
+    /// and zero values.
+    pub(crate) fn quantize_row(x: &[f32], q: &mut [u8], scale: &mut f32) {
+        let mut m = [0f32; LANES];
+        let mut chunks = x.chunks_exact(LANES);
+        for c in &mut chunks {
+            for i in 0..LANES {
+                let a = c[i].abs();
+                m[i] = if a > m[i] { a } else { m[i] };
+            }
+        }
+        let mut amax = 0f32;
+        for &v in chunks.remainder().iter().chain(m.iter()) {
+            let a = v.abs();
+            amax = if a > amax { a } else { amax };
+        }
+        // NaN compares false above; x * 0 is NaN exactly for the non-finite values.
+        let finite = lane_sum(x, |v| v * 0.0) == 0.0;
+        q.fill(128);
+        if !finite {
+            *scale = f32::NAN;
+            return;
+        }
+        if amax == 0.0 {
+            *scale = 0.0;
+            return;
+        }
+        *scale = amax / 127.0;
+        let inv = 127.0 / amax;
+        for (o, &v) in q.iter_mut().zip(x) {
+            *o = ((v * inv).round_ties_even().clamp(-127.0, 127.0) + 128.0) as u8;
+        }
+    }
+}
+
 /// `sum f(x_i)` with `LANES` independent accumulators (vectorisable).
 #[inline(always)]
 fn lane_sum(x: &[f32], f: impl Fn(f32) -> f32) -> f32 {

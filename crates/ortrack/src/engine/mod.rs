@@ -45,6 +45,7 @@ mod kernels;
 mod network;
 pub mod params;
 mod pool;
+mod qgemm;
 #[cfg(test)]
 mod reference;
 mod winograd;
@@ -55,6 +56,45 @@ use crate::checkpoint::{Weights, WeightsError};
 
 pub use network::{FastNetwork, Trace};
 pub use params::{ParamSource, SyntheticWeights};
+
+/// The arithmetic of the blocks' linear layers (qkv, proj, fc1, fc2; for EVA-02
+/// the SwiGLU projections are the packed fc1).
+///
+/// [`Precision::Int8`]: weights quantised symmetrically per output channel at load,
+/// activations per token on the fly, int32 accumulation, dequantised in the GEMM
+/// epilogue; LayerNorm, attention (scores, softmax, x V), GELU / SwiGLU, residuals,
+/// the patch embedding and the head stay in fp32.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Hash)]
+pub enum Precision {
+    /// IEEE single precision throughout (the reference's arithmetic).
+    #[default]
+    Fp32,
+    /// Int8 linear layers.
+    Int8,
+}
+
+impl std::fmt::Display for Precision {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Precision::Fp32 => "fp32",
+            Precision::Int8 => "int8",
+        })
+    }
+}
+
+impl std::str::FromStr for Precision {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "fp32" | "f32" => Ok(Precision::Fp32),
+            "int8" | "i8" => Ok(Precision::Int8),
+            other => Err(format!(
+                "unknown precision {other:?} (available: fp32, int8)"
+            )),
+        }
+    }
+}
 
 /// Failure to build the engine.
 #[derive(Debug, thiserror::Error)]

@@ -33,12 +33,13 @@
 
 use std::time::Instant;
 
-use super::gemm::{Activation, Gemm, MatMul, PackedB, SendPtr};
+use super::gemm::{split, Activation, Gemm, MatMul, PackedB, SendPtr};
 use super::kernels;
 use super::params::ParamSource;
 use super::pool::Workers;
+use super::qgemm::{PackedQ, QGemm, QMatMul, QRows, QRowsWriter, QView};
 use super::winograd::{self, WinogradConv3x3, WinogradJob, WinogradScratch};
-use super::EngineError;
+use super::{EngineError, Precision};
 use crate::isa::Isa;
 use crate::network::schema::HEAD_BRANCHES;
 use crate::network::{
@@ -57,12 +58,84 @@ const SIGMOID_CLAMP: f32 = 1e-4;
 struct Block {
     ln1_g: Vec<f32>,
     ln1_b: Vec<f32>,
-    qkv: PackedB,
-    proj: PackedB,
+    qkv: Linear,
+    proj: Linear,
     ln2_g: Vec<f32>,
     ln2_b: Vec<f32>,
-    fc1: PackedB,
-    fc2: PackedB,
+    fc1: Linear,
+    fc2: Linear,
+}
+
+/// A block's linear layer in the network's precision.
+enum Linear {
+    F32(PackedB),
+    I8(PackedQ),
+}
+
+impl Linear {
+    /// Packs a PyTorch `Linear` weight `[n, k]` and its bias.
+    fn new(isa: Isa, precision: Precision, w: &[f32], n: usize, k: usize, bias: &[f32]) -> Self {
+        match precision {
+            Precision::Fp32 => Linear::F32(PackedB::from_linear(isa, w, n, k, Some(bias))),
+            Precision::Int8 => Linear::I8(PackedQ::from_linear(w, n, k, Some(bias))),
+        }
+    }
+
+    /// `C[m x n] (+)= act(A W^T + bias)` split by rows, then `after` on each task's
+    /// rows. The fp32 layer reads `a` (row stride `lda`); the int8 one reads `aq`,
+    /// the same rows quantised.
+    #[allow(clippy::too_many_arguments)]
+    fn run_rows<F>(
+        &self,
+        g: &Gemm,
+        qg: &QGemm,
+        m: usize,
+        (a, lda): (&[f32], usize),
+        aq: Option<QView<'_>>,
+        c: &mut [f32],
+        ldc: usize,
+        accumulate: bool,
+        act: Activation,
+        pool: &Workers,
+        after: F,
+    ) where
+        F: Fn(std::ops::Range<usize>, &mut [f32]) + Sync,
+    {
+        match self {
+            Linear::F32(b) => {
+                let mm = MatMul {
+                    m,
+                    a,
+                    lda,
+                    b,
+                    ldc,
+                    accumulate,
+                    act,
+                };
+                g.run_par_rows(&mm, c, pool, after);
+            }
+            Linear::I8(b) => {
+                let a = aq.expect("an int8 layer is given its quantised input");
+                let mm = QMatMul {
+                    m,
+                    a,
+                    b,
+                    ldc,
+                    accumulate,
+                    act,
+                };
+                qg.run_par_rows(&mm, c, pool, after);
+            }
+        }
+    }
+}
+
+/// The int8 network's quantised activations: the inputs of qkv / fc1 (LayerNorm
+/// outputs), of proj (attention outputs) and of fc2 (GELU / SwiGLU outputs).
+struct QuantBuffers {
+    h: QRows,
+    attn: QRows,
+    mlp: QRows,
 }
 
 struct OutConv {
@@ -110,6 +183,8 @@ struct Buffers {
     feat: Vec<f32>,
     /// Winograd transforms of the head's convolutions.
     winograd: WinogradScratch,
+    /// Quantised activations (int8 precision only).
+    q: Option<QuantBuffers>,
     /// Head activations after conv1: `[S, 3 w0]` (the branches side by side).
     head1: Vec<f32>,
     /// Outputs of conv2, conv3, conv4: the three branches' `[S, w]` maps one after another.
@@ -134,7 +209,9 @@ pub struct Trace {
 /// The fast CPU ORTrack network.
 pub struct FastNetwork {
     cfg: ModelConfig,
+    precision: Precision,
     gemm: Gemm,
+    qgemm: QGemm,
     isa: Isa,
     workers: Workers,
     p: Params,
@@ -147,6 +224,7 @@ impl std::fmt::Debug for FastNetwork {
         f.debug_struct("FastNetwork")
             .field("cfg", &self.cfg)
             .field("isa", &self.isa)
+            .field("precision", &self.precision)
             .field("threads", &self.workers.threads())
             .finish_non_exhaustive()
     }
@@ -162,9 +240,19 @@ enum Conv3x3 {
 
 impl Conv3x3 {
     /// From the folded `[cout, 9 cin]` filters (im2col column order) and bias.
-    fn new(isa: Isa, fs: usize, w: &[f32], b: &[f32], cin: usize, cout: usize) -> Self {
+    /// `precision` applies to the Winograd form; odd map sides (im2col) run fp32.
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        isa: Isa,
+        precision: Precision,
+        fs: usize,
+        w: &[f32],
+        b: &[f32],
+        cin: usize,
+        cout: usize,
+    ) -> Self {
         if fs.is_multiple_of(2) {
-            Conv3x3::Winograd(WinogradConv3x3::new(isa, w, b, cin, cout))
+            Conv3x3::Winograd(WinogradConv3x3::new(isa, precision, w, b, cin, cout))
         } else {
             Conv3x3::Im2col {
                 w: PackedB::from_linear(isa, w, cout, 9 * cin, Some(b)),
@@ -327,6 +415,19 @@ impl FastNetwork {
         threads: usize,
         isa: Isa,
     ) -> Result<Self, EngineError> {
+        Self::with_precision(cfg, src, threads, isa, Precision::Fp32)
+    }
+
+    /// As [`FastNetwork::with_isa`] with the blocks' linear layers in `precision`
+    /// ([`Precision::Int8`]: weights quantised per output channel here, activations
+    /// per token on the fly; see [`Precision`]).
+    pub fn with_precision(
+        cfg: &ModelConfig,
+        src: &dyn ParamSource,
+        threads: usize,
+        isa: Isa,
+        precision: Precision,
+    ) -> Result<Self, EngineError> {
         validate(cfg)?;
         let threads = threads.max(1);
         let d = cfg.embed_dim;
@@ -372,29 +473,32 @@ impl FastNetwork {
             blocks.push(Block {
                 ln1_g: owned(src, &n("norm1.weight"), &[d])?,
                 ln1_b: owned(src, &n("norm1.bias"), &[d])?,
-                qkv: PackedB::from_linear(isa, &qkv_w, 3 * d, d, Some(&qkv_b)),
-                proj: PackedB::from_linear(
+                qkv: Linear::new(isa, precision, &qkv_w, 3 * d, d, &qkv_b),
+                proj: Linear::new(
                     isa,
+                    precision,
                     src.param(&n("attn.proj.weight"), &[d, d])?,
                     d,
                     d,
-                    Some(src.param(&n("attn.proj.bias"), &[d])?),
+                    src.param(&n("attn.proj.bias"), &[d])?,
                 ),
                 ln2_g: owned(src, &n("norm2.weight"), &[d])?,
                 ln2_b: owned(src, &n("norm2.bias"), &[d])?,
-                fc1: PackedB::from_linear(
+                fc1: Linear::new(
                     isa,
+                    precision,
                     src.param(&n("mlp.fc1.weight"), &[fc1w, d])?,
                     fc1w,
                     d,
-                    Some(src.param(&n("mlp.fc1.bias"), &[fc1w])?),
+                    src.param(&n("mlp.fc1.bias"), &[fc1w])?,
                 ),
-                fc2: PackedB::from_linear(
+                fc2: Linear::new(
                     isa,
+                    precision,
                     src.param(&n("mlp.fc2.weight"), &[d, hid])?,
                     d,
                     hid,
-                    Some(src.param(&n("mlp.fc2.bias"), &[d])?),
+                    src.param(&n("mlp.fc2.bias"), &[d])?,
                 ),
             });
         }
@@ -427,7 +531,7 @@ impl FastNetwork {
                     conv1_w.extend_from_slice(&w);
                     conv1_b.extend_from_slice(&b);
                 } else {
-                    rest.push(Conv3x3::new(isa, fs, &w, &b, cin, cout));
+                    rest.push(Conv3x3::new(isa, precision, fs, &w, &b, cin, cout));
                 }
                 cin = cout;
             }
@@ -439,7 +543,7 @@ impl FastNetwork {
                 c,
             });
         }
-        let conv1 = Conv3x3::new(isa, fs, &conv1_w, &conv1_b, d, 3 * widths[0]);
+        let conv1 = Conv3x3::new(isa, precision, fs, &conv1_w, &conv1_b, d, 3 * widths[0]);
 
         let cols = (t * 3 * p * p).max(s * 9 * d).max(s * 9 * widths[0]);
         let b = Buffers {
@@ -464,6 +568,11 @@ impl FastNetwork {
                 d.max(3 * widths[0]),
                 3 * widths[0],
             ),
+            q: (precision == Precision::Int8).then(|| QuantBuffers {
+                h: QRows::zeros(t, d),
+                attn: QRows::zeros(t, d),
+                mlp: QRows::zeros(t, hid),
+            }),
             head1: vec![0.0; s * 3 * widths[0]],
             head2: vec![0.0; 3 * s * widths[1]],
             head3: vec![0.0; 3 * s * widths[2]],
@@ -473,7 +582,9 @@ impl FastNetwork {
         let n_stages = stage_count(cfg.depth);
         Ok(Self {
             cfg: cfg.clone(),
+            precision,
             gemm: Gemm::new(isa),
+            qgemm: QGemm::new(isa),
             isa,
             workers,
             p: Params {
@@ -494,6 +605,11 @@ impl FastNetwork {
     /// The instruction set the kernels run with.
     pub fn isa(&self) -> Isa {
         self.isa
+    }
+
+    /// The precision of the blocks' linear layers.
+    pub fn precision(&self) -> Precision {
+        self.precision
     }
 
     /// Size of the thread pool.
@@ -548,7 +664,8 @@ impl FastNetwork {
         let (d, t, nt) = (cfg.embed_dim, cfg.num_tokens(), &self.workers);
         let (tz, p) = (cfg.num_template_tokens(), cfg.patch_size);
         let (heads, hd, fc1w) = (cfg.num_heads, cfg.head_dim(), cfg.mlp_fc1_width());
-        let g = self.gemm;
+        let hid = cfg.mlp_hidden();
+        let (g, qg) = (self.gemm, self.qgemm);
         let isa = self.isa;
         let Params {
             patch,
@@ -572,11 +689,16 @@ impl FastNetwork {
             scores,
             feat,
             winograd,
+            q,
             head1,
             head2,
             head3,
             head4,
         } = &mut self.b;
+        let (mut hq, mut aq, mut mq) = match q {
+            Some(QuantBuffers { h, attn, mlp }) => (Some(h), Some(attn), Some(mlp)),
+            None => (None, None, None),
+        };
         let times = &mut self.times;
         let mut clock = Instant::now();
         let mut stage = 0usize;
@@ -626,7 +748,13 @@ impl FastNetwork {
             &mm,
             x,
             nt,
-            ln_rows(isa, d, Some((&blocks[0].ln1_g, &blocks[0].ln1_b)), hp),
+            ln_rows(
+                isa,
+                d,
+                Some((&blocks[0].ln1_g, &blocks[0].ln1_b)),
+                hp,
+                hq.as_deref_mut().map(|q| (q.writer(), 0)),
+            ),
         );
         if let Some(tr) = trace.as_deref_mut() {
             tr.tokens_in = x.clone();
@@ -643,16 +771,19 @@ impl FastNetwork {
             let r0 = if last && trim { tz } else { 0 };
             let rows = t - r0;
             // qkv
-            let mm = MatMul {
-                m: t,
-                a: h,
-                lda: d,
-                b: &blk.qkv,
-                ldc: 3 * d,
-                accumulate: false,
-                act: Activation::None,
-            };
-            g.run_par_rows(&mm, qkv, nt, |_, _| {});
+            blk.qkv.run_rows(
+                &g,
+                &qg,
+                t,
+                (h, d),
+                hq.as_deref().map(|q| q.rows_from(0)),
+                qkv,
+                3 * d,
+                false,
+                Activation::None,
+                nt,
+                |_, _| {},
+            );
             lap(times, &mut stage);
 
             // attention: pack K^T and V per head, then per (head, query block).
@@ -720,64 +851,97 @@ impl FastNetwork {
                     unsafe { g.run_ptr(&mm, ap.get().add(r0 * d + hh * hd)) };
                 });
             }
+            // int8: the projection's input, quantised per token.
+            if let Some(aq) = aq.as_deref_mut() {
+                let (w, attn_r): (QRowsWriter, &[f32]) = (aq.writer(), attn);
+                let tasks = nt.threads();
+                nt.run(tasks, |task, _| {
+                    for r in split(rows, tasks, task, 1) {
+                        let r = r0 + r;
+                        // SAFETY: task `task` alone quantises its share of the rows.
+                        unsafe { w.quantize_row(isa, r, &attn_r[r * d..(r + 1) * d]) };
+                    }
+                });
+            }
             lap(times, &mut stage);
 
             // x += attn proj, then norm2 -> h (rows r0..t).
-            let mm = MatMul {
-                m: rows,
-                a: &attn[r0 * d..],
-                lda: d,
-                b: &blk.proj,
-                ldc: d,
-                accumulate: true,
-                act: Activation::None,
-            };
             // SAFETY: r0 <= t rows of the `[T, d]` buffer behind `hp`.
             let hp_r0 = SendPtr(unsafe { hp.get().add(r0 * d) });
-            g.run_par_rows(
-                &mm,
+            blk.proj.run_rows(
+                &g,
+                &qg,
+                rows,
+                (&attn[r0 * d..], d),
+                aq.as_deref().map(|q| q.rows_from(r0)),
                 &mut x[r0 * d..],
+                d,
+                true,
+                Activation::None,
                 nt,
-                ln_rows(isa, d, Some((&blk.ln2_g, &blk.ln2_b)), hp_r0),
+                ln_rows(
+                    isa,
+                    d,
+                    Some((&blk.ln2_g, &blk.ln2_b)),
+                    hp_r0,
+                    hq.as_deref_mut().map(|q| (q.writer(), r0)),
+                ),
             );
             lap(times, &mut stage);
 
-            // MLP: fc1 + GELU, or SwiGLU (fc2 reads the gate columns of each row).
-            let mm = MatMul {
-                m: rows,
-                a: &h[r0 * d..],
-                lda: d,
-                b: &blk.fc1,
-                ldc: fc1w,
-                accumulate: false,
-                act: *mlp_act,
-            };
-            g.run_par_rows(&mm, &mut mlp[..rows * fc1w], nt, |_, _| {});
+            // MLP: fc1 + GELU, or SwiGLU (fc2 reads the gate columns of each row);
+            // int8: each task then quantises its rows of fc2's input.
+            let mqw = mq.as_deref_mut().map(|q| q.writer());
+            blk.fc1.run_rows(
+                &g,
+                &qg,
+                rows,
+                (&h[r0 * d..], d),
+                hq.as_deref().map(|q| q.rows_from(r0)),
+                &mut mlp[..rows * fc1w],
+                fc1w,
+                false,
+                *mlp_act,
+                nt,
+                |rr, c| {
+                    if let Some(w) = mqw {
+                        for (i, r) in rr.enumerate() {
+                            // SAFETY: these rows are this task's alone.
+                            unsafe { w.quantize_row(isa, r, &c[i * fc1w..i * fc1w + hid]) };
+                        }
+                    }
+                },
+            );
             lap(times, &mut stage);
 
             // x += fc2, then the next norm (next block's norm1, or the final norm;
             // EVA-02 has none: backbone_feat is the last block's output).
-            let (ln, dst) = if last {
+            let (ln, dst, qn) = if last {
                 (
                     norm.as_ref().map(|(g, b)| (&g[..], &b[..])),
                     SendPtr(feat[r0 * d..].as_mut_ptr()),
+                    None,
                 )
             } else {
                 (
                     Some((&blocks[bi + 1].ln1_g[..], &blocks[bi + 1].ln1_b[..])),
                     hp,
+                    hq.as_deref_mut().map(|q| (q.writer(), r0)),
                 )
             };
-            let mm = MatMul {
-                m: rows,
-                a: mlp,
-                lda: fc1w,
-                b: &blk.fc2,
-                ldc: d,
-                accumulate: true,
-                act: Activation::None,
-            };
-            g.run_par_rows(&mm, &mut x[r0 * d..], nt, ln_rows(isa, d, ln, dst));
+            blk.fc2.run_rows(
+                &g,
+                &qg,
+                rows,
+                (mlp, fc1w),
+                mq.as_deref().map(|q| q.rows_from(0)),
+                &mut x[r0 * d..],
+                d,
+                true,
+                Activation::None,
+                nt,
+                ln_rows(isa, d, ln, dst, qn),
+            );
             if let Some(tr) = trace.as_deref_mut() {
                 if bi == 0 {
                     tr.block0_out = x.clone();
@@ -851,12 +1015,15 @@ impl FastNetwork {
 }
 
 /// The `after` step of a row-split GEMM: LayerNorm `(gamma, beta)` of the finished
-/// rows of `src` into the same rows of `dst` (`[T, d]`), or a copy when `ln` is `None`.
+/// rows of `src` into the same rows of `dst` (`[T, d]`), or a copy when `ln` is `None`;
+/// with `q = (writer, r0)`, each result row `r` is also quantised into row `r0 + r`
+/// (the int8 input of the next product).
 fn ln_rows<'a>(
     isa: Isa,
     d: usize,
     ln: Option<(&'a [f32], &'a [f32])>,
     dst: SendPtr,
+    q: Option<(QRowsWriter, usize)>,
 ) -> impl Fn(std::ops::Range<usize>, &mut [f32]) + Sync + 'a {
     move |rows, src| {
         for (i, r) in rows.enumerate() {
@@ -866,6 +1033,10 @@ fn ln_rows<'a>(
             match ln {
                 Some((gamma, beta)) => kernels::layer_norm(isa, x, gamma, beta, LN_EPS, o),
                 None => o.copy_from_slice(x),
+            }
+            if let Some((w, r0)) = q {
+                // SAFETY: as for `dst`: each task quantises only its own rows.
+                unsafe { w.quantize_row(isa, r0 + r, o) };
             }
         }
     }

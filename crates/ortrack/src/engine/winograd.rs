@@ -17,9 +17,16 @@
 //! row stride) is transformed into `U = [16][tiles][cin]`; the GEMMs write
 //! `M = [16][tiles][cout]`; the output transform adds the bias, applies ReLU and
 //! writes `[fs*fs, cout]` at any row stride. The feature side `fs` must be even.
+//!
+//! Int8 ([`Precision::Int8`]): the 16 GEMMs run on the int8 kernels of
+//! [`super::qgemm`], each transformed filter plane quantised per output channel at
+//! load and each row of `U` (one tile's transformed input for one element) per row
+//! on the fly; the transforms stay in fp32.
 
 use super::gemm::{Activation, Gemm, MatMul, PackedB, SendPtr};
 use super::pool::Workers;
+use super::qgemm::{PackedQ, QGemm, QMatMul, QRows};
+use super::Precision;
 use crate::isa::{Isa, IsaLevel};
 
 /// A 3x3 / pad 1 convolution with its filters in the Winograd domain.
@@ -28,8 +35,15 @@ pub(crate) struct WinogradConv3x3 {
     cin: usize,
     cout: usize,
     /// Filter element `e = 4 i + j` of every (cin, cout) pair, as a `cin x cout` operand.
-    filters: Vec<PackedB>,
+    filters: Filters,
     bias: Vec<f32>,
+}
+
+/// The 16 transformed filter planes in the convolution's precision.
+#[derive(Debug, Clone)]
+enum Filters {
+    F32(Vec<PackedB>),
+    I8(Vec<PackedQ>),
 }
 
 /// Scratch space of [`WinogradConv3x3::run`], allocated once for the largest
@@ -39,6 +53,9 @@ pub(crate) struct WinogradScratch {
     u: Vec<f32>,
     m: Vec<f32>,
     zeros: Vec<f32>,
+    /// `U` quantised per row (int8 convolutions; reshaped per batch within its
+    /// capacity, so no allocation per frame).
+    uq: QRows,
 }
 
 impl WinogradScratch {
@@ -50,6 +67,8 @@ impl WinogradScratch {
             u: vec![0.0; 16 * tiles * cin],
             m: vec![0.0; 16 * tiles * cout],
             zeros: vec![0.0; cin],
+            // Every row of U, each padded by at most 3 values.
+            uq: QRows::with_capacity(16 * tiles * MAX_BATCH, 16 * tiles * (cin + 3 * MAX_BATCH)),
         }
     }
 }
@@ -57,7 +76,14 @@ impl WinogradScratch {
 impl WinogradConv3x3 {
     /// Transforms the filters `w` (`[cout, 9 cin]`, column `(ky*3 + kx)*cin + c`, the
     /// im2col order of `network::folded_conv3x3`) and keeps the bias (`cout`).
-    pub(crate) fn new(isa: Isa, w: &[f32], bias: &[f32], cin: usize, cout: usize) -> Self {
+    pub(crate) fn new(
+        isa: Isa,
+        precision: Precision,
+        w: &[f32],
+        bias: &[f32],
+        cin: usize,
+        cout: usize,
+    ) -> Self {
         assert_eq!(w.len(), cout * 9 * cin, "3x3 filter size");
         assert_eq!(bias.len(), cout, "bias length");
         // G = [[1, 0, 0], [1/2, 1/2, 1/2], [1/2, -1/2, 1/2], [0, 0, 1]].
@@ -86,10 +112,20 @@ impl WinogradConv3x3 {
                 }
             }
         }
-        let filters = planes
-            .iter()
-            .map(|p| PackedB::from_strided(isa, p, cin, cout, cout, 1))
-            .collect();
+        let filters = match precision {
+            Precision::Fp32 => Filters::F32(
+                planes
+                    .iter()
+                    .map(|p| PackedB::from_strided(isa, p, cin, cout, cout, 1))
+                    .collect(),
+            ),
+            Precision::Int8 => Filters::I8(
+                planes
+                    .iter()
+                    .map(|p| PackedQ::from_strided(p, cin, cout, cout, 1, None))
+                    .collect(),
+            ),
+        };
         Self {
             cin,
             cout,
@@ -196,7 +232,22 @@ pub(crate) fn run_batch(
         "Winograd scratch too small"
     );
     let isa = gemm.isa();
-    let WinogradScratch { u, m, zeros } = scratch;
+    let int8 = matches!(jobs[0].conv.filters, Filters::I8(_));
+    assert!(
+        jobs.iter()
+            .all(|j| matches!(j.conv.filters, Filters::I8(_)) == int8),
+        "one precision per batch"
+    );
+    let WinogradScratch { u, m, zeros, uq } = scratch;
+    if int8 {
+        // One quantised row per row of U: (job, element, tile) in that order.
+        let cin = jobs[0].conv.cin;
+        assert!(
+            jobs.iter().all(|j| j.conv.cin == cin),
+            "int8 batches share cin"
+        );
+        uq.reshape(nj * 16 * tiles, cin);
+    }
     let jobs: &[WinogradJob<'_>] = jobs;
 
     // Input transforms, one task per (convolution, row of tiles).
@@ -234,24 +285,53 @@ pub(crate) fn run_batch(
     let mp = SendPtr(m.as_mut_ptr());
     let u: &[f32] = u;
     const RUN: usize = 4;
+    let (qg, uqw) = (QGemm::new(isa), uq.writer());
     pool.run(nj * 16 / RUN, |task, _| {
         let j = task * RUN / 16;
         let conv = jobs[j].conv;
         let (cin, cout) = (conv.cin, conv.cout);
         for e in task * RUN % 16..task * RUN % 16 + RUN {
             let a0 = u_off[j] + e * tiles * cin;
-            let mm = MatMul {
-                m: tiles,
-                a: &u[a0..a0 + tiles * cin],
-                lda: cin,
-                b: &conv.filters[e],
-                ldc: cout,
-                accumulate: false,
-                act: Activation::None,
-            };
-            let next = &conv.filters[(e + 1).min(15)];
-            // SAFETY: this task alone writes plane e of job j's M (tiles x cout).
-            unsafe { gemm.run_ptr_then(&mm, mp.get().add(m_off[j] + e * tiles * cout), next) };
+            let a = &u[a0..a0 + tiles * cin];
+            match &conv.filters {
+                Filters::F32(filters) => {
+                    let mm = MatMul {
+                        m: tiles,
+                        a,
+                        lda: cin,
+                        b: &filters[e],
+                        ldc: cout,
+                        accumulate: false,
+                        act: Activation::None,
+                    };
+                    let next = &filters[(e + 1).min(15)];
+                    // SAFETY: this task alone writes plane e of job j's M (tiles x cout).
+                    unsafe {
+                        gemm.run_ptr_then(&mm, mp.get().add(m_off[j] + e * tiles * cout), next)
+                    };
+                }
+                Filters::I8(filters) => {
+                    let r0 = (j * 16 + e) * tiles;
+                    for (t, row) in a.chunks_exact(cin).enumerate() {
+                        // SAFETY: rows (j, e, ..) of the quantised U are this task's
+                        // alone, and `uq` outlives the pool job.
+                        unsafe { uqw.quantize_row(isa, r0 + t, row) };
+                    }
+                    // SAFETY: the rows just written, which no task writes again
+                    // during this call.
+                    let view = unsafe { uqw.view(r0, tiles) };
+                    let mm = QMatMul {
+                        m: tiles,
+                        a: view,
+                        b: &filters[e],
+                        ldc: cout,
+                        accumulate: false,
+                        act: Activation::None,
+                    };
+                    // SAFETY: this task alone writes plane e of job j's M (tiles x cout).
+                    unsafe { qg.run_ptr(&mm, mp.get().add(m_off[j] + e * tiles * cout)) };
+                }
+            }
         }
     });
 
@@ -665,8 +745,11 @@ mod tests {
             let w = rand(cout * 9 * cin, 2);
             let b = rand(cout, 3);
             let want = direct(&src, ld, fs, &w, &b, cin, cout, relu);
-            for isa in Isa::all_supported() {
-                let conv = WinogradConv3x3::new(isa, &w, &b, cin, cout);
+            for (isa, precision) in Isa::all_supported()
+                .into_iter()
+                .flat_map(|i| [(i, Precision::Fp32), (i, Precision::Int8)])
+            {
+                let conv = WinogradConv3x3::new(isa, precision, &w, &b, cin, cout);
                 let gemm = Gemm::new(isa);
                 let mut scratch = WinogradScratch::new(fs, cin, cout);
                 let ldc = cout + 3;
@@ -685,16 +768,29 @@ mod tests {
                         &mut scratch,
                     );
                     let scale = want.iter().fold(0f64, |a, v| a.max(v.abs()));
+                    // fp32: summation order only. int8: 8-bit rows of U and 7-bit
+                    // filter columns, each rounding error up to half a step of its
+                    // row's / column's range; measured 1.4-2.6% of the output range
+                    // on these uniform random data (few channels: little averaging).
+                    let tol = match precision {
+                        Precision::Fp32 => 1e-5,
+                        Precision::Int8 => 5e-2,
+                    };
+                    let mut worst = 0f64;
                     for p in 0..fs * fs {
                         for o in 0..cout {
                             let d = (dst[p * ldc + o] as f64 - want[p * cout + o]).abs();
+                            worst = worst.max(d / scale.max(1.0));
                             assert!(
-                                d <= 1e-5 * scale.max(1.0),
-                                "fs {fs} cin {cin} cout {cout} {isa:?} threads {threads}: pixel {p} channel {o}: {} vs {}",
+                                d <= tol * scale.max(1.0),
+                                "fs {fs} cin {cin} cout {cout} {isa:?} {precision} threads {threads}: pixel {p} channel {o}: {} vs {}",
                                 dst[p * ldc + o],
                                 want[p * cout + o]
                             );
                         }
+                    }
+                    if precision == Precision::Int8 {
+                        assert!(worst > 0.0, "the int8 path must differ from fp32");
                     }
                     // The padding columns past cout are not written.
                     assert!(dst[cout..ldc].iter().all(|v| v.is_nan()));

@@ -1,0 +1,850 @@
+//! Int8 matrix multiplication with int32 accumulation: the linear layers of
+//! `--precision int8`.
+//!
+//! # Numbers
+//!
+//! - Weights (`B`, `K x N`): symmetric per output channel in 7 bits,
+//!   `w ~ s_w[j] * q`, `s_w[j] = max_k |w[k][j]| / 63`, `q` in `[-63, 63]`, computed
+//!   once at load.
+//! - Activations (`A`, `M x K`): symmetric per row (per token) in 8 bits, quantised
+//!   on the fly by [`QRows::quantize_row`]: `s_a[i] = max_k |a[i][k]| / 127`,
+//!   `q` in `[-127, 127]`, stored as `u = q + 128` (unsigned, `[1, 255]`).
+//! - `acc[i][j] = sum_k u[i][k] q[k][j] - 128 sum_k q[k][j]` (exact in int32; the
+//!   column sums are computed at load), and
+//!   `C[i][j] = fma(acc as f32, s_a[i] * s_w[j], bias[j])` (plus the old `C` for a
+//!   residual).
+//!
+//! Every ISA computes the same integer `acc` and the same float epilogue (one
+//! rounding for the product of scales, one fused multiply-add, one add), so int8
+//! products are bit-identical across the portable and the AVX2 kernels.
+//!
+//! # Why unsigned activations and 7-bit weights
+//!
+//! AVX2 has no signed 8-bit dot product. `vpmaddubsw` multiplies unsigned by signed
+//! bytes and adds adjacent pairs into saturating `i16`; `vpmaddwd` against ones then
+//! widens to `i32` (sums of 4). With `u <= 255` and `|q| <= 63` a pair is at most
+//! `2 x 255 x 63 = 32130 < 2^15`, so nothing saturates and the product is exact. (With
+//! 8-bit weights a pair can reach 64770 and saturate; ONNX Runtime's
+//! `reduce_range` makes the same trade.) Per 4 depth steps x 8 columns that is 3
+//! instructions, against 4 for the exact sign-extend-to-`i16` + `vpmaddwd` route, which
+//! measured 1.1-1.5x the fp32 GEMM here; this one is faster (README, "int8").
+//! AVX-512 hosts run the AVX2 kernel (an AVX-512 token implies AVX2); VNNI kernels
+//! (`vpdpbusd`) are not written yet.
+//!
+//! # Layout
+//!
+//! `B` is stored as `ceil(N / QNR)` panels of `QNR` columns; within a panel, depth
+//! quads `4p..4p + 4` of column `j` sit side by side (`[K/4][QNR][4]` bytes), so one
+//! 256-bit load holds 8 columns x one quad, the operand of `vpmaddubsw` against a
+//! broadcast quad of `A`. Depth is padded to a multiple of 4: zero weights, and
+//! activations `u = 128` (zero).
+
+use super::gemm::{split, Activation, SendPtr};
+use super::kernels;
+use super::pool::Workers;
+use crate::isa::{Isa, IsaLevel};
+
+/// Columns per packed panel on every ISA (two 256-bit vectors of 8 `i32`).
+pub(crate) const QNR: usize = 16;
+/// Largest quantised weight magnitude (7 bits, see the module docs).
+pub(crate) const WMAX: f32 = 63.0;
+/// Largest depth whose int32 accumulation cannot overflow: `255 x 63 x K < 2^31`.
+pub(crate) const MAX_DEPTH: usize = 1 << 17;
+/// The activations' zero point: `u = q + 128`.
+const ZERO_POINT: i32 = 128;
+
+/// Rows one microkernel call handles.
+fn tile_rows(isa: Isa) -> usize {
+    match isa.level() {
+        IsaLevel::Scalar => 4,
+        _ => 6,
+    }
+}
+
+/// Depth rounded up to a whole number of quads.
+pub(crate) fn padded_depth(k: usize) -> usize {
+    k.div_ceil(4) * 4
+}
+
+/// A right-hand operand (`K x N`) quantised per output column, in the panel layout.
+#[derive(Debug, Clone)]
+pub(crate) struct PackedQ {
+    kp: usize,
+    n: usize,
+    data: Vec<i8>,
+    /// `128 x sum_k q[k][j]` per column (the zero point's share of `acc`).
+    corr: Vec<i32>,
+    /// `s_w` per column, zero past `n` (padded to whole panels).
+    scale: Vec<f32>,
+    /// Per-column bias, zero where absent or past `n`.
+    bias: Vec<f32>,
+}
+
+impl PackedQ {
+    /// Quantises and packs `B[kk][j] = src[kk * rs + j * cs]` (`k x n`), with an
+    /// optional per-column bias (`n` values).
+    pub(crate) fn from_strided(
+        src: &[f32],
+        k: usize,
+        n: usize,
+        rs: usize,
+        cs: usize,
+        bias: Option<&[f32]>,
+    ) -> Self {
+        assert!(
+            k <= MAX_DEPTH,
+            "depth {k} > {MAX_DEPTH}: int32 could overflow"
+        );
+        if k > 0 && n > 0 {
+            let last = (k - 1)
+                .checked_mul(rs)
+                .zip((n - 1).checked_mul(cs))
+                .and_then(|(a, b)| a.checked_add(b));
+            assert!(
+                last.is_some_and(|l| l < src.len()),
+                "quantised pack source too short"
+            );
+        }
+        let kp = padded_depth(k);
+        let panels = n.div_ceil(QNR);
+        let mut scale = vec![0f32; panels * QNR];
+        let mut corr = vec![0i32; panels * QNR];
+        let mut data = vec![0i8; panels * kp * QNR];
+        for j in 0..n {
+            let amax = (0..k).fold(0f32, |m, kk| m.max(src[kk * rs + j * cs].abs()));
+            if amax == 0.0 || !amax.is_finite() {
+                // An all-zero column; a non-finite weight poisons the column's output
+                // (NaN scale), as it would in fp32.
+                scale[j] = if amax == 0.0 { 0.0 } else { f32::NAN };
+                continue;
+            }
+            scale[j] = amax / WMAX;
+            let inv = WMAX / amax;
+            let (p, jj) = (j / QNR, j % QNR);
+            let mut sum = 0i32;
+            for kk in 0..k {
+                let q = (src[kk * rs + j * cs] * inv)
+                    .round_ties_even()
+                    .clamp(-WMAX, WMAX) as i8;
+                data[(p * kp / 4 + kk / 4) * 4 * QNR + jj * 4 + kk % 4] = q;
+                sum += q as i32;
+            }
+            corr[j] = ZERO_POINT * sum;
+        }
+        let mut b = vec![0f32; panels * QNR];
+        if let Some(bias) = bias {
+            assert_eq!(bias.len(), n, "bias length");
+            b[..n].copy_from_slice(bias);
+        }
+        Self {
+            kp,
+            n,
+            data,
+            corr,
+            scale,
+            bias: b,
+        }
+    }
+
+    /// A PyTorch `Linear` weight `w` of shape `[n, k]` (`y = x w^T + bias`).
+    pub(crate) fn from_linear(w: &[f32], n: usize, k: usize, bias: Option<&[f32]>) -> Self {
+        assert_eq!(
+            w.len(),
+            n * k,
+            "linear weight has {} values, expected {n} x {k}",
+            w.len()
+        );
+        Self::from_strided(w, k, n, 1, k, bias)
+    }
+
+    /// Columns `N`.
+    #[cfg(test)]
+    pub(crate) fn n(&self) -> usize {
+        self.n
+    }
+
+    /// Number of `QNR`-wide panels.
+    fn panels(&self) -> usize {
+        self.n.div_ceil(QNR)
+    }
+
+    /// The quantised weight `q[k][j]` (for tests).
+    #[cfg(test)]
+    pub(crate) fn quantized(&self, kk: usize, j: usize) -> i8 {
+        let (p, jj) = (j / QNR, j % QNR);
+        self.data[(p * self.kp / 4 + kk / 4) * 4 * QNR + jj * 4 + kk % 4]
+    }
+}
+
+/// Activations quantised per row: `rows x kp` values `u = q + 128` (`kp` = padded
+/// depth) and one scale per row. Only [`QRows::quantize_row`] writes them.
+#[derive(Debug, Clone)]
+pub(crate) struct QRows {
+    k: usize,
+    kp: usize,
+    data: Vec<u8>,
+    scale: Vec<f32>,
+}
+
+impl QRows {
+    /// Room for `rows` rows of depth `k`, all zero.
+    pub(crate) fn zeros(rows: usize, k: usize) -> Self {
+        assert!(
+            k <= MAX_DEPTH,
+            "depth {k} > {MAX_DEPTH}: int32 could overflow"
+        );
+        let kp = padded_depth(k);
+        Self {
+            k,
+            kp,
+            data: vec![ZERO_POINT as u8; rows * kp],
+            scale: vec![0.0; rows],
+        }
+    }
+
+    /// Empty, with room for `rows` rows and `values` quantised values in all (see
+    /// [`QRows::reshape`]).
+    pub(crate) fn with_capacity(rows: usize, values: usize) -> Self {
+        Self {
+            k: 0,
+            kp: 0,
+            data: Vec::with_capacity(values),
+            scale: Vec::with_capacity(rows),
+        }
+    }
+
+    /// Re-shapes to `rows` rows of depth `k`, all zero, within the capacity this
+    /// was built with (panics beyond it rather than allocating per frame).
+    pub(crate) fn reshape(&mut self, rows: usize, k: usize) {
+        assert!(
+            k <= MAX_DEPTH,
+            "depth {k} > {MAX_DEPTH}: int32 could overflow"
+        );
+        let kp = padded_depth(k);
+        let n = rows.checked_mul(kp).expect("quantised rows overflow");
+        assert!(
+            n <= self.data.capacity() && rows <= self.scale.capacity(),
+            "quantised scratch too small: {rows} x {kp}"
+        );
+        (self.k, self.kp) = (k, kp);
+        self.data.clear();
+        self.data.resize(n, ZERO_POINT as u8);
+        self.scale.clear();
+        self.scale.resize(rows, 0.0);
+    }
+
+    /// Rows held.
+    pub(crate) fn rows(&self) -> usize {
+        self.scale.len()
+    }
+
+    /// Quantises `src` (`k` values) into row `r`.
+    pub(crate) fn quantize_row(&mut self, isa: Isa, r: usize, src: &[f32]) {
+        let kp = self.kp;
+        kernels::quantize_row(
+            isa,
+            &src[..self.k],
+            &mut self.data[r * kp..(r + 1) * kp],
+            &mut self.scale[r],
+        );
+    }
+
+    /// A writer through which parallel tasks fill disjoint rows.
+    pub(crate) fn writer(&mut self) -> QRowsWriter {
+        QRowsWriter {
+            k: self.k,
+            kp: self.kp,
+            rows: self.rows(),
+            data: self.data.as_mut_ptr(),
+            scale: self.scale.as_mut_ptr(),
+        }
+    }
+
+    /// Rows `r0..` as a left-hand operand.
+    pub(crate) fn rows_from(&self, r0: usize) -> QView<'_> {
+        QView {
+            kp: self.kp,
+            data: &self.data[r0 * self.kp..],
+            scale: &self.scale[r0..],
+        }
+    }
+}
+
+/// Raw access to a [`QRows`] for tasks that each quantise their own rows.
+#[derive(Clone, Copy)]
+pub(crate) struct QRowsWriter {
+    k: usize,
+    kp: usize,
+    rows: usize,
+    data: *mut u8,
+    scale: *mut f32,
+}
+
+// SAFETY: only used to hand disjoint rows to parallel tasks (see `quantize_row`).
+unsafe impl Send for QRowsWriter {}
+// SAFETY: as above.
+unsafe impl Sync for QRowsWriter {}
+
+impl QRowsWriter {
+    /// Quantises `src` (at least `k` values) into row `r`.
+    ///
+    /// # Safety
+    /// The `QRows` this writer came from is alive and not otherwise borrowed, and no
+    /// other task writes row `r` at the same time.
+    pub(crate) unsafe fn quantize_row(&self, isa: Isa, r: usize, src: &[f32]) {
+        assert!(r < self.rows, "row {r} of {}", self.rows);
+        // SAFETY: row r is in bounds (checked) and this task's alone (the contract).
+        let (q, s) = unsafe {
+            (
+                std::slice::from_raw_parts_mut(self.data.add(r * self.kp), self.kp),
+                &mut *self.scale.add(r),
+            )
+        };
+        kernels::quantize_row(isa, &src[..self.k], q, s);
+    }
+}
+
+impl QRowsWriter {
+    /// Rows `r0..r0 + m` as a left-hand operand.
+    ///
+    /// # Safety
+    /// As [`QRowsWriter::quantize_row`], and no task writes these rows while the
+    /// view is in use.
+    pub(crate) unsafe fn view<'a>(&self, r0: usize, m: usize) -> QView<'a> {
+        assert!(
+            r0 + m <= self.rows,
+            "rows {r0}..{} of {}",
+            r0 + m,
+            self.rows
+        );
+        // SAFETY: in bounds (checked); not written meanwhile (the contract).
+        unsafe {
+            QView {
+                kp: self.kp,
+                data: std::slice::from_raw_parts(self.data.add(r0 * self.kp), m * self.kp),
+                scale: std::slice::from_raw_parts(self.scale.add(r0), m),
+            }
+        }
+    }
+}
+
+/// Rows of a [`QRows`] from some row on: the left-hand operand of a product.
+#[derive(Clone, Copy)]
+pub(crate) struct QView<'a> {
+    kp: usize,
+    data: &'a [u8],
+    scale: &'a [f32],
+}
+
+/// One int8 product: `C[m x n] (+)= act(dequant(A B) + bias)`.
+#[derive(Clone, Copy)]
+pub(crate) struct QMatMul<'a> {
+    /// Rows of `A` and `C`.
+    pub(crate) m: usize,
+    /// Quantised left operand (its first `m` rows are used).
+    pub(crate) a: QView<'a>,
+    /// Quantised right operand.
+    pub(crate) b: &'a PackedQ,
+    /// Row stride of the output.
+    pub(crate) ldc: usize,
+    /// Add the result to the existing contents of `C` (a residual connection).
+    pub(crate) accumulate: bool,
+    /// Activation applied after the bias.
+    pub(crate) act: Activation,
+}
+
+/// Microkernel: `MR` rows x one `QNR`-wide panel over `kp / 4` depth quads.
+/// Arguments: quads, a, lda (bytes), b panel, c, ldc, the tile's epilogue values,
+/// load_c, relu.
+type QKernel = unsafe fn(usize, *const u8, usize, *const i8, *mut f32, usize, Epilogue, bool, bool);
+
+/// Pointers to one tile's epilogue operands: `MR` row scales, and `QNR` column
+/// scales, zero-point corrections and biases.
+#[derive(Clone, Copy)]
+struct Epilogue {
+    sa: *const f32,
+    sw: *const f32,
+    corr: *const i32,
+    bias: *const f32,
+}
+
+/// The int8 GEMM for one instruction set.
+#[derive(Clone, Copy)]
+pub(crate) struct QGemm {
+    isa: Isa,
+    mr: usize,
+    kernels: [QKernel; 6],
+}
+
+impl std::fmt::Debug for QGemm {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "QGemm({}, {}x{QNR})", self.isa, self.mr)
+    }
+}
+
+impl QGemm {
+    /// The int8 GEMM for `isa`; its kernels run only through this value, whose
+    /// token proves the CPU has their features.
+    pub(crate) fn new(isa: Isa) -> Self {
+        let kernels: [QKernel; 6] = match isa.level() {
+            #[cfg(target_arch = "x86_64")]
+            IsaLevel::Avx2 | IsaLevel::Avx512 => [
+                x86::q256::<1>,
+                x86::q256::<2>,
+                x86::q256::<3>,
+                x86::q256::<4>,
+                x86::q256::<5>,
+                x86::q256::<6>,
+            ],
+            _ => [
+                qscalar::<1>,
+                qscalar::<2>,
+                qscalar::<3>,
+                qscalar::<4>,
+                qscalar::<4>,
+                qscalar::<4>,
+            ],
+        };
+        Self {
+            isa,
+            mr: tile_rows(isa),
+            kernels,
+        }
+    }
+
+    /// The bounds every kernel call relies on.
+    fn check(&self, mm: &QMatMul<'_>, c_len: usize) {
+        assert_eq!(mm.a.kp, mm.b.kp, "operand depths differ");
+        assert!(mm.ldc >= mm.b.n, "ldc {} < n {}", mm.ldc, mm.b.n);
+        if let Activation::SwiGlu { hidden } = mm.act {
+            assert_eq!(mm.b.n, 2 * hidden, "SwiGLU needs n = 2 x hidden");
+        }
+        if mm.m == 0 {
+            return;
+        }
+        assert!(mm.a.scale.len() >= mm.m, "A has too few rows");
+        assert!(
+            (mm.m - 1)
+                .checked_mul(mm.a.kp)
+                .and_then(|r| r.checked_add(mm.a.kp))
+                .is_some_and(|n| mm.a.data.len() >= n),
+            "A too short"
+        );
+        assert!(
+            (mm.m - 1)
+                .checked_mul(mm.ldc)
+                .and_then(|r| r.checked_add(mm.b.n))
+                .is_some_and(|n| c_len >= n),
+            "C too short"
+        );
+    }
+
+    /// `C = ...` on one thread.
+    #[cfg(test)]
+    pub(crate) fn run(&self, mm: &QMatMul<'_>, c: &mut [f32]) {
+        self.check(mm, c.len());
+        // SAFETY: bounds checked above; the whole output is ours.
+        unsafe { self.run_rows(mm, c.as_mut_ptr(), 0..mm.m) }
+    }
+
+    /// `C = ...` on one thread, writing through a raw pointer (a parallel task's
+    /// own block of a shared output).
+    ///
+    /// # Safety
+    /// `c` must be valid for writes of rows `0..m` x columns `0..n` at stride `ldc`,
+    /// and no one else may access that block meanwhile.
+    pub(crate) unsafe fn run_ptr(&self, mm: &QMatMul<'_>, c: *mut f32) {
+        self.check(mm, usize::MAX);
+        // SAFETY: the caller vouches for the output block; `check` bounded A.
+        unsafe { self.run_rows(mm, c, 0..mm.m) }
+    }
+
+    /// `C = ...` split by rows over the pool's threads; each task then calls
+    /// `after(rows, c)` on its finished rows (a fused LayerNorm or quantisation of
+    /// the next product's input). `c` must be exactly the `m x ldc` output.
+    pub(crate) fn run_par_rows<F>(&self, mm: &QMatMul<'_>, c: &mut [f32], pool: &Workers, after: F)
+    where
+        F: Fn(std::ops::Range<usize>, &mut [f32]) + Sync,
+    {
+        self.check(mm, c.len());
+        let tiles = mm.m.div_ceil(self.mr);
+        let threads = pool.threads().min(tiles.max(1));
+        let cp = SendPtr(c.as_mut_ptr());
+        let (clen, ldc) = (c.len(), mm.ldc);
+        pool.run(threads, |t, _| {
+            let r = split(tiles, threads, t, 1);
+            let rows = (r.start * self.mr).min(mm.m)..(r.end * self.mr).min(mm.m);
+            if rows.is_empty() {
+                return;
+            }
+            // SAFETY: tasks own disjoint row ranges of C (checked to fit).
+            unsafe { self.run_rows(mm, cp.get(), rows.clone()) };
+            let lo = rows.start * ldc;
+            let hi = (rows.end * ldc).min(clen);
+            // SAFETY: the row range is this task's alone.
+            let mine = unsafe { std::slice::from_raw_parts_mut(cp.get().add(lo), hi - lo) };
+            after(rows, mine);
+        });
+    }
+
+    /// # Safety
+    /// `c` must be valid for rows `rows` of the output (checked by the callers), and
+    /// no one else may access them meanwhile.
+    unsafe fn run_rows(&self, mm: &QMatMul<'_>, c: *mut f32, rows: std::ops::Range<usize>) {
+        // SAFETY: the caller vouches for C's rows; `check` bounded A's rows and
+        // depth; B's panels, scales and bias are its own (whole panels); the kernels
+        // are this QGemm's, whose token proves the CPU runs them.
+        unsafe {
+            let (b, kp, mr) = (mm.b, mm.b.kp, self.mr);
+            let relu = mm.act == Activation::Relu;
+            let mut tmp = [0f32; 8 * QNR];
+            for p in 0..b.panels() {
+                let j0 = p * QNR;
+                let w = QNR.min(b.n - j0);
+                let bp = b.data.as_ptr().add(p * kp * QNR);
+                let mut r = rows.start;
+                while r < rows.end {
+                    let h = mr.min(rows.end - r);
+                    let kern = self.kernels[h - 1];
+                    let ap = mm.a.data.as_ptr().add(r * kp);
+                    let ep = Epilogue {
+                        sa: mm.a.scale.as_ptr().add(r),
+                        sw: b.scale.as_ptr().add(j0),
+                        corr: b.corr.as_ptr().add(j0),
+                        bias: b.bias.as_ptr().add(j0),
+                    };
+                    let cp = c.add(r * mm.ldc + j0);
+                    let acc = mm.accumulate;
+                    if w == QNR {
+                        kern(kp / 4, ap, kp, bp, cp, mm.ldc, ep, acc, relu);
+                    } else {
+                        if mm.accumulate {
+                            for i in 0..h {
+                                for j in 0..w {
+                                    tmp[i * QNR + j] = *cp.add(i * mm.ldc + j);
+                                }
+                            }
+                        }
+                        kern(kp / 4, ap, kp, bp, tmp.as_mut_ptr(), QNR, ep, acc, relu);
+                        for i in 0..h {
+                            for j in 0..w {
+                                *cp.add(i * mm.ldc + j) = tmp[i * QNR + j];
+                            }
+                        }
+                    }
+                    match mm.act {
+                        Activation::Gelu => kernels::gelu_rows(self.isa, cp, h, mm.ldc, w),
+                        Activation::SwiGlu { hidden } if j0 + w > hidden => {
+                            // Value columns max(j0, hidden)..j0 + w of these rows; their
+                            // gates (hidden columns to the left) are final: panels are
+                            // finished in increasing order on this thread.
+                            let lo = j0.max(hidden);
+                            kernels::swiglu_rows(
+                                self.isa,
+                                c.add(r * mm.ldc),
+                                h,
+                                mm.ldc,
+                                lo - hidden,
+                                lo,
+                                j0 + w - lo,
+                            );
+                        }
+                        _ => {}
+                    }
+                    r += h;
+                }
+            }
+        }
+    }
+}
+
+/// The epilogue every kernel applies to one accumulator (the definition the SIMD
+/// kernels reproduce lane by lane): `acc` is `sum u q`, `corr` the zero point's share.
+#[inline(always)]
+fn dequant(acc: i32, corr: i32, sa: f32, sw: f32, bias: f32) -> f32 {
+    ((acc - corr) as f32).mul_add(sa * sw, bias)
+}
+
+/// Portable microkernel (`QNR` columns).
+///
+/// # Safety
+/// Pointers valid for an `MR x QNR` tile of `C`, `MR` rows of `A` over `quads`
+/// quads at stride `lda`, a panel of `B` over as many quads, and the epilogue's
+/// `MR` + 3 x `QNR` values.
+#[allow(clippy::too_many_arguments)]
+unsafe fn qscalar<const MR: usize>(
+    quads: usize,
+    a: *const u8,
+    lda: usize,
+    b: *const i8,
+    c: *mut f32,
+    ldc: usize,
+    ep: Epilogue,
+    load_c: bool,
+    relu: bool,
+) {
+    // SAFETY: the caller's contract.
+    unsafe {
+        let mut acc = [[0i32; QNR]; MR];
+        for p in 0..quads {
+            let bq = std::slice::from_raw_parts(b.add(p * 4 * QNR), 4 * QNR);
+            for (i, row) in acc.iter_mut().enumerate() {
+                let aq = std::slice::from_raw_parts(a.add(i * lda + 4 * p), 4);
+                for (j, v) in row.iter_mut().enumerate() {
+                    for t in 0..4 {
+                        *v += aq[t] as i32 * bq[4 * j + t] as i32;
+                    }
+                }
+            }
+        }
+        for (i, row) in acc.iter().enumerate() {
+            for (j, &v) in row.iter().enumerate() {
+                let mut x = dequant(
+                    v,
+                    *ep.corr.add(j),
+                    *ep.sa.add(i),
+                    *ep.sw.add(j),
+                    *ep.bias.add(j),
+                );
+                if load_c {
+                    x += *c.add(i * ldc + j);
+                }
+                if relu && x < 0.0 {
+                    x = 0.0;
+                }
+                *c.add(i * ldc + j) = x;
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use super::{Epilogue, QNR};
+    use std::arch::x86_64::*;
+
+    /// AVX2 microkernel: `MR` (<= 6) rows x 16 columns, 2 x MR `i32` accumulators.
+    /// Per depth quad: two loads of `B`, and per accumulator `vpmaddubsw` (the row's
+    /// broadcast quad of unsigned activations against 8 columns x 4 signed weights,
+    /// pairs into `i16`, exact: see the module docs), `vpmaddwd` against ones (quads
+    /// into `i32`) and `vpaddd`. Epilogue as [`super::dequant`].
+    ///
+    /// # Safety
+    /// CPU has AVX2 and FMA; pointers valid as for [`super::qscalar`].
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn q256<const MR: usize>(
+        quads: usize,
+        a: *const u8,
+        lda: usize,
+        b: *const i8,
+        c: *mut f32,
+        ldc: usize,
+        ep: Epilogue,
+        load_c: bool,
+        relu: bool,
+    ) {
+        // SAFETY: the caller's contract: MR rows of A over `quads` quads, a 16-wide
+        // panel of B, an MR x 16 tile of C and the epilogue's values.
+        unsafe {
+            let mut c0 = [_mm256_setzero_si256(); MR];
+            let mut c1 = [_mm256_setzero_si256(); MR];
+            let ones = _mm256_set1_epi16(1);
+            let mut bp = b;
+            let mut ap = a;
+            for _ in 0..quads {
+                let b0 = _mm256_loadu_si256(bp as *const __m256i);
+                let b1 = _mm256_loadu_si256(bp.add(32) as *const __m256i);
+                for i in 0..MR {
+                    let av = _mm256_set1_epi32((ap.add(i * lda) as *const i32).read_unaligned());
+                    let p0 = _mm256_madd_epi16(_mm256_maddubs_epi16(av, b0), ones);
+                    c0[i] = _mm256_add_epi32(c0[i], p0);
+                    let p1 = _mm256_madd_epi16(_mm256_maddubs_epi16(av, b1), ones);
+                    c1[i] = _mm256_add_epi32(c1[i], p1);
+                }
+                bp = bp.add(4 * QNR);
+                ap = ap.add(4);
+            }
+            let (w0, w1) = (_mm256_loadu_ps(ep.sw), _mm256_loadu_ps(ep.sw.add(8)));
+            let (o0, o1) = (_mm256_loadu_ps(ep.bias), _mm256_loadu_ps(ep.bias.add(8)));
+            let k0 = _mm256_loadu_si256(ep.corr as *const __m256i);
+            let k1 = _mm256_loadu_si256(ep.corr.add(8) as *const __m256i);
+            let z = _mm256_setzero_ps();
+            for i in 0..MR {
+                let s = _mm256_set1_ps(*ep.sa.add(i));
+                let a0 = _mm256_cvtepi32_ps(_mm256_sub_epi32(c0[i], k0));
+                let a1 = _mm256_cvtepi32_ps(_mm256_sub_epi32(c1[i], k1));
+                let mut f0 = _mm256_fmadd_ps(a0, _mm256_mul_ps(s, w0), o0);
+                let mut f1 = _mm256_fmadd_ps(a1, _mm256_mul_ps(s, w1), o1);
+                let cp = c.add(i * ldc);
+                if load_c {
+                    f0 = _mm256_add_ps(f0, _mm256_loadu_ps(cp));
+                    f1 = _mm256_add_ps(f1, _mm256_loadu_ps(cp.add(8)));
+                }
+                if relu {
+                    f0 = _mm256_max_ps(f0, z);
+                    f1 = _mm256_max_ps(f1, z);
+                }
+                _mm256_storeu_ps(cp, f0);
+                _mm256_storeu_ps(cp.add(8), f1);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lcg(seed: &mut u64) -> f32 {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((*seed >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+    }
+
+    /// The definition: quantise, integer dot products, the documented epilogue.
+    fn reference(
+        a: &[f32],
+        m: usize,
+        k: usize,
+        b: &PackedQ,
+        acc: Option<&[f32]>,
+        ldc: usize,
+    ) -> Vec<f32> {
+        let mut q = QRows::zeros(m, k);
+        for r in 0..m {
+            q.quantize_row(Isa::scalar(), r, &a[r * k..(r + 1) * k]);
+        }
+        let n = b.n();
+        let mut c = acc.map_or_else(|| vec![0f32; m * ldc], |v| v.to_vec());
+        for i in 0..m {
+            for j in 0..n {
+                let mut s = 0i32;
+                let mut wsum = 0i32;
+                for kk in 0..k {
+                    let qa = q.data[i * q.kp + kk] as i32;
+                    let qb = b.quantized(kk, j) as i32;
+                    s += qa * qb;
+                    wsum += qb;
+                }
+                let v = dequant(s, 128 * wsum, q.scale[i], b.scale[j], b.bias[j]);
+                c[i * ldc + j] = if acc.is_some() { v + c[i * ldc + j] } else { v };
+            }
+        }
+        c
+    }
+
+    #[test]
+    fn every_isa_computes_the_defined_integer_product_exactly() {
+        let pool = Workers::new(2).unwrap();
+        for isa in Isa::all_supported() {
+            let g = QGemm::new(isa);
+            // Odd depth (padding), partial panels, every row-tile height.
+            for &(m, k, n) in &[
+                (1, 1, 1),
+                (7, 5, 17),
+                (13, 64, 32),
+                (20, 193, 50),
+                (6, 768, 16),
+            ] {
+                let mut seed = (m * 1000 + k * 10 + n) as u64;
+                let a: Vec<f32> = (0..m * k).map(|_| lcg(&mut seed) * 4.0).collect();
+                let w: Vec<f32> = (0..n * k).map(|_| lcg(&mut seed)).collect();
+                let bias: Vec<f32> = (0..n).map(|_| lcg(&mut seed)).collect();
+                let b = PackedQ::from_linear(&w, n, k, Some(&bias));
+                let mut q = QRows::zeros(m, k);
+                for r in 0..m {
+                    q.quantize_row(isa, r, &a[r * k..(r + 1) * k]);
+                }
+                let ldc = n + 3;
+                let old: Vec<f32> = (0..m * ldc).map(|_| lcg(&mut seed)).collect();
+                for accumulate in [false, true] {
+                    let mm = QMatMul {
+                        m,
+                        a: q.rows_from(0),
+                        b: &b,
+                        ldc,
+                        accumulate,
+                        act: Activation::None,
+                    };
+                    let want = reference(&a, m, k, &b, accumulate.then_some(&old[..]), ldc);
+                    let mut c = if accumulate {
+                        old.clone()
+                    } else {
+                        vec![0f32; m * ldc]
+                    };
+                    g.run_par_rows(&mm, &mut c, &pool, |_, _| {});
+                    for i in 0..m {
+                        for j in 0..n {
+                            assert_eq!(
+                                c[i * ldc + j].to_bits(),
+                                want[i * ldc + j].to_bits(),
+                                "{isa} m{m} k{k} n{n} acc {accumulate} at ({i}, {j})"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn quantised_product_is_close_to_the_float_product() {
+        // Per-row / per-column symmetric scales: each product's error is bounded by
+        // about (|a| max / 127) * (|w| max / 127) * K / 4 (two half-step rounding
+        // errors per term, uncorrelated); check a loose multiple of the typical error.
+        let (m, k, n) = (16, 192, 40);
+        let mut seed = 7u64;
+        let a: Vec<f32> = (0..m * k).map(|_| lcg(&mut seed) * 2.0).collect();
+        let w: Vec<f32> = (0..n * k).map(|_| lcg(&mut seed) * 0.2).collect();
+        let b = PackedQ::from_linear(&w, n, k, None);
+        let mut q = QRows::zeros(m, k);
+        for r in 0..m {
+            q.quantize_row(Isa::detect(), r, &a[r * k..(r + 1) * k]);
+        }
+        let mut c = vec![0f32; m * n];
+        let mm = QMatMul {
+            m,
+            a: q.rows_from(0),
+            b: &b,
+            ldc: n,
+            accumulate: false,
+            act: Activation::None,
+        };
+        QGemm::new(Isa::detect()).run(&mm, &mut c);
+        let mut worst = 0f32;
+        let mut scale = 0f32;
+        for i in 0..m {
+            for j in 0..n {
+                let exact: f32 = (0..k).map(|kk| a[i * k + kk] * w[j * k + kk]).sum();
+                worst = worst.max((c[i * n + j] - exact).abs());
+                scale = scale.max(exact.abs());
+            }
+        }
+        assert!(
+            worst < 0.02 * scale,
+            "int8 error {worst} against outputs up to {scale}"
+        );
+        assert!(
+            worst > 0.0,
+            "a quantised product cannot be exact on random data"
+        );
+    }
+
+    #[test]
+    fn quantisers_keep_values_in_range_and_propagate_non_finite_inputs() {
+        let isa = Isa::detect();
+        let mut q = QRows::zeros(3, 5);
+        q.quantize_row(isa, 0, &[0.0; 5]);
+        assert_eq!(q.scale[0], 0.0);
+        q.quantize_row(isa, 1, &[1.0, -2.0, 0.5, 2.0, -0.001]);
+        // u = q + 128 for q = 64, -127, 32, 127, 0; depth padded to 8 with zeros.
+        assert_eq!(&q.data[8..16], &[192, 1, 160, 255, 128, 128, 128, 128]);
+        q.quantize_row(isa, 2, &[1.0, f32::NAN, 0.5, 2.0, 0.0]);
+        assert!(q.scale[2].is_nan());
+        let b = PackedQ::from_linear(&[1.0, f32::INFINITY, 0.0, 0.0], 2, 2, None);
+        assert!(b.scale[0].is_nan());
+        assert_eq!(b.scale[1], 0.0);
+    }
+}
