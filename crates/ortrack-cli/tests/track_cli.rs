@@ -191,3 +191,46 @@ fn bad_boxes_and_missing_frames_are_errors() {
     let o = track(empty.path(), INIT, &boxes, &[]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("no .png/.jpg/.jpeg frames"));
 }
+
+/// `--precision int8` tracks like fp32: the bundled model on the demo sequence (which
+/// it tracks: AUC 69.5 % in fp32, 69.2 % in int8, measured) scores within 2 AUC points.
+/// (Not the fixture sequence: the bundled model's scores there hover around its hold
+/// threshold, so any perturbation flips its state updates.) An engine without int8,
+/// and an unknown precision, are refused with a clear error.
+#[test]
+fn int8_tracks_like_fp32_and_candle_refuses_it() {
+    let out = tempfile::tempdir().unwrap();
+    let auc = |precision: &str| {
+        let o = Command::new(env!("CARGO_BIN_EXE_ortrack"))
+            .args(["demo", "--json", "--threads", "1", "--precision", precision, "--out"])
+            .arg(out.path().join(precision))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        j["auc"].as_f64().unwrap()
+    };
+    let (fp32, int8) = (auc("fp32"), auc("int8"));
+    println!("demo AUC fp32 {fp32:.2} int8 {int8:.2}");
+    assert!((fp32 - int8).abs() < 2.0 && int8 > 60.0, "fp32 {fp32}, int8 {int8}");
+
+    let o = Command::new(env!("CARGO_BIN_EXE_ortrack"))
+        .args(["track", "--frames"])
+        .arg(seq_dir())
+        .args(["--init", INIT, "--engine", "candle", "--precision", "int8", "--output"])
+        .arg(out.path().join("c.txt"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("fp32 only"), "{err}");
+    assert!(!out.path().join("c.txt").exists());
+    let o = Command::new(env!("CARGO_BIN_EXE_ortrack"))
+        .args(["track", "--frames"])
+        .arg(seq_dir())
+        .args(["--init", INIT, "--precision", "int4", "--output"])
+        .arg(out.path().join("d.txt"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("fp32, int8"), "{err}");
+}

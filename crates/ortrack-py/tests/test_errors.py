@@ -98,6 +98,8 @@ def test_missing_and_invalid_checkpoints(tmp_path):
     "kwargs, words",
     [
         ({"engine": "onnx"}, "fast, candle"),
+        ({"precision": "int4"}, "fp32, int8"),
+        ({"engine": "candle", "precision": "int8"}, "fp32 only"),
         ({"threads": -1}, "threads"),
         ({"hold_below": 2.0}, "hold_below"),
         ({"keep_size_below": float("nan")}, "keep_size_below"),

@@ -22,19 +22,23 @@ def python_boxes(tracker, frames, convert=lambda f: f):
     return boxes
 
 
-@pytest.mark.parametrize("model", ["deit6", "deit12", "bundled"])
-def test_boxes_match_the_cli_bit_for_bit(model, checkpoints, cli, seq_dir, frames, tmp_path):
+@pytest.mark.parametrize(
+    "model, precision",
+    [("deit6", "fp32"), ("deit12", "fp32"), ("bundled", "fp32"), ("deit6", "int8"), ("bundled", "int8")],
+)
+def test_boxes_match_the_cli_bit_for_bit(model, precision, checkpoints, cli, seq_dir, frames, tmp_path):
     ckpt = checkpoints[model]
     out = tmp_path / "boxes.txt"
     args = ["track", "--frames", seq_dir, "--init", ",".join("%r" % v for v in INIT)]
-    args += ["--output", out, "--threads", "1"]
+    args += ["--output", out, "--threads", "1", "--precision", precision]
     if ckpt is not None:
         args += ["--checkpoint", ckpt]
     run_cli(cli, *args)
     want = read_boxes(out)
     assert len(want) == len(frames)
 
-    tracker = ortrack.Tracker(ckpt, threads=1)
+    tracker = ortrack.Tracker(ckpt, threads=1, precision=precision)
+    assert tracker.precision == precision
     got = python_boxes(tracker, frames)
     assert got == want
     if ckpt is None:
