@@ -1,13 +1,17 @@
-//! `ortrack bench`: forward latency, peak memory and a per-stage profile of a network.
+//! `ortrack bench`: forward latency, peak memory and a per-stage profile of a network,
+//! and the fraction of the host's fp32 multiply-add peak the forward pass reaches
+//! (`--peak`: that peak alone).
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use ortrack::backend::{network_from_weights, EngineKind};
-use ortrack::engine::bench::{peak_rss_mb, time_forward, Latency};
+use ortrack::engine::bench::{fma_peak, peak_fraction, peak_rss_mb, time_forward, Latency};
 use ortrack::engine::FastNetwork;
+use ortrack::network::profile::profile;
 use ortrack::network::TrackingNetwork;
 use ortrack::tracker::TrackerParams;
+use ortrack::Isa;
 
 /// Arguments of `ortrack bench`.
 #[derive(clap::Args)]
@@ -37,6 +41,10 @@ pub struct Args {
     /// (0: skip that measurement).
     #[arg(long, default_value_t = 150)]
     pub track_frames: usize,
+    /// Only measure the host's fp32 multiply-add peak (GFLOP/s at 1 and --threads
+    /// threads, at the instruction set the engine uses) and print it.
+    #[arg(long)]
+    pub peak: bool,
 }
 
 /// End-to-end tracking speed: the first `frames` frames of the demo's synthetic
@@ -66,6 +74,9 @@ pub fn run(args: Args) -> Result<()> {
         .threads
         .unwrap_or_else(|| crate::cmd::resolve_threads(0));
     anyhow::ensure!(threads > 0, "--threads must be at least 1");
+    if args.peak {
+        return print_peak(threads, args.json);
+    }
     let weights = crate::bundled::weights_or_bundled(args.checkpoint.as_deref())?;
     let load = || format!("building the network from {}", weights.source());
     let mut stages: Vec<(String, f64)> = Vec::new();
@@ -96,6 +107,9 @@ pub fn run(args: Args) -> Result<()> {
         time_forward(net.as_mut(), args.warmup, args.iters, |_| {})?
     };
     let lat = Latency::from_samples(&ms).context("no timed passes")?;
+    let macs = profile(&weights.config().with_context(load)?).macs;
+    let peak = fma_peak(Isa::detect(), threads);
+    let fraction = peak_fraction(macs, lat.median, peak.gflops);
     let rss = peak_rss_mb();
     let fps = if args.track_frames > 0 {
         let net = network_from_weights(&weights, args.engine, threads).with_context(load)?;
@@ -110,6 +124,10 @@ pub fn run(args: Args) -> Result<()> {
             "forward_ms": lat,
             "track_fps": fps,
             "peak_rss_mb": rss,
+            "macs": macs,
+            "peak_gflops": peak.gflops,
+            "peak_isa": peak.isa,
+            "peak_fraction": fraction,
         });
         println!("{j}");
     } else {
@@ -132,9 +150,38 @@ pub fn run(args: Args) -> Result<()> {
         if let Some(r) = rss {
             println!("peak RSS {r:.1} MiB");
         }
+        println!(
+            "peak fraction {}: {:.1} GFLOP/s achieved (2 x {:.3} GMAC per forward at the median) of the host's {threads}-thread fp32 FMA peak {:.1} GFLOP/s ({})",
+            fraction.map_or("n/a".to_string(), |f| format!("{:.1}%", 100.0 * f)),
+            2.0 * macs as f64 / (lat.median * 1e-3) / 1e9,
+            macs as f64 / 1e9,
+            peak.gflops,
+            peak.isa
+        );
     }
     if args.profile {
         print_profile(&stages);
+    }
+    Ok(())
+}
+
+/// `--peak`: the multiply-add peak at 1 and `threads` threads.
+fn print_peak(threads: usize, json: bool) -> Result<()> {
+    let p = fma_peak(Isa::detect(), threads);
+    if json {
+        let j = serde_json::json!({
+            "isa": p.isa,
+            "kernel": p.kernel,
+            "threads": p.threads,
+            "peak_gflops_1_thread": p.gflops_1_thread,
+            "peak_gflops": p.gflops,
+        });
+        println!("{j}");
+    } else {
+        println!(
+            "fp32 FMA peak ({}: {}): {:.1} GFLOP/s on 1 thread, {:.1} GFLOP/s on {} threads",
+            p.isa, p.kernel, p.gflops_1_thread, p.gflops, p.threads
+        );
     }
     Ok(())
 }

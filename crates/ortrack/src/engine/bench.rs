@@ -1,5 +1,6 @@
 //! Measuring a network: forward latency statistics and peak memory, as printed
-//! by `ortrack bench`.
+//! by `ortrack bench`, and the host's multiply-add peak they are compared with
+//! ([`fma_peak`], [`peak_fraction`]).
 
 use std::time::Instant;
 
@@ -88,6 +89,7 @@ pub fn peak_rss_mb() -> Option<f64> {
 }
 
 pub use super::kernel_bench::kernel_report;
+pub use super::peak::{fma_peak, peak_fraction, PeakFlops};
 
 #[cfg(test)]
 mod tests {

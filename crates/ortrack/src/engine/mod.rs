@@ -44,6 +44,7 @@ mod kernel_bench;
 mod kernels;
 mod network;
 pub mod params;
+mod peak;
 mod pool;
 #[cfg(test)]
 mod reference;
