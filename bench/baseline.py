@@ -17,6 +17,16 @@ no final norm, Conv + BatchNormalization + ReLU head, clamped sigmoids), and, wh
 importable, the same network as a small `torch.nn.Module`. The checkpoint's torch
 zip pickle is read without torch by a restricted unpickler. Both are checked
 against the fixture maps before any timing.
+
+ONNX Runtime's own int8 is timed beside its fp32, on the same fp32 graph:
+`quantize_dynamic` of the MatMuls (QInt8 weights, i.e. ORT's U8S8 kernels:
+uint8 activations quantised per pass times int8 weights, the fast x86 AVX2 /
+VNNI path; the head's Convs stay fp32, as ConvInteger was slower than the fp32
+Conv), and static QDQ `quantize_static` of the MatMuls and Convs (QUInt8
+activations, QInt8 weights, MinMax calibration on the fixture inputs). Each
+prints its max abs difference of the output maps against ORT fp32. The
+"ortrack int8" column runs `ortrack bench --precision int8`; `n/a` where the
+binary has no such flag.
 """
 
 import argparse
@@ -28,6 +38,7 @@ import pickle
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 import zipfile
 
@@ -198,6 +209,37 @@ def ort_session(model_bytes, threads):
     return ort.InferenceSession(model_bytes, so, providers=["CPUExecutionProvider"])
 
 
+def quantized_models(model_bytes, calib_inputs):
+    """ONNX Runtime int8 versions of the fp32 graph: {"dyn": bytes, "qdq": bytes}."""
+    from onnxruntime.quantization import (CalibrationDataReader, QuantFormat, QuantType,
+                                          quantize_dynamic, quantize_static)
+    import logging
+    logging.getLogger().setLevel(logging.ERROR)  # the "consider pre-processing" warnings
+
+    class Reader(CalibrationDataReader):
+        def __init__(self):
+            self.it = iter(calib_inputs)
+
+        def get_next(self):
+            return next(self.it, None)
+
+    out = {}
+    with tempfile.TemporaryDirectory() as d:
+        fp32 = os.path.join(d, "fp32.onnx")
+        with open(fp32, "wb") as f:
+            f.write(model_bytes)
+        q = os.path.join(d, "dyn.onnx")
+        quantize_dynamic(fp32, q, op_types_to_quantize=["MatMul"], weight_type=QuantType.QInt8)
+        with open(q, "rb") as f:
+            out["dyn"] = f.read()
+        q = os.path.join(d, "qdq.onnx")
+        quantize_static(fp32, q, Reader(), quant_format=QuantFormat.QDQ, op_types_to_quantize=["MatMul", "Conv"],
+                        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
+        with open(q, "rb") as f:
+            out["qdq"] = f.read()
+    return out
+
+
 # ---------------------------------------------------------------- PyTorch (optional)
 
 def torch_model(sd):
@@ -272,11 +314,17 @@ def median_ms(fn, iters, warmup=5):
     return statistics.median(ts)
 
 
-def ortrack_bench(ckpt, threads, iters):
+def ortrack_bench(ckpt, threads, iters, precision=None):
+    """Median forward ms of `ortrack bench`; with `precision`, None where the binary
+    refuses `--precision`."""
     exe = os.path.join(REPO, "target", "release", "ortrack")
-    out = subprocess.run([exe, "bench", "--checkpoint", ckpt, "--threads", str(threads), "--iters", str(iters),
-                          "--track-frames", "0", "--json"], check=True, capture_output=True, text=True).stdout
-    return json.loads(out.strip().splitlines()[-1])["forward_ms"]["median"]
+    extra = [] if precision is None else ["--precision", precision]
+    r = subprocess.run([exe, "bench", "--checkpoint", ckpt, "--threads", str(threads), "--iters", str(iters),
+                        "--track-frames", "0", "--json"] + extra, capture_output=True, text=True)
+    if r.returncode != 0 and precision is not None:
+        return None
+    r.check_returncode()
+    return json.loads(r.stdout.strip().splitlines()[-1])["forward_ms"]["median"]
 
 
 def main():
@@ -297,6 +345,7 @@ def main():
     print(f"machine: {cpu}, {os.cpu_count()} logical CPUs; onnxruntime {onnxruntime.__version__}"
           + (f", torch {torch.__version__}" if have_torch else ""))
     rows = []
+    int8_diffs = {}
     for m in args.models.split(","):
         ckpt_rel, fx_rel = MODELS[m]
         ckpt = os.path.join(FIXTURES, ckpt_rel)
@@ -304,6 +353,7 @@ def main():
         z, x = fx["input.template"][:1].copy(), fx["input.search"][:1].copy()
         sd = load_state_dict(ckpt)
         model = build_onnx(sd)
+        qmodels = quantized_models(model, [{"template": z, "search": x}])
         # The eager-PyTorch definition covers the DeiT family only.
         tmodel = torch_model(sd) if have_torch and not m.startswith("eva") else None
         for threads in [int(t) for t in args.threads.split(",")]:
@@ -313,10 +363,21 @@ def main():
                 err = float(np.abs(g - fx[f"{m}.b1.{name}"]).max())
                 assert err < 1e-4, f"ONNX graph does not match the fixture: {m} {name} {err}"
             run_ort = lambda: sess.run(None, {"template": z, "search": x})
-            meas = {"ort": [], "ours": [], "torch": []}
+            qsess = {k: ort_session(b, threads) for k, b in qmodels.items()}
+            if threads == int(args.threads.split(",")[0]):
+                for k, qs in qsess.items():
+                    diffs = {name: float(np.abs(q - g).max()) for name, q, g in
+                             zip(["score_map", "size_map", "offset_map"], qs.run(None, {"template": z, "search": x}), got)}
+                    int8_diffs.setdefault(m, {})[k] = diffs
+            meas = {"ort": [], "ours": [], "torch": [], "ort_dyn": [], "ort_qdq": [], "ours_int8": []}
             for _ in range(args.rounds):
                 meas["ort"].append(median_ms(run_ort, args.iters))
+                for k, qs in qsess.items():
+                    meas["ort_" + k].append(median_ms(lambda: qs.run(None, {"template": z, "search": x}), args.iters))
                 meas["ours"].append(ortrack_bench(ckpt, threads, args.iters))
+                i8 = ortrack_bench(ckpt, threads, args.iters, "int8")
+                if i8 is not None:
+                    meas["ours_int8"].append(i8)
                 if tmodel is not None:
                     torch.set_num_threads(threads)
                     tz, tx = torch.from_numpy(z), torch.from_numpy(x)
@@ -326,11 +387,18 @@ def main():
             row.update(model=m, threads=threads)
             rows.append(row)
             print(json.dumps(row), file=sys.stderr)
-    print("\n| model | threads | PyTorch eager ms | ONNX Runtime ms | ortrack fast ms | ortrack / ORT |")
-    print("| --- | --- | --- | --- | --- | --- |")
+    print("\n| model | threads | PyTorch eager ms | ONNX Runtime ms | ortrack fast ms | ortrack / ORT "
+          "| ORT int8 dynamic ms | ORT int8 QDQ ms | ortrack int8 ms |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    fmt = lambda v: "n/a" if v is None else f"{v:.1f}"
     for r in rows:
         tt = f"{r['torch']:.1f}" if r["torch"] else "not timed"
-        print(f"| {r['model']} | {r['threads']} | {tt} | {r['ort']:.1f} | {r['ours']:.1f} | {r['ours'] / r['ort']:.2f} |")
+        print(f"| {r['model']} | {r['threads']} | {tt} | {r['ort']:.1f} | {r['ours']:.1f} | {r['ours'] / r['ort']:.2f} "
+              f"| {fmt(r['ort_dyn'])} | {fmt(r['ort_qdq'])} | {fmt(r['ours_int8'])} |")
+    print("\nORT int8 vs ORT fp32, max abs difference of the output maps:")
+    for m, per in int8_diffs.items():
+        print(f"  {m}: " + "; ".join(f"{k} " + ", ".join(f"{n} {d:.4f}" for n, d in diffs.items())
+                                     for k, diffs in per.items()))
 
 
 if __name__ == "__main__":

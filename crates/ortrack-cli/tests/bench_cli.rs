@@ -56,4 +56,15 @@ fn bench_json_gives_the_peak_fraction() {
     assert!((fraction - want).abs() <= 1e-9 * want, "{v}");
     // The engine cannot beat the loop that does nothing but multiply-adds.
     assert!(fraction < 1.5, "{v}");
+    // The MACs are the total `ortrack profile` prints for the same model.
+    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../models/demo/ortrack_demo.safetensors");
+    let out = Command::new(env!("CARGO_BIN_EXE_ortrack"))
+        .args(["profile", "--json", "--checkpoint"])
+        .arg(&model)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let p: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["macs"], p["macs"], "{v} vs {p}");
 }
