@@ -9,9 +9,11 @@
 //!   8, 24 covers every core up to 6-cycle latency);
 //! - AVX2 + FMA: 12 ymm accumulators (8 lanes; 2 units × 4-5 cycles needs 8-10);
 //! - scalar: the portable Rust loop `acc = acc * a + b` on 48 `f32` accumulators,
-//!   a separate multiply and add (no fused instruction in baseline x86-64),
-//!   which LLVM vectorises to 12 chains of 4-lane SSE `mulps` + `addps` on x86-64
-//!   (plain scalar code elsewhere).
+//!   a separate multiply and add (no fused instruction in baseline x86-64). The
+//!   array goes through memory once per iteration (`black_box`): held in
+//!   registers, LLVM split it into 48 scalars and reassembled vectors with
+//!   shuffles every iteration (4× slower); through L1 the inner loop vectorises to
+//!   12 SSE `mulps` + `addps` on x86-64 (plain scalar code elsewhere).
 //!
 //! Every multiply-add counts 2 flops per lane. The accumulators follow
 //! `acc ← acc · a + b` with `a` just below 1, so they converge to a normal number
@@ -39,10 +41,15 @@ pub struct PeakFlops {
     pub gflops: f64,
 }
 
-/// Repetitions of each measurement (the best is kept).
-const REPS: usize = 5;
+/// Repetitions of each measurement (the best is kept: on a shared host, many short
+/// ones make an uninterrupted one likely).
+const REPS: usize = 25;
+/// Repetitions of a multi-threaded measurement: a longer window, as every thread
+/// must run at once (on a host shared with other jobs, its other cores are often
+/// time-sliced for a few ms at a time).
+const REPS_MULTI: usize = 100;
 /// Target duration of one repetition.
-const REP_TARGET: Duration = Duration::from_millis(4);
+const REP_TARGET: Duration = Duration::from_millis(1);
 /// Upper bound on the threads one measurement starts.
 const MAX_THREADS: usize = 1024;
 
@@ -69,8 +76,8 @@ impl Kernel {
             #[cfg(target_arch = "x86_64")]
             IsaLevel::Avx2 => "vfmadd231ps ymm, 12 independent accumulators (8 lanes each)",
             _ => {
-                "portable Rust acc = acc * a + b (separate mul and add), 48 f32 accumulators \
-                 (SSE mulps + addps on x86-64)"
+                "portable Rust acc = acc * a + b (separate mul and add) on 48 f32 accumulators \
+                 through L1 (SSE mulps + addps on x86-64)"
             }
         }
     }
@@ -105,7 +112,7 @@ fn scalar(iters: u64, a: f32, b: f32) -> f32 {
         *x = i as f32 * 1e-3;
     }
     for _ in 0..iters {
-        for x in acc.iter_mut() {
+        for x in std::hint::black_box(&mut acc).iter_mut() {
             *x = *x * a + b;
         }
     }
@@ -176,9 +183,9 @@ fn calibrate(k: &Kernel) -> u64 {
     }
 }
 
-/// Best GFLOP/s of [`REPS`] repetitions of `iters` iterations on each of `threads`
-/// threads started together (a repetition lasts from the first thread's start to
-/// the last one's end).
+/// Best GFLOP/s of [`REPS`] ([`REPS_MULTI`] if `threads > 1`) repetitions of
+/// `iters` iterations on each of `threads` threads started together (a repetition
+/// lasts from the first thread's start to the last one's end).
 fn measure(k: &Kernel, iters: u64, threads: usize) -> f64 {
     let flops = k.flops_per_iter() * iters as f64 * threads as f64;
     let best = if threads == 1 {
@@ -195,7 +202,7 @@ fn measure(k: &Kernel, iters: u64, threads: usize) -> f64 {
             let hs: Vec<_> = (0..threads)
                 .map(|_| {
                     s.spawn(|| {
-                        (0..REPS)
+                        (0..REPS_MULTI)
                             .map(|_| {
                                 barrier.wait();
                                 let t = Instant::now();
@@ -210,7 +217,7 @@ fn measure(k: &Kernel, iters: u64, threads: usize) -> f64 {
                 .map(|h| h.join().expect("peak thread panicked"))
                 .collect()
         });
-        (0..REPS)
+        (0..REPS_MULTI)
             .map(|r| {
                 let start = spans.iter().map(|v| v[r].0).min().expect("threads > 0");
                 let end = spans.iter().map(|v| v[r].1).max().expect("threads > 0");
@@ -223,8 +230,8 @@ fn measure(k: &Kernel, iters: u64, threads: usize) -> f64 {
 
 /// Measures this host's fp32 multiply-add peak with the loop of level `isa` (see
 /// the module documentation of what each level runs): GFLOP/s of 1 thread and of
-/// `threads` threads together, each the best of 5 repetitions of about 4 ms
-/// (under 0.1 s in all). `threads` is taken as at least 1 and at most 1024; no
+/// `threads` threads together, the best of 25 (1 thread) and 100 (`threads`)
+/// repetitions of about 1 ms (under 0.2 s in all). `threads` is taken as at least 1 and at most 1024; no
 /// thread is pinned. The token proves the CPU runs the loop's instructions, so any
 /// `isa` and `threads` are safe.
 pub fn fma_peak(isa: Isa, threads: usize) -> PeakFlops {
