@@ -72,9 +72,9 @@ impl Kernel {
     fn describe(&self) -> &'static str {
         match self.isa.level() {
             #[cfg(target_arch = "x86_64")]
-            IsaLevel::Avx512 => "vfmadd231ps zmm, 24 independent accumulators (16 lanes each)",
+            IsaLevel::Avx512 => "vfmadd*ps zmm, 24 independent accumulators (16 lanes each)",
             #[cfg(target_arch = "x86_64")]
-            IsaLevel::Avx2 => "vfmadd231ps ymm, 12 independent accumulators (8 lanes each)",
+            IsaLevel::Avx2 => "vfmadd*ps ymm, 12 independent accumulators (8 lanes each)",
             _ => {
                 "portable Rust acc = acc * a + b (separate mul and add) on 48 f32 accumulators \
                  through L1 (SSE mulps + addps on x86-64)"
