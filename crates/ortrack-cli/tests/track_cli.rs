@@ -202,7 +202,15 @@ fn int8_tracks_like_fp32_and_candle_refuses_it() {
     let out = tempfile::tempdir().unwrap();
     let auc = |precision: &str| {
         let o = Command::new(env!("CARGO_BIN_EXE_ortrack"))
-            .args(["demo", "--json", "--threads", "1", "--precision", precision, "--out"])
+            .args([
+                "demo",
+                "--json",
+                "--threads",
+                "1",
+                "--precision",
+                precision,
+                "--out",
+            ])
             .arg(out.path().join(precision))
             .output()
             .unwrap();
@@ -212,12 +220,23 @@ fn int8_tracks_like_fp32_and_candle_refuses_it() {
     };
     let (fp32, int8) = (auc("fp32"), auc("int8"));
     println!("demo AUC fp32 {fp32:.2} int8 {int8:.2}");
-    assert!((fp32 - int8).abs() < 2.0 && int8 > 60.0, "fp32 {fp32}, int8 {int8}");
+    assert!(
+        (fp32 - int8).abs() < 2.0 && int8 > 60.0,
+        "fp32 {fp32}, int8 {int8}"
+    );
 
     let o = Command::new(env!("CARGO_BIN_EXE_ortrack"))
         .args(["track", "--frames"])
         .arg(seq_dir())
-        .args(["--init", INIT, "--engine", "candle", "--precision", "int8", "--output"])
+        .args([
+            "--init",
+            INIT,
+            "--engine",
+            "candle",
+            "--precision",
+            "int8",
+            "--output",
+        ])
         .arg(out.path().join("c.txt"))
         .output()
         .unwrap();

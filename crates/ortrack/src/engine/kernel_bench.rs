@@ -86,6 +86,18 @@ pub fn kernel_report(reps: usize) -> String {
             "softmax 960 rows x 320: {:.1} us",
             t.elapsed().as_secs_f64() * 1e6 / reps as f64
         );
+        let mut q = super::qgemm::QRows::zeros(320, 768);
+        let t = Instant::now();
+        for _ in 0..reps {
+            for (r, row) in v0.chunks_exact(768).enumerate() {
+                q.quantize_row(isa, r, row);
+            }
+        }
+        let _ = writeln!(
+            out,
+            "int8 quantisation 320x768: {:.1} us",
+            t.elapsed().as_secs_f64() * 1e6 / reps as f64
+        );
     }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(2)

@@ -261,8 +261,16 @@ multiversion! {
         }
         *scale = amax / 127.0;
         let inv = 127.0 / amax;
+        // Adding 1.5 x 2^23 rounds to an integer (ties to even, the FPU's mode) held
+        // in the low mantissa bits: bits = 0x4B40_0000 + round(y) for |y| <= 2^22. So
+        // the rounding and the conversion are one add and one integer subtract,
+        // which vectorise (round_ties_even and a saturating `as` did not: 1.2 ns per
+        // value, as slow as GELU).
+        const MAGIC: f32 = 12_582_912.0;
         for (o, &v) in q.iter_mut().zip(x) {
-            *o = ((v * inv).round_ties_even().clamp(-127.0, 127.0) + 128.0) as u8;
+            let y = v * inv;
+            let y = if y > 127.0 { 127.0 } else if y < -127.0 { -127.0 } else { y };
+            *o = ((y + MAGIC).to_bits().wrapping_sub(0x4B40_0000 - 128)) as u8;
         }
     }
 }
