@@ -128,6 +128,7 @@ pub fn run(args: Args) -> Result<()> {
     if args.json {
         let j = serde_json::json!({
             "engine": args.engine.to_string(),
+            "precision": args.precision.to_string(),
             "threads": threads,
             "forward_ms": lat,
             "track_fps": fps,
@@ -140,8 +141,9 @@ pub fn run(args: Args) -> Result<()> {
         println!("{j}");
     } else {
         println!(
-            "{} engine, {threads} thread(s), {} timed passes: forward median {:.2} ms (p10 {:.2}, p90 {:.2}), {:.1} FPS forward-only",
+            "{} engine ({}), {threads} thread(s), {} timed passes: forward median {:.2} ms (p10 {:.2}, p90 {:.2}), {:.1} FPS forward-only",
             args.engine,
+            args.precision,
             ms.len(),
             lat.median,
             lat.p10,
