@@ -1,5 +1,6 @@
 //! Video decoding speed on one core: H.264 decoding (OpenH264) plus YUV->RGB
-//! conversion, per frame, for 640x360 and 1280x720; and the conversion alone.
+//! conversion, per frame, for 640x360 and 1280x720; and the conversion alone, at
+//! every instruction set the CPU has (`scalar`, `avx2`, ...).
 //!
 //! The clips are 48 frames of a synthetic UAV sequence (camera panning over
 //! textured ground), encoded by ortrack's own writer (OpenH264, constrained
@@ -18,9 +19,10 @@ use std::time::{Duration, Instant};
 use criterion::measurement::{Measurement, ValueFormatter, WallTime};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use ortrack::data::synth::{SequenceRenderer, SynthAssets, SynthConfig};
-use ortrack::data::video::colour::{yuv420_to_rgb, ColourSpec, Yuv420};
+use ortrack::data::video::colour::{yuv420_to_rgb_with, ColourSpec, Yuv420};
 use ortrack::data::video::{FrameSource, Mp4VideoWriter};
 use ortrack::data::FrameBuf;
+use ortrack::Isa;
 
 /// CPU time of the calling thread, in nanoseconds (`/proc/thread-self/schedstat`).
 fn thread_cpu_ns() -> Option<u64> {
@@ -114,9 +116,14 @@ fn bench(c: &mut Criterion<CpuTime>) {
         };
         let mut rgb = vec![0u8; 3 * w * h];
         g.throughput(Throughput::Elements(1));
-        g.bench_function("yuv_to_rgb only (per frame)", |b| {
-            b.iter(|| yuv420_to_rgb(&yuv, ColourSpec::default(), &mut rgb))
-        });
+        // The conversion at each instruction set this CPU has (scalar first: the
+        // baseline of the same run).
+        for isa in Isa::all_supported() {
+            g.bench_function(
+                format!("yuv_to_rgb only, {} (per frame)", isa.level()),
+                |b| b.iter(|| yuv420_to_rgb_with(isa, &yuv, ColourSpec::default(), &mut rgb)),
+            );
+        }
         g.finish();
     }
 }

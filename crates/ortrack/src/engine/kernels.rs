@@ -269,7 +269,7 @@ multiversion! {
         const MAGIC: f32 = 12_582_912.0;
         for (o, &v) in q.iter_mut().zip(x) {
             let y = v * inv;
-            let y = if y > 127.0 { 127.0 } else if y < -127.0 { -127.0 } else { y };
+            let y = y.clamp(-127.0, 127.0);
             *o = ((y + MAGIC).to_bits().wrapping_sub(0x4B40_0000 - 128)) as u8;
         }
     }

@@ -109,6 +109,8 @@ impl ColourSpec {
     }
 }
 
+use crate::isa::{Isa, IsaLevel};
+
 const SHIFT: u32 = 14;
 
 /// The matrix in `SHIFT`-bit fixed point.
@@ -163,10 +165,18 @@ fn clamp_u8(x: i32) -> u8 {
     x.clamp(0, 255) as u8
 }
 
-/// Converts `yuv` into packed RGB8 `out` (`3 * width * height` bytes).
+/// Converts `yuv` into packed RGB8 `out` (`3 * width * height` bytes), with the
+/// crate's instruction set ([`Isa::detect`]).
 /// Panics if the planes or `out` are too short for the geometry (callers
 /// check with [`Yuv420::is_consistent`]; a decoder's planes always fit).
 pub fn yuv420_to_rgb(yuv: &Yuv420<'_>, spec: ColourSpec, out: &mut [u8]) {
+    yuv420_to_rgb_with(Isa::detect(), yuv, spec, out)
+}
+
+/// [`yuv420_to_rgb`] at instruction set `isa`. Every level computes the same
+/// integers (the AVX2 rows run the scalar arithmetic 16 pixels at a time; the
+/// saturating packs are the clamp), so the output does not depend on `isa`.
+pub fn yuv420_to_rgb_with(isa: Isa, yuv: &Yuv420<'_>, spec: ColourSpec, out: &mut [u8]) {
     assert!(
         yuv.is_consistent(),
         "inconsistent YUV planes for {}x{}",
@@ -176,7 +186,6 @@ pub fn yuv420_to_rgb(yuv: &Yuv420<'_>, spec: ColourSpec, out: &mut [u8]) {
     let (w, h) = (yuv.width, yuv.height);
     assert!(out.len() >= 3 * w * h, "RGB buffer too short");
     let f = spec.fixed();
-    let round = 1 << (SHIFT - 1);
     let cw = w.div_ceil(2);
     for row in 0..h {
         let yr = &yuv.y[row * yuv.y_stride..row * yuv.y_stride + w];
@@ -184,35 +193,168 @@ pub fn yuv420_to_rgb(yuv: &Yuv420<'_>, spec: ColourSpec, out: &mut [u8]) {
         let ur = &yuv.u[c0..c0 + cw];
         let vr = &yuv.v[c0..c0 + cw];
         let o = &mut out[row * 3 * w..(row + 1) * 3 * w];
-        let pairs = w / 2;
-        for (((px, yy), &u), &v) in o
-            .chunks_exact_mut(6)
-            .zip(yr.chunks_exact(2))
-            .zip(&ur[..pairs])
-            .zip(&vr[..pairs])
-        {
-            let (cb, cr) = (i32::from(u) - 128, i32::from(v) - 128);
-            let r = f.rv * cr + round;
-            let g = round - f.gu * cb - f.gv * cr;
-            let b = f.bu * cb + round;
-            let l0 = f.ys * (i32::from(yy[0]) - f.yo);
-            let l1 = f.ys * (i32::from(yy[1]) - f.yo);
-            px[0] = clamp_u8((l0 + r) >> SHIFT);
-            px[1] = clamp_u8((l0 + g) >> SHIFT);
-            px[2] = clamp_u8((l0 + b) >> SHIFT);
-            px[3] = clamp_u8((l1 + r) >> SHIFT);
-            px[4] = clamp_u8((l1 + g) >> SHIFT);
-            px[5] = clamp_u8((l1 + b) >> SHIFT);
-        }
-        if w % 2 == 1 {
-            let (cb, cr) = (i32::from(ur[pairs]) - 128, i32::from(vr[pairs]) - 128);
-            let l = f.ys * (i32::from(yr[w - 1]) - f.yo);
-            let px = &mut o[3 * (w - 1)..];
-            px[0] = clamp_u8((l + f.rv * cr + round) >> SHIFT);
-            px[1] = clamp_u8((l + round - f.gu * cb - f.gv * cr) >> SHIFT);
-            px[2] = clamp_u8((l + f.bu * cb + round) >> SHIFT);
+        let done = row_simd(isa, &f, yr, ur, vr, o);
+        row_scalar(
+            &f,
+            &yr[done..],
+            &ur[done / 2..],
+            &vr[done / 2..],
+            &mut o[3 * done..],
+        );
+    }
+}
+
+/// One row (`y.len()` pixels; `u`, `v`: its `ceil(len / 2)` chroma samples) in
+/// scalar code.
+fn row_scalar(f: &Fixed, yr: &[u8], ur: &[u8], vr: &[u8], o: &mut [u8]) {
+    let round = 1 << (SHIFT - 1);
+    let w = yr.len();
+    let pairs = w / 2;
+    for (((px, yy), &u), &v) in o
+        .chunks_exact_mut(6)
+        .zip(yr.chunks_exact(2))
+        .zip(&ur[..pairs])
+        .zip(&vr[..pairs])
+    {
+        let (cb, cr) = (i32::from(u) - 128, i32::from(v) - 128);
+        let r = f.rv * cr + round;
+        let g = round - f.gu * cb - f.gv * cr;
+        let b = f.bu * cb + round;
+        let l0 = f.ys * (i32::from(yy[0]) - f.yo);
+        let l1 = f.ys * (i32::from(yy[1]) - f.yo);
+        px[0] = clamp_u8((l0 + r) >> SHIFT);
+        px[1] = clamp_u8((l0 + g) >> SHIFT);
+        px[2] = clamp_u8((l0 + b) >> SHIFT);
+        px[3] = clamp_u8((l1 + r) >> SHIFT);
+        px[4] = clamp_u8((l1 + g) >> SHIFT);
+        px[5] = clamp_u8((l1 + b) >> SHIFT);
+    }
+    if w % 2 == 1 {
+        let (cb, cr) = (i32::from(ur[pairs]) - 128, i32::from(vr[pairs]) - 128);
+        let l = f.ys * (i32::from(yr[w - 1]) - f.yo);
+        let px = &mut o[3 * (w - 1)..];
+        px[0] = clamp_u8((l + f.rv * cr + round) >> SHIFT);
+        px[1] = clamp_u8((l + round - f.gu * cb - f.gv * cr) >> SHIFT);
+        px[2] = clamp_u8((l + f.bu * cb + round) >> SHIFT);
+    }
+}
+
+/// The AVX2 rows where `isa` allows it: converts the row's leading multiple of
+/// 16 pixels and returns how many it did (0 elsewhere).
+fn row_simd(isa: Isa, f: &Fixed, yr: &[u8], ur: &[u8], vr: &[u8], o: &mut [u8]) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if isa.level() >= IsaLevel::Avx2 {
+        // SAFETY: a token of level Avx2 or above exists only where the CPU runs
+        // AVX2 (the `Isa` invariant); the function checks its slices itself.
+        return unsafe { row_avx2(f, yr, ur, vr, o) };
+    }
+    let _ = (isa, f, yr, ur, vr, o);
+    0
+}
+
+/// The `pshufb` masks that interleave 16 R, 16 G and 16 B bytes into 48 RGB
+/// bytes: `MASKS[k][c]` picks channel `c`'s bytes of output block `k` (16
+/// bytes), 0x80 (zero) elsewhere.
+#[cfg(target_arch = "x86_64")]
+const MASKS: [[[u8; 16]; 3]; 3] = {
+    let mut m = [[[0x80u8; 16]; 3]; 3];
+    let mut j = 0;
+    while j < 48 {
+        m[j / 16][j % 3][j % 16] = (j / 3) as u8;
+        j += 1;
+    }
+    m
+};
+
+/// [`row_scalar`] 16 pixels at a time on the row's leading `16 * floor(len / 16)`
+/// pixels; returns that count. The same i32 arithmetic lane by lane: `vpmulld`
+/// products, `vpsrad` for `>> SHIFT`, and `vpackssdw` + `vpackuswb` for the
+/// clamp (the shifted values lie within -600..600, so the signed 16-bit pack
+/// never saturates and the unsigned 8-bit pack is exactly `clamp(0, 255)`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn row_avx2(f: &Fixed, yr: &[u8], ur: &[u8], vr: &[u8], o: &mut [u8]) -> usize {
+    use std::arch::x86_64::*;
+    let groups = (yr.len() / 16)
+        .min(ur.len() / 8)
+        .min(vr.len() / 8)
+        .min(o.len() / 48);
+    let splat = _mm256_set1_epi32;
+    let (ys, yo, rv, gu, gv, bu) = (
+        splat(f.ys),
+        splat(f.yo),
+        splat(f.rv),
+        splat(f.gu),
+        splat(f.gv),
+        splat(f.bu),
+    );
+    let (round, c128) = (splat(1 << (SHIFT - 1)), splat(128));
+    let (dup_lo, dup_hi) = (
+        _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3),
+        _mm256_setr_epi32(4, 4, 5, 5, 6, 6, 7, 7),
+    );
+    let mask = |k: usize, c: usize| {
+        // SAFETY: each mask is a 16-byte array; unaligned loads need no alignment.
+        unsafe { _mm_loadu_si128(MASKS[k][c].as_ptr() as *const __m128i) }
+    };
+    let m = [
+        [mask(0, 0), mask(0, 1), mask(0, 2)],
+        [mask(1, 0), mask(1, 1), mask(1, 2)],
+        [mask(2, 0), mask(2, 1), mask(2, 2)],
+    ];
+    // i16 pairs (lo half, hi half) of 8 lanes each -> 16 bytes in pixel order.
+    let to_u8 = |lo: __m256i, hi: __m256i| {
+        let w = _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_packs_epi32(lo, hi));
+        _mm256_packus_epi16(w, w)
+    };
+    for i in 0..groups {
+        // SAFETY: group `i < groups` reads bytes 16i..16i+16 of `yr` and 8i..8i+8 of
+        // `ur` and `vr`, in bounds by the `min` that set `groups`.
+        let (y16, u8v, v8v) = unsafe {
+            (
+                _mm_loadu_si128(yr.as_ptr().add(16 * i) as *const __m128i),
+                _mm_loadl_epi64(ur.as_ptr().add(8 * i) as *const __m128i),
+                _mm_loadl_epi64(vr.as_ptr().add(8 * i) as *const __m128i),
+            )
+        };
+        let cb = _mm256_sub_epi32(_mm256_cvtepu8_epi32(u8v), c128);
+        let cr = _mm256_sub_epi32(_mm256_cvtepu8_epi32(v8v), c128);
+        let rc = _mm256_add_epi32(_mm256_mullo_epi32(rv, cr), round);
+        let gc = _mm256_sub_epi32(
+            _mm256_sub_epi32(round, _mm256_mullo_epi32(gu, cb)),
+            _mm256_mullo_epi32(gv, cr),
+        );
+        let bc = _mm256_add_epi32(_mm256_mullo_epi32(bu, cb), round);
+        let l_lo = _mm256_mullo_epi32(ys, _mm256_sub_epi32(_mm256_cvtepu8_epi32(y16), yo));
+        let l_hi = _mm256_mullo_epi32(
+            ys,
+            _mm256_sub_epi32(_mm256_cvtepu8_epi32(_mm_srli_si128::<8>(y16)), yo),
+        );
+        let chan = |c: __m256i| {
+            let lo = _mm256_srai_epi32::<{ SHIFT as i32 }>(_mm256_add_epi32(
+                l_lo,
+                _mm256_permutevar8x32_epi32(c, dup_lo),
+            ));
+            let hi = _mm256_srai_epi32::<{ SHIFT as i32 }>(_mm256_add_epi32(
+                l_hi,
+                _mm256_permutevar8x32_epi32(c, dup_hi),
+            ));
+            // Bytes 0..8 of each 128-bit lane hold the pixels: lane 0 pixels
+            // 0..8, lane 1 pixels 8..16.
+            let b = to_u8(lo, hi);
+            _mm_unpacklo_epi64(_mm256_castsi256_si128(b), _mm256_extracti128_si256::<1>(b))
+        };
+        let (r, g, b) = (chan(rc), chan(gc), chan(bc));
+        for (k, mk) in m.iter().enumerate() {
+            let v = _mm_or_si128(
+                _mm_or_si128(_mm_shuffle_epi8(r, mk[0]), _mm_shuffle_epi8(g, mk[1])),
+                _mm_shuffle_epi8(b, mk[2]),
+            );
+            // SAFETY: bytes 48i + 16k..+16 of `o`, in bounds as 48 * groups <= o.len().
+            unsafe { _mm_storeu_si128(o.as_mut_ptr().add(48 * i + 16 * k) as *mut __m128i, v) };
         }
     }
+    16 * groups
 }
 
 /// Converts packed RGB8 (`3 * width * height` bytes) to 4:2:0 planes in
@@ -401,6 +543,57 @@ mod tests {
             for (i, (a, b)) in out.iter().zip(&rgb).enumerate() {
                 // 8-bit YUV quantisation: <= 2 levels after the matrix's gain (up to 1.9x).
                 assert!(a.abs_diff(*b) <= 2, "{spec:?} byte {i}: {a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn every_isa_gives_the_scalar_bytes() {
+        // Random planes with padded strides; widths around the 16-pixel groups
+        // of the AVX2 rows, odd and even heights; extreme samples included.
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            match seed % 8 {
+                0 => 0,
+                1 => 255,
+                _ => (seed >> 24) as u8,
+            }
+        };
+        for (w, h) in [
+            (1usize, 1usize),
+            (15, 3),
+            (16, 2),
+            (17, 5),
+            (31, 1),
+            (32, 4),
+            (47, 3),
+            (130, 7),
+        ] {
+            let (cw, ch) = (w.div_ceil(2), h.div_ceil(2));
+            let (ys, cs) = (w + 5, cw + 3);
+            let y: Vec<u8> = (0..ys * h).map(|_| next()).collect();
+            let u: Vec<u8> = (0..cs * ch).map(|_| next()).collect();
+            let v: Vec<u8> = (0..cs * ch).map(|_| next()).collect();
+            let img = Yuv420 {
+                y: &y,
+                u: &u,
+                v: &v,
+                y_stride: ys,
+                uv_stride: cs,
+                width: w,
+                height: h,
+            };
+            for spec in SPECS {
+                let mut want = vec![0u8; 3 * w * h];
+                yuv420_to_rgb_with(Isa::scalar(), &img, spec, &mut want);
+                for isa in Isa::all_supported() {
+                    let mut got = vec![7u8; 3 * w * h];
+                    yuv420_to_rgb_with(isa, &img, spec, &mut got);
+                    assert_eq!(got, want, "{isa:?} {w}x{h} {spec:?}");
+                }
             }
         }
     }
