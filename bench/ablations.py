@@ -32,6 +32,8 @@ import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from common import bootstrap_ci, mean, ortrack_binary, sh
+
 ROOT = Path(__file__).resolve().parent.parent
 PLAN = ROOT / "configs/ablation/study.json"
 MODELS = ROOT / "models/ablation"
@@ -43,20 +45,6 @@ LEVELS = ["none", "light", "moderate", "heavy"]
 
 def log(msg):
     print(f"[ablations] {msg}", file=sys.stderr, flush=True)
-
-
-def sh(cmd, **kw):
-    log(" ".join(str(c) for c in cmd))
-    subprocess.run([str(c) for c in cmd], check=True, **kw)
-
-
-def ortrack_binary(path):
-    if path:
-        return Path(path)
-    b = ROOT / "target/release/ortrack"
-    if not b.exists():
-        sh(["cargo", "build", "--release"], cwd=ROOT)
-    return b
 
 
 def eval_sets(plan):
@@ -144,17 +132,6 @@ def run(args):
 
 
 # ---------------------------------------------------------------- statistics
-
-
-def mean(xs):
-    return sum(xs) / len(xs)
-
-
-def bootstrap_ci(values, resamples, rng):
-    """95% percentile interval of the mean over resampled sequences."""
-    n = len(values)
-    means = sorted(mean([values[rng.randrange(n)] for _ in range(n)]) for _ in range(resamples))
-    return [means[int(0.025 * resamples)], means[int(0.975 * resamples) - 1]]
 
 
 def scores(bin_, plan, set_name):

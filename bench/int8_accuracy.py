@@ -22,36 +22,12 @@ import json
 import random
 import statistics
 import subprocess
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+from common import ROOT, bootstrap_ci, ortrack_binary, sh
+
 PRECISIONS = ["fp32", "int8"]
 FLIP = 5.0  # AUC points: a sequence that moved more than this changed trajectory
-
-
-def log(msg):
-    print(f"[int8_accuracy] {msg}", file=sys.stderr, flush=True)
-
-
-def sh(cmd, **kw):
-    log(" ".join(str(c) for c in cmd))
-    return subprocess.run([str(c) for c in cmd], check=True, **kw)
-
-
-def ortrack_binary(path):
-    if path:
-        return Path(path)
-    b = ROOT / "target/release/ortrack"
-    if not b.exists():
-        sh(["cargo", "build", "--release"], cwd=ROOT)
-    return b
-
-
-def bootstrap_ci(values, resamples, rng):
-    n = len(values)
-    means = sorted(sum(values[rng.randrange(n)] for _ in range(n)) / n for _ in range(resamples))
-    return [means[int(0.025 * resamples)], means[int(0.975 * resamples) - 1]]
 
 
 def per_sequence(bin_, root, results):
