@@ -68,3 +68,42 @@ fn bench_json_gives_the_peak_fraction() {
     let p: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["macs"], p["macs"], "{v} vs {p}");
 }
+
+#[test]
+fn bench_json_names_its_precision_and_int8_kernels() {
+    let base = [
+        "--json",
+        "--iters",
+        "1",
+        "--warmup",
+        "0",
+        "--track-frames",
+        "0",
+        "--threads",
+        "1",
+    ];
+    let fp32 = bench_json(&base);
+    assert_eq!(fp32["precision"], "fp32", "{fp32}");
+    assert!(fp32["int8_kernels"].is_null(), "{fp32}");
+    let mut args = base.to_vec();
+    args.extend(["--precision", "int8"]);
+    let int8 = bench_json(&args);
+    assert_eq!(int8["precision"], "int8", "{int8}");
+    let k = int8["int8_kernels"]
+        .as_str()
+        .unwrap_or_default()
+        .to_string();
+    let known = ["portable", "avx2", "avx-vnni", "avx512-vnni"];
+    assert!(known.iter().any(|n| k.starts_with(n)), "{int8}");
+    // Capped to the portable level, the portable kernels run.
+    let out = Command::new(env!("CARGO_BIN_EXE_ortrack"))
+        .arg("bench")
+        .args(&args)
+        .env("ORTRACK_ENGINE_ISA", "scalar")
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    let v: serde_json::Value = serde_json::from_str(text.trim().lines().last().unwrap()).unwrap();
+    assert_eq!(v["int8_kernels"], "portable", "{v}");
+}

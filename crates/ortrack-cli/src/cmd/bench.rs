@@ -125,10 +125,15 @@ pub fn run(args: Args) -> Result<()> {
     } else {
         None
     };
+    // The int8 kernels `network_from_weights` picks (the same detection).
+    let int8_kernels = (args.engine == EngineKind::Fast
+        && args.precision == ortrack::Precision::Int8)
+        .then(|| ortrack::engine::Int8Kernels::best(Isa::detect()).to_string());
     if args.json {
         let j = serde_json::json!({
             "engine": args.engine.to_string(),
             "precision": args.precision.to_string(),
+            "int8_kernels": int8_kernels,
             "threads": threads,
             "forward_ms": lat,
             "track_fps": fps,
@@ -156,6 +161,9 @@ pub fn run(args: Args) -> Result<()> {
                 args.track_frames.clamp(2, 300) - 1
             ),
             None => println!("end-to-end tracking: not measured (--track-frames 0)"),
+        }
+        if let Some(k) = &int8_kernels {
+            println!("int8 kernels: {k}");
         }
         if let Some(r) = rss {
             println!("peak RSS {r:.1} MiB");

@@ -57,6 +57,7 @@ use crate::checkpoint::{Weights, WeightsError};
 
 pub use network::{FastNetwork, Trace};
 pub use params::{ParamSource, SyntheticWeights};
+pub use qgemm::Int8Kernels;
 
 /// The arithmetic of the blocks' linear layers (qkv, proj, fc1, fc2; for EVA-02
 /// the SwiGLU projections are the packed fc1).

@@ -612,6 +612,11 @@ impl FastNetwork {
         self.precision
     }
 
+    /// The int8 kernel family the network runs ([`Precision::Int8`]), `None` in fp32.
+    pub fn int8_kernels(&self) -> Option<super::Int8Kernels> {
+        (self.precision == Precision::Int8).then(|| self.qgemm.family())
+    }
+
     /// Size of the thread pool.
     pub fn threads(&self) -> usize {
         self.workers.threads()

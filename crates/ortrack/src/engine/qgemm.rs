@@ -14,9 +14,10 @@
 //!   `C[i][j] = fma(acc as f32, s_a[i] * s_w[j], bias[j])` (plus the old `C` for a
 //!   residual).
 //!
-//! Every ISA computes the same integer `acc` and the same float epilogue (one
+//! Every kernel computes the same integer `acc` and the same float epilogue (one
 //! rounding for the product of scales, one fused multiply-add, one add), so int8
-//! products are bit-identical across the portable and the AVX2 kernels.
+//! products are bit-identical across the portable, AVX2, AVX-VNNI and AVX-512 VNNI
+//! kernels.
 //!
 //! # Why unsigned activations and 7-bit weights
 //!
@@ -28,8 +29,23 @@
 //! `reduce_range` makes the same trade.) Per 4 depth steps x 8 columns that is 3
 //! instructions, against 4 for the exact sign-extend-to-`i16` + `vpmaddwd` route, which
 //! measured 1.1-1.5x the fp32 GEMM here; this one is faster (README, "int8").
-//! AVX-512 hosts run the AVX2 kernel (an AVX-512 token implies AVX2); VNNI kernels
-//! (`vpdpbusd`) are not written yet.
+//!
+//! # Kernels
+//!
+//! [`Int8Kernels`] names the four families; [`QGemm::new`] picks the best one the CPU
+//! has, checking the VNNI features at run time beside the [`Isa`] token:
+//! - AVX-512 VNNI (an AVX-512 token and `avx512vnni`): `vpdpbusd zmm` does a whole
+//!   panel quad (16 columns x 4 depth bytes) per instruction, into two accumulators
+//!   per row (even and odd quads) so that 12 chains hide its latency;
+//! - AVX-VNNI (an AVX2 token and `avxvnni`): `vpdpbusd ymm` in place of the
+//!   `vpmaddubsw` + `vpmaddwd` + `vpaddd` triple;
+//! - AVX2: that triple;
+//! - portable.
+//!
+//! `vpdpbusd` adds the four exact `u8 x i8` products of a quad to the `i32` lane
+//! without saturation, which is the triple's result whenever the triple is exact
+//! (7-bit weights), so all four agree to the bit; the tests run every family the
+//! CPU has ([`QGemm::all_supported`]).
 //!
 //! # Layout
 //!
@@ -52,14 +68,6 @@ pub(crate) const WMAX: f32 = 63.0;
 pub(crate) const MAX_DEPTH: usize = 1 << 17;
 /// The activations' zero point: `u = q + 128`.
 const ZERO_POINT: i32 = 128;
-
-/// Rows one microkernel call handles.
-fn tile_rows(isa: Isa) -> usize {
-    match isa.level() {
-        IsaLevel::Scalar => 4,
-        _ => 6,
-    }
-}
 
 /// Depth rounded up to a whole number of quads.
 pub(crate) fn padded_depth(k: usize) -> usize {
@@ -368,33 +376,129 @@ struct Epilogue {
     bias: *const f32,
 }
 
+/// The int8 microkernel families (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Int8Kernels {
+    /// Portable Rust, any CPU.
+    Portable,
+    /// AVX2: `vpmaddubsw` + `vpmaddwd` + `vpaddd` on 256-bit vectors.
+    Avx2,
+    /// AVX-VNNI: `vpdpbusd` on 256-bit vectors (VEX encoding).
+    AvxVnni,
+    /// AVX-512 VNNI: `vpdpbusd` on 512-bit vectors.
+    Avx512Vnni,
+}
+
+impl Int8Kernels {
+    /// Every family, from the least to the most capable.
+    const ALL: [Int8Kernels; 4] = [
+        Int8Kernels::Portable,
+        Int8Kernels::Avx2,
+        Int8Kernels::AvxVnni,
+        Int8Kernels::Avx512Vnni,
+    ];
+
+    /// Whether this CPU runs the family at the instruction set `isa` allows.
+    /// The `Isa` token proves its level's features; the VNNI extensions, which no
+    /// level includes, are detected here.
+    fn supported(self, isa: Isa) -> bool {
+        match self {
+            Int8Kernels::Portable => true,
+            #[cfg(target_arch = "x86_64")]
+            Int8Kernels::Avx2 => isa.level() >= IsaLevel::Avx2,
+            #[cfg(target_arch = "x86_64")]
+            Int8Kernels::AvxVnni => {
+                isa.level() >= IsaLevel::Avx2 && std::arch::is_x86_feature_detected!("avxvnni")
+            }
+            #[cfg(target_arch = "x86_64")]
+            Int8Kernels::Avx512Vnni => {
+                isa.level() >= IsaLevel::Avx512 && std::arch::is_x86_feature_detected!("avx512vnni")
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => {
+                let _ = isa;
+                false
+            }
+        }
+    }
+
+    /// The best family this CPU runs at `isa` (what `--precision int8` uses).
+    pub fn best(isa: Isa) -> Int8Kernels {
+        Int8Kernels::ALL
+            .into_iter()
+            .rev()
+            .find(|k| k.supported(isa))
+            .unwrap_or(Int8Kernels::Portable)
+    }
+}
+
+impl std::fmt::Display for Int8Kernels {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Int8Kernels::Portable => "portable",
+            Int8Kernels::Avx2 => "avx2 (vpmaddubsw)",
+            Int8Kernels::AvxVnni => "avx-vnni (vpdpbusd ymm)",
+            Int8Kernels::Avx512Vnni => "avx512-vnni (vpdpbusd zmm)",
+        })
+    }
+}
+
 /// The int8 GEMM for one instruction set.
 #[derive(Clone, Copy)]
 pub(crate) struct QGemm {
     isa: Isa,
+    family: Int8Kernels,
     mr: usize,
     kernels: [QKernel; 6],
 }
 
 impl std::fmt::Debug for QGemm {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "QGemm({}, {}x{QNR})", self.isa, self.mr)
+        write!(f, "QGemm({}, {}, {}x{QNR})", self.isa, self.family, self.mr)
     }
 }
 
 impl QGemm {
-    /// The int8 GEMM for `isa`; its kernels run only through this value, whose
-    /// token proves the CPU has their features.
+    /// The int8 GEMM for `isa` with the best kernels the CPU has; its kernels run
+    /// only through this value, which is made only for a supported family.
     pub(crate) fn new(isa: Isa) -> Self {
-        let kernels: [QKernel; 6] = match isa.level() {
+        Self::with_kernels(isa, Int8Kernels::best(isa)).expect("the best family is supported")
+    }
+
+    /// The int8 GEMM with the kernels of `family`, if this CPU runs them at `isa`.
+    pub(crate) fn with_kernels(isa: Isa, family: Int8Kernels) -> Option<Self> {
+        if !family.supported(isa) {
+            return None;
+        }
+        // SAFETY (of every later call through `kernels`): `supported` has just
+        // checked the features each family's kernels are compiled with.
+        let kernels: [QKernel; 6] = match family {
             #[cfg(target_arch = "x86_64")]
-            IsaLevel::Avx2 | IsaLevel::Avx512 => [
+            Int8Kernels::Avx2 => [
                 x86::q256::<1>,
                 x86::q256::<2>,
                 x86::q256::<3>,
                 x86::q256::<4>,
                 x86::q256::<5>,
                 x86::q256::<6>,
+            ],
+            #[cfg(target_arch = "x86_64")]
+            Int8Kernels::AvxVnni => [
+                x86::q256vnni::<1>,
+                x86::q256vnni::<2>,
+                x86::q256vnni::<3>,
+                x86::q256vnni::<4>,
+                x86::q256vnni::<5>,
+                x86::q256vnni::<6>,
+            ],
+            #[cfg(target_arch = "x86_64")]
+            Int8Kernels::Avx512Vnni => [
+                x86::q512vnni::<1>,
+                x86::q512vnni::<2>,
+                x86::q512vnni::<3>,
+                x86::q512vnni::<4>,
+                x86::q512vnni::<5>,
+                x86::q512vnni::<6>,
             ],
             _ => [
                 qscalar::<1>,
@@ -405,11 +509,37 @@ impl QGemm {
                 qscalar::<4>,
             ],
         };
-        Self {
+        let mr = if family == Int8Kernels::Portable {
+            4
+        } else {
+            6
+        };
+        Some(Self {
             isa,
-            mr: tile_rows(isa),
+            family,
+            mr,
             kernels,
+        })
+    }
+
+    /// Every kernel family this CPU runs, at every instruction set it has (the
+    /// tests' list).
+    #[cfg(test)]
+    pub(crate) fn all_supported() -> Vec<Self> {
+        let mut v = Vec::new();
+        for isa in Isa::all_supported() {
+            for family in Int8Kernels::ALL {
+                if let Some(g) = Self::with_kernels(isa, family) {
+                    v.push(g);
+                }
+            }
         }
+        v
+    }
+
+    /// The kernel family in use.
+    pub(crate) fn family(&self) -> Int8Kernels {
+        self.family
     }
 
     /// The bounds every kernel call relies on.
@@ -665,6 +795,29 @@ mod x86 {
                 bp = bp.add(4 * QNR);
                 ap = ap.add(4);
             }
+            store256(&c0, &c1, c, ldc, ep, load_c, relu);
+        }
+    }
+
+    /// The epilogue of the 256-bit kernels ([`super::dequant`] lane by lane) on
+    /// accumulators `c0` (columns 0..8) and `c1` (8..16) of `MR` rows.
+    ///
+    /// # Safety
+    /// CPU has AVX2 and FMA; `c` valid for an `MR x 16` tile at stride `ldc`, `ep`
+    /// for `MR` row scales and 16 column values.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn store256<const MR: usize>(
+        c0: &[__m256i; MR],
+        c1: &[__m256i; MR],
+        c: *mut f32,
+        ldc: usize,
+        ep: Epilogue,
+        load_c: bool,
+        relu: bool,
+    ) {
+        // SAFETY: the caller's contract.
+        unsafe {
             let (w0, w1) = (_mm256_loadu_ps(ep.sw), _mm256_loadu_ps(ep.sw.add(8)));
             let (o0, o1) = (_mm256_loadu_ps(ep.bias), _mm256_loadu_ps(ep.bias.add(8)));
             let k0 = _mm256_loadu_si256(ep.corr as *const __m256i);
@@ -687,6 +840,111 @@ mod x86 {
                 }
                 _mm256_storeu_ps(cp, f0);
                 _mm256_storeu_ps(cp.add(8), f1);
+            }
+        }
+    }
+
+    /// AVX-VNNI microkernel: as [`q256`] with `vpdpbusd ymm` (one instruction per
+    /// accumulator and quad, no saturating intermediate).
+    ///
+    /// # Safety
+    /// CPU has AVX2, FMA and AVX-VNNI; pointers valid as for [`super::qscalar`].
+    #[target_feature(enable = "avx2,fma,avxvnni")]
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn q256vnni<const MR: usize>(
+        quads: usize,
+        a: *const u8,
+        lda: usize,
+        b: *const i8,
+        c: *mut f32,
+        ldc: usize,
+        ep: Epilogue,
+        load_c: bool,
+        relu: bool,
+    ) {
+        // SAFETY: the caller's contract, as for `q256`.
+        unsafe {
+            let mut c0 = [_mm256_setzero_si256(); MR];
+            let mut c1 = [_mm256_setzero_si256(); MR];
+            let mut bp = b;
+            let mut ap = a;
+            for _ in 0..quads {
+                let b0 = _mm256_loadu_si256(bp as *const __m256i);
+                let b1 = _mm256_loadu_si256(bp.add(32) as *const __m256i);
+                for i in 0..MR {
+                    let av = _mm256_set1_epi32((ap.add(i * lda) as *const i32).read_unaligned());
+                    c0[i] = _mm256_dpbusd_avx_epi32(c0[i], av, b0);
+                    c1[i] = _mm256_dpbusd_avx_epi32(c1[i], av, b1);
+                }
+                bp = bp.add(4 * QNR);
+                ap = ap.add(4);
+            }
+            store256(&c0, &c1, c, ldc, ep, load_c, relu);
+        }
+    }
+
+    /// AVX-512 VNNI microkernel: `MR` rows x 16 columns, one 512-bit load of `B`
+    /// per quad (the whole panel quad) and one `vpdpbusd zmm` per row; even and
+    /// odd quads go to separate accumulators (2 x MR chains), summed before the
+    /// epilogue (integer addition: the same `acc`).
+    ///
+    /// # Safety
+    /// CPU has AVX-512F, AVX-512 VNNI, AVX2 and FMA; pointers valid as for
+    /// [`super::qscalar`].
+    #[target_feature(enable = "avx512f,avx512vnni,avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    pub unsafe fn q512vnni<const MR: usize>(
+        quads: usize,
+        a: *const u8,
+        lda: usize,
+        b: *const i8,
+        c: *mut f32,
+        ldc: usize,
+        ep: Epilogue,
+        load_c: bool,
+        relu: bool,
+    ) {
+        // SAFETY: the caller's contract: MR rows of A over `quads` quads, a 16-wide
+        // panel of B (64 bytes per quad), an MR x 16 tile of C, the epilogue's values.
+        unsafe {
+            let mut e = [_mm512_setzero_si512(); MR];
+            let mut o = [_mm512_setzero_si512(); MR];
+            let quad = |row: *const u8| _mm512_set1_epi32((row as *const i32).read_unaligned());
+            let (mut bp, mut ap) = (b, a);
+            for _ in 0..quads / 2 {
+                let b0 = _mm512_loadu_si512(bp as *const __m512i);
+                let b1 = _mm512_loadu_si512(bp.add(4 * QNR) as *const __m512i);
+                for i in 0..MR {
+                    let row = ap.add(i * lda);
+                    e[i] = _mm512_dpbusd_epi32(e[i], quad(row), b0);
+                    o[i] = _mm512_dpbusd_epi32(o[i], quad(row.add(4)), b1);
+                }
+                bp = bp.add(8 * QNR);
+                ap = ap.add(8);
+            }
+            if quads % 2 == 1 {
+                let b0 = _mm512_loadu_si512(bp as *const __m512i);
+                for (i, ei) in e.iter_mut().enumerate() {
+                    *ei = _mm512_dpbusd_epi32(*ei, quad(ap.add(i * lda)), b0);
+                }
+            }
+            let w = _mm512_loadu_ps(ep.sw);
+            let bias = _mm512_loadu_ps(ep.bias);
+            let k = _mm512_loadu_si512(ep.corr as *const __m512i);
+            let z = _mm512_setzero_ps();
+            for i in 0..MR {
+                let s = _mm512_set1_ps(*ep.sa.add(i));
+                let acc = _mm512_add_epi32(e[i], o[i]);
+                let af = _mm512_cvtepi32_ps(_mm512_sub_epi32(acc, k));
+                let mut f = _mm512_fmadd_ps(af, _mm512_mul_ps(s, w), bias);
+                let cp = c.add(i * ldc);
+                if load_c {
+                    f = _mm512_add_ps(f, _mm512_loadu_ps(cp));
+                }
+                if relu {
+                    f = _mm512_max_ps(f, z);
+                }
+                _mm512_storeu_ps(cp, f);
             }
         }
     }
@@ -738,9 +996,17 @@ mod tests {
     #[test]
     fn every_isa_computes_the_defined_integer_product_exactly() {
         let pool = Workers::new(2).unwrap();
-        for isa in Isa::all_supported() {
-            let g = QGemm::new(isa);
-            // Odd depth (padding), partial panels, every row-tile height.
+        let families: Vec<Int8Kernels> =
+            QGemm::all_supported().iter().map(|g| g.family()).collect();
+        assert!(families.contains(&Int8Kernels::Portable));
+        assert_eq!(
+            QGemm::new(Isa::detect_hardware()).family(),
+            Int8Kernels::best(Isa::detect_hardware())
+        );
+        for g in QGemm::all_supported() {
+            let isa = g.isa;
+            // Odd depth (padding), even and odd quad counts, partial panels, every
+            // row-tile height.
             for &(m, k, n) in &[
                 (1, 1, 1),
                 (7, 5, 17),
@@ -780,7 +1046,7 @@ mod tests {
                             assert_eq!(
                                 c[i * ldc + j].to_bits(),
                                 want[i * ldc + j].to_bits(),
-                                "{isa} m{m} k{k} n{n} acc {accumulate} at ({i}, {j})"
+                                "{g:?} m{m} k{k} n{n} acc {accumulate} at ({i}, {j})"
                             );
                         }
                     }
