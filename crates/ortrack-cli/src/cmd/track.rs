@@ -55,6 +55,10 @@ pub struct Args {
     /// tracker is busy are dropped; prints how many, and the end-to-end latency.
     #[arg(long)]
     pub realtime: bool,
+    /// Decode each frame on the tracking thread instead of reading one frame
+    /// ahead in a second thread (the default overlaps decoding with tracking).
+    #[arg(long)]
+    pub no_read_ahead: bool,
     /// Box file to write: one `x,y,w,h` line per tracked frame (the first =
     /// `--init`), shortest decimals that round-trip the float64 values exactly
     /// (`-`: standard output).
@@ -293,6 +297,7 @@ pub fn run(args: Args) -> Result<()> {
         init_frame: args.init_frame,
         max_frames: args.max_frames,
         realtime: args.realtime,
+        read_ahead: !args.no_read_ahead,
         ..RunOptions::default()
     };
     let len = source.len_hint();
@@ -419,8 +424,10 @@ fn print_summary(
     // In real time the reader thread decodes while the tracker works.
     let decoding = if args.realtime {
         "decoding in a reader thread".to_string()
-    } else {
+    } else if args.no_read_ahead {
         format!("decoding {decode_ms:.2} ms/frame")
+    } else {
+        format!("waiting {decode_ms:.2} ms/frame for the read-ahead decoder")
     };
     say(format!(
         "tracked {written} frames: {fps:.1} FPS; network {net_ms:.2} ms/frame, \

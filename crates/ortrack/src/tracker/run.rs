@@ -8,7 +8,12 @@
 //!
 //! Two pacing modes:
 //! - **every frame** (the default): each frame is tracked, as fast as the
-//!   tracker goes; what an evaluation needs;
+//!   tracker goes; what an evaluation needs. With [`RunOptions::read_ahead`]
+//!   (the default) a reader thread decodes the next frame while the tracker
+//!   works on this one, through a queue of two frames in reused buffers, so
+//!   the loop waits only for decoding that is slower than tracking; frames,
+//!   records and errors come in the same order as without it (a source error
+//!   at frame n still comes after the records of every earlier frame);
 //! - **real time** ([`RunOptions::realtime`]): the source runs on its own
 //!   clock in a reader thread (a live stream as it arrives; a file at its
 //!   frame rate, as a camera would deliver it) and the tracker always takes
@@ -71,6 +76,9 @@ pub struct RunOptions {
     /// Frame rate assumed in real-time mode for a source that declares none
     /// (a frames directory).
     pub default_fps: f64,
+    /// Every-frame mode: decode the next frame in a reader thread while the
+    /// tracker runs (the default); `false` decodes on the calling thread.
+    pub read_ahead: bool,
 }
 
 impl Default for RunOptions {
@@ -81,6 +89,7 @@ impl Default for RunOptions {
             max_frames: None,
             realtime: false,
             default_fps: 30.0,
+            read_ahead: true,
         }
     }
 }
@@ -119,7 +128,8 @@ pub struct RunSummary {
     pub network: Duration,
     /// Of which crops, resizing, normalisation and decoding of the maps.
     pub pre_post: Duration,
-    /// Time spent reading, decoding and converting frames (every-frame mode).
+    /// Every-frame mode: time the loop spent reading, decoding and converting
+    /// frames, or, with read-ahead, waiting for the reader thread to have one.
     pub decode: Duration,
     /// Real-time mode: mean and largest end-to-end latency in seconds.
     pub latency_mean: Option<f64>,
@@ -177,6 +187,8 @@ where
 {
     if opts.realtime {
         run_realtime(source, tracker, opts, sink)
+    } else if opts.read_ahead {
+        run_read_ahead(source, tracker, opts, sink)
     } else {
         run_every_frame(source, tracker, opts, sink)
     }
@@ -256,6 +268,142 @@ where
         });
     }
     Ok(summary)
+}
+
+/// Tracks the frame in `slot` and hands its record to `sink`; returns the
+/// end-to-end latency (the slot's arrival to the box), which the record
+/// carries when `realtime`.
+fn track_slot<T: SequenceTracker + ?Sized>(
+    tracker: &mut T,
+    opts: &RunOptions,
+    summary: &mut RunSummary,
+    slot: &Slot,
+    realtime: bool,
+    sink: &mut impl FnMut(&FrameRecord, &SourceFrame<'_>) -> SinkResult,
+) -> Result<f64, RunError> {
+    let file = slot.file.as_deref();
+    let (bbox, score, seconds) = step(tracker, opts, summary, slot.index, &slot.image, file)?;
+    let latency = slot.arrived.elapsed().as_secs_f64();
+    let record = FrameRecord {
+        index: slot.index,
+        timestamp: slot.timestamp,
+        bbox,
+        score,
+        seconds,
+        latency: realtime.then_some(latency),
+        is_init: summary.frames == 0,
+    };
+    summary.frames += 1;
+    let frame = SourceFrame {
+        index: slot.index,
+        timestamp: slot.timestamp,
+        image: &slot.image,
+        file,
+        ground_truth: slot.ground_truth,
+    };
+    sink(&record, &frame).map_err(RunError::Sink)?;
+    Ok(latency)
+}
+
+/// What the reader thread of the read-ahead mode hands over, in order.
+enum Ahead {
+    /// A frame at or after the initial one.
+    Frame(Slot),
+    /// The source failed on the frame after the last one handed over.
+    Failed(VideoError),
+}
+
+fn run_read_ahead<S, T>(
+    source: &mut S,
+    tracker: &mut T,
+    opts: &RunOptions,
+    mut sink: impl FnMut(&FrameRecord, &SourceFrame<'_>) -> SinkResult,
+) -> Result<RunSummary, RunError>
+where
+    S: Frames + Send + ?Sized,
+    T: SequenceTracker + ?Sized,
+{
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    use std::sync::mpsc::{sync_channel, TryRecvError};
+    // Two frames in the queue, one being tracked, one being decoded: four
+    // buffers circulate (`spare` brings them back), none allocated after that.
+    let (full_tx, full_rx) = sync_channel::<Ahead>(2);
+    let (spare_tx, spare_rx) = sync_channel::<FrameBuf>(4);
+    let seen = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        scope.spawn(|| {
+            let (full_tx, spare_rx) = (full_tx, spare_rx);
+            while !stop.load(Ordering::Relaxed) {
+                let f = match source.next_frame() {
+                    Ok(Some(f)) => f,
+                    Ok(None) => return,
+                    Err(e) => {
+                        let _ = full_tx.send(Ahead::Failed(e));
+                        return;
+                    }
+                };
+                seen.store(f.index + 1, Ordering::Relaxed);
+                if f.index < opts.init_frame {
+                    continue;
+                }
+                let mut spare = spare_rx.try_recv().ok();
+                let slot = Slot {
+                    index: f.index,
+                    timestamp: f.timestamp,
+                    arrived: Instant::now(),
+                    image: copy_into(&mut spare, f.image),
+                    file: f.file.map(Path::to_path_buf),
+                    ground_truth: f.ground_truth,
+                };
+                if full_tx.send(Ahead::Frame(slot)).is_err() {
+                    return; // the loop has stopped
+                }
+            }
+        });
+
+        let mut summary = RunSummary::default();
+        let result = (|| -> Result<(), RunError> {
+            loop {
+                if opts.max_frames.is_some_and(|m| summary.frames >= m) {
+                    return Ok(());
+                }
+                // On SIGINT / SIGTERM: stop before the next frame (polled while
+                // waiting too, for a source that has gone quiet).
+                crate::cancel::check()?;
+                let t = Instant::now();
+                let slot = loop {
+                    match full_rx.try_recv() {
+                        Ok(Ahead::Frame(slot)) => break slot,
+                        Ok(Ahead::Failed(e)) => return Err(e.into()),
+                        Err(TryRecvError::Disconnected) => return Ok(()),
+                        Err(TryRecvError::Empty) => {}
+                    }
+                    match full_rx.recv_timeout(Duration::from_millis(100)) {
+                        Ok(Ahead::Frame(slot)) => break slot,
+                        Ok(Ahead::Failed(e)) => return Err(e.into()),
+                        Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return Ok(()),
+                        Err(std::sync::mpsc::RecvTimeoutError::Timeout) => crate::cancel::check()?,
+                    }
+                };
+                summary.decode += t.elapsed();
+                track_slot(tracker, opts, &mut summary, &slot, false, &mut sink)?;
+                let _ = spare_tx.try_send(slot.image);
+            }
+        })();
+        // Unblock and stop the reader: it sees `stop` before its next frame, and
+        // a send into the dropped queue fails.
+        stop.store(true, Ordering::Relaxed);
+        drop(full_rx);
+        result?;
+        if summary.frames == 0 {
+            return Err(RunError::NoInitFrame {
+                init_frame: opts.init_frame,
+                frames: seen.load(Ordering::Relaxed),
+            });
+        }
+        Ok(summary)
+    })
 }
 
 /// A frame waiting in the slot.
@@ -386,30 +534,9 @@ where
                             .0;
                     }
                 };
-                let file = slot.file.as_deref();
-                let (bbox, score, seconds) =
-                    step(tracker, opts, &mut summary, slot.index, &slot.image, file)?;
-                let latency = slot.arrived.elapsed().as_secs_f64();
+                let latency = track_slot(tracker, opts, &mut summary, &slot, true, &mut sink)?;
                 lat_sum += latency;
                 lat_max = lat_max.max(latency);
-                let record = FrameRecord {
-                    index: slot.index,
-                    timestamp: slot.timestamp,
-                    bbox,
-                    score,
-                    seconds,
-                    latency: Some(latency),
-                    is_init: summary.frames == 0,
-                };
-                summary.frames += 1;
-                let frame = SourceFrame {
-                    index: slot.index,
-                    timestamp: slot.timestamp,
-                    image: &slot.image,
-                    file,
-                    ground_truth: slot.ground_truth,
-                };
-                sink(&record, &frame).map_err(RunError::Sink)?;
                 let mut s = lock();
                 if s.spare.is_none() {
                     s.spare = Some(slot.image);
@@ -439,15 +566,25 @@ where
 mod tests {
     use super::*;
 
-    /// Frames made in memory, each with a ground-truth box.
+    /// Frames made in memory, each with a ground-truth box; fails on frame
+    /// `fail_at` if set.
     struct Painted {
         frames: Vec<FrameBuf>,
         next: usize,
+        fail_at: Option<usize>,
     }
 
     impl Frames for Painted {
         fn next_frame(&mut self) -> Result<Option<SourceFrame<'_>>, VideoError> {
             let index = self.next;
+            if self.fail_at == Some(index) {
+                return Err(VideoError::Decode {
+                    path: "painted".into(),
+                    frame: index,
+                    sample: index,
+                    what: "test".into(),
+                });
+            }
             let Some(image) = self.frames.get(index) else {
                 return Ok(None);
             };
@@ -492,6 +629,7 @@ mod tests {
                 .map(|&c| FrameBuf::filled(8, 6, c).unwrap())
                 .collect(),
             next: 0,
+            fail_at: None,
         }
     }
 
@@ -579,5 +717,53 @@ mod tests {
         for (i, g) in gts {
             assert_eq!(g, Some([i as f64, 0.0, 4.0, 4.0]));
         }
+    }
+
+    #[test]
+    fn read_ahead_gives_the_records_and_errors_of_the_plain_loop() {
+        let colours: Vec<[u8; 3]> = (0..9).map(|i| [0, 10 * i as u8, 255]).collect();
+        let collect =
+            |read_ahead: bool, init_frame: usize, max: Option<usize>, fail: Option<usize>| {
+                let mut source = painted(&colours);
+                source.fail_at = fail;
+                let mut tracker = Drift([0.0; 4], 0);
+                let opts = RunOptions {
+                    init: [1.0, 2.0, 3.0, 4.0],
+                    init_frame,
+                    max_frames: max,
+                    read_ahead,
+                    ..RunOptions::default()
+                };
+                let mut seen = Vec::new();
+                let r = run(&mut source, &mut tracker, &opts, |r, f| {
+                    seen.push((
+                        r.index,
+                        r.bbox,
+                        r.score,
+                        f.image.as_raw()[1],
+                        f.ground_truth,
+                    ));
+                    Ok(())
+                });
+                (
+                    seen,
+                    r.map(|s| (s.frames, s.tracked)).map_err(|e| e.to_string()),
+                )
+            };
+        for (init_frame, max, fail) in [
+            (0, None, None),
+            (2, Some(4), None),
+            (0, None, Some(5)),
+            (3, None, Some(3)),
+            (12, None, None),
+        ] {
+            let plain = collect(false, init_frame, max, fail);
+            let ahead = collect(true, init_frame, max, fail);
+            assert_eq!(ahead, plain, "init {init_frame} max {max:?} fail {fail:?}");
+        }
+        // The source error after the records of every earlier frame.
+        let (seen, r) = collect(true, 0, None, Some(5));
+        assert_eq!(seen.len(), 5);
+        assert!(r.unwrap_err().contains("frame 5"));
     }
 }
