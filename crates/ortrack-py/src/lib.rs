@@ -23,11 +23,11 @@ use pyo3::exceptions::{PyFileNotFoundError, PyRuntimeError, PyTypeError, PyValue
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyString, PyTuple};
 
-use ortrack::data::Frame;
 use ortrack::backend::EngineKind;
+use ortrack::data::Frame;
 use ortrack::eval::analysis::TrackerResults;
-use ortrack::tracker::{Tracker, TrackerError, TrackerParams};
 use ortrack::network::TrackingNetwork;
+use ortrack::tracker::{Tracker, TrackerError, TrackerParams};
 
 /// A `ValueError` with `msg`.
 fn value_err(msg: impl std::fmt::Display) -> PyErr {
@@ -334,10 +334,11 @@ impl PyTracker {
                     None => ortrack::bundled::weights()
                         .map_err(|e| format!("the bundled demo model: {e}"))?,
                 };
-                let net = ortrack::backend::network_from_weights(&weights, kind, precision, threads)
-                    .map_err(|e| {
-                        format!("building the {kind} network from {}: {e}", weights.source())
-                    })?;
+                let net =
+                    ortrack::backend::network_from_weights(&weights, kind, precision, threads)
+                        .map_err(|e| {
+                            format!("building the {kind} network from {}: {e}", weights.source())
+                        })?;
                 Ok((net, weights.source().to_string()))
             })
             .map_err(value_err)?;
@@ -630,10 +631,169 @@ fn synth<'py>(
     json_to_py(py, &v)
 }
 
+/// What [`PyVideoReader`] holds: the source, or nothing once it is closed,
+/// exhausted or failed.
+struct VideoState {
+    source: Option<ortrack::data::FrameSource>,
+}
+
+/// `ortrack.VideoReader`: the frames of a video, decoded in process by the
+/// library's [`ortrack::data::FrameSource`] (the reader of `ortrack track
+/// --video`): an MP4/MOV file with H.264 video, a `.y4m` file, `"-"` for a
+/// Y4M stream on standard input, or a directory of numbered frames.
+///
+/// Iterating gives `(index, timestamp, frame)`: the frame's index, its
+/// presentation time in seconds (`None` where the source has none) and a new
+/// `(H, W, 3)` `uint8` array, RGB, or BGR with `bgr=True`. Decoding runs with
+/// the GIL released. A file that is not there raises `FileNotFoundError`; one
+/// that cannot be read, or a frame that cannot be decoded, `ValueError` naming
+/// the file (and the frame); the frames before a failing one are delivered
+/// first.
+#[pyclass(name = "VideoReader", module = "ortrack")]
+struct PyVideoReader {
+    state: Mutex<VideoState>,
+    path: String,
+    bgr: bool,
+    frame_rate: Option<f64>,
+    len_hint: Option<usize>,
+}
+
+impl PyVideoReader {
+    fn lock(&self) -> MutexGuard<'_, VideoState> {
+        self.state
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+}
+
+#[pymethods]
+impl PyVideoReader {
+    #[new]
+    #[pyo3(signature = (path, *, bgr=false))]
+    fn new(py: Python<'_>, path: PathBuf, bgr: bool) -> PyResult<Self> {
+        if path.as_os_str() != "-" && !path.exists() {
+            return Err(PyFileNotFoundError::new_err(format!(
+                "video not found: {}",
+                path.display()
+            )));
+        }
+        let source = py
+            .detach(|| ortrack::data::FrameSource::open(&path))
+            .map_err(value_err)?;
+        Ok(Self {
+            frame_rate: source.frame_rate(),
+            len_hint: source.len_hint(),
+            state: Mutex::new(VideoState {
+                source: Some(source),
+            }),
+            path: path.display().to_string(),
+            bgr,
+        })
+    }
+
+    fn __iter__(slf: PyRef<'_, Self>) -> PyRef<'_, Self> {
+        slf
+    }
+
+    fn __next__<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyTuple>>> {
+        let bgr = self.bgr;
+        let mut state = self.lock();
+        let Some(source) = state.source.as_mut() else {
+            return Ok(None);
+        };
+        // Decode and copy out with the GIL released; the frame is borrowed
+        // from the source until the next call.
+        let next = py.detach(|| {
+            source.next_frame().map(|f| {
+                f.map(|f| {
+                    let (w, h) = (f.image.width(), f.image.height());
+                    let mut px = f.image.as_raw().to_vec();
+                    if bgr {
+                        px.chunks_exact_mut(3).for_each(|p| p.swap(0, 2));
+                    }
+                    (f.index, f.timestamp, h, w, px)
+                })
+            })
+        });
+        match next {
+            Ok(Some((index, timestamp, h, w, px))) => {
+                let a = numpy::ndarray::Array3::from_shape_vec((h, w, 3), px)
+                    .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+                let frame = PyArray3::from_owned_array(py, a);
+                Ok(Some(PyTuple::new(
+                    py,
+                    [
+                        index.into_pyobject(py)?.into_any(),
+                        timestamp.into_pyobject(py)?.into_any(),
+                        frame.into_any(),
+                    ],
+                )?))
+            }
+            Ok(None) => {
+                state.source = None;
+                Ok(None)
+            }
+            Err(e) => {
+                state.source = None;
+                Err(value_err(e))
+            }
+        }
+    }
+
+    /// Closes the source (later iteration ends at once).
+    fn close(&self) {
+        self.lock().source = None;
+    }
+
+    fn __enter__(slf: PyRef<'_, Self>) -> PyRef<'_, Self> {
+        slf
+    }
+
+    #[pyo3(signature = (*_args))]
+    fn __exit__(&self, _args: &Bound<'_, PyTuple>) -> bool {
+        self.close();
+        false
+    }
+
+    /// The path given.
+    #[getter]
+    fn path(&self) -> &str {
+        &self.path
+    }
+
+    /// Whether frames come as BGR.
+    #[getter]
+    fn bgr(&self) -> bool {
+        self.bgr
+    }
+
+    /// The frame rate the source declares, or `None`.
+    #[getter]
+    fn frame_rate(&self) -> Option<f64> {
+        self.frame_rate
+    }
+
+    /// The number of frames, where the source knows it before decoding (an
+    /// MP4's sample table, a directory's files), else `None`.
+    #[getter]
+    fn frame_count(&self) -> Option<usize> {
+        self.len_hint
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "VideoReader({:?}, bgr={})",
+            self.path,
+            if self.bgr { "True" } else { "False" }
+        )
+    }
+}
+
 /// The native module; `ortrack/__init__.py` re-exports it.
 #[pymodule]
 fn _ortrack(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyTracker>()?;
+    m.add_class::<PyVideoReader>()?;
     m.add_function(wrap_pyfunction!(analyze, m)?)?;
     m.add_function(wrap_pyfunction!(synth, m)?)?;
     m.add("BUNDLED_MODEL", ortrack::bundled::MODEL_PATH)?;

@@ -1,7 +1,7 @@
 """Type stubs of the native module (re-exported by ``ortrack``)."""
 
 import os
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -70,6 +70,34 @@ class Tracker:
     def threads(self) -> int: ...
     @property
     def bgr(self) -> bool: ...
+
+class VideoReader:
+    """The frames of a video, decoded in process (the reader of
+    ``ortrack track --video``): an MP4/MOV file with H.264 video, a ``.y4m``
+    file, ``"-"`` for a Y4M stream on standard input, or a directory of
+    numbered frames. Iterating gives ``(index, timestamp, frame)``: the index,
+    the presentation time in seconds (``None`` where the source has none) and a
+    new ``(H, W, 3)`` ``uint8`` array, RGB (BGR with ``bgr=True``).
+    ``FileNotFoundError`` for a missing file; ``ValueError`` naming the file
+    (and the frame) for one that cannot be read or decoded, after the frames
+    before it. Usable as a context manager (``close`` on exit)."""
+
+    def __init__(self, path: PathLike, *, bgr: bool = False) -> None: ...
+    def __iter__(self) -> "VideoReader": ...
+    def __next__(self) -> Tuple[int, Optional[float], npt.NDArray[np.uint8]]: ...
+    def close(self) -> None: ...
+    def __enter__(self) -> "VideoReader": ...
+    def __exit__(self, *args: Any) -> bool: ...
+    @property
+    def path(self) -> str: ...
+    @property
+    def bgr(self) -> bool: ...
+    @property
+    def frame_rate(self) -> Optional[float]:
+        """The frame rate the source declares, or ``None``."""
+    @property
+    def frame_count(self) -> Optional[int]:
+        """The number of frames where the source knows it before decoding."""
 
 def analyze(
     results: Union[PathLike, Sequence[PathLike], Mapping[str, PathLike]],
