@@ -8,6 +8,8 @@
 //! level the CPU lacks. [`Isa::detect_hardware`] requires *every* feature the bodies
 //! of a level enable, so holding `Isa` of level [`IsaLevel::Avx512`] proves the CPU
 //! runs AVX-512F/VL/DQ, AVX2 and FMA instructions.
+//! Extensions that no level includes (AVX-VNNI, AVX-512 VNNI) are detected where
+//! their kernels are chosen (the int8 GEMM), on top of the level a token proves.
 //! `ORTRACK_ENGINE_ISA=avx512|avx2|scalar` caps the level (for testing the
 //! fallbacks on a machine that has more); a cap is a downgrade of a detected token
 //! ([`Isa::capped`]), never an upgrade.
