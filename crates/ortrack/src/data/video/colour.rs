@@ -357,19 +357,10 @@ fn row_avx2(f: &Fixed, yr: &[u8], ur: &[u8], vr: &[u8], o: &mut [u8]) -> usize {
     16 * groups
 }
 
-/// Converts packed RGB8 (`3 * width * height` bytes) to 4:2:0 planes in
-/// `spec` (the inverse matrix; chroma is the mean of each 2x2 block), for the
-/// video writer. `y` gets `width * height` bytes, `u` and `v`
-/// `ceil(width / 2) * ceil(height / 2)` each, tightly packed.
-pub fn rgb_to_yuv420(
-    rgb: &[u8],
-    width: usize,
-    height: usize,
-    spec: ColourSpec,
-    y: &mut Vec<u8>,
-    u: &mut Vec<u8>,
-    v: &mut Vec<u8>,
-) {
+/// The RGB -> YCbCr matrix of `spec` in real numbers: rows Y, Cb, Cr of
+/// `(coefficients of R, G, B)` and the offsets `(y_offset, 128)`, range scaling
+/// included.
+fn forward_matrix(spec: ColourSpec) -> ([[f64; 3]; 3], f64) {
     let (kr, kb) = match spec.matrix {
         Matrix::Bt601 => (0.299, 0.114),
         Matrix::Bt709 => (0.2126, 0.0722),
@@ -379,42 +370,76 @@ pub fn rgb_to_yuv420(
         Range::Limited => (219.0 / 255.0, 16.0, 224.0 / 255.0),
         Range::Full => (1.0, 0.0, 1.0),
     };
+    let (sb, sr) = (cs / (2.0 * (1.0 - kb)), cs / (2.0 * (1.0 - kr)));
+    (
+        [
+            [ys * kr, ys * kg, ys * kb],
+            [-sb * kr, -sb * kg, sb * (1.0 - kb)],
+            [sr * (1.0 - kr), -sr * kg, -sr * kb],
+        ],
+        yo,
+    )
+}
+
+/// Fractional bits of the writer's fixed-point matrix.
+const FWD_SHIFT: u32 = 14;
+
+/// Converts packed RGB8 (`3 * width * height` bytes) to 4:2:0 planes in
+/// `spec` (the inverse matrix; chroma is the mean of each 2x2 block), for the
+/// video writer. `y` gets `width * height` bytes, `u` and `v`
+/// `ceil(width / 2) * ceil(height / 2)` each, tightly packed.
+///
+/// Integer arithmetic: the matrix in 14-bit fixed point, luma rounded per
+/// pixel, chroma from the block's sums of R, G and B, rounded once; within one
+/// level of the real-valued matrix (tested).
+pub fn rgb_to_yuv420(
+    rgb: &[u8],
+    width: usize,
+    height: usize,
+    spec: ColourSpec,
+    y: &mut Vec<u8>,
+    u: &mut Vec<u8>,
+    v: &mut Vec<u8>,
+) {
+    let (m, yo) = forward_matrix(spec);
+    let q = |x: f64| (x * f64::from(1 << FWD_SHIFT)).round() as i32;
+    let [yr, yg, yb] = m[0].map(q);
+    let [ur, ug, ub] = m[1].map(q);
+    let [vr, vg, vb] = m[2].map(q);
+    let one = 1i32 << FWD_SHIFT;
+    let y_add = (yo as i32) * one + one / 2;
     let (cw, ch) = (width.div_ceil(2), height.div_ceil(2));
     y.clear();
     u.clear();
     v.clear();
-    y.reserve(width * height);
+    y.extend(rgb[..3 * width * height].chunks_exact(3).map(|p| {
+        let (r, g, b) = (i32::from(p[0]), i32::from(p[1]), i32::from(p[2]));
+        ((yr * r + yg * g + yb * b + y_add) >> FWD_SHIFT).clamp(0, 255) as u8
+    }));
     u.reserve(cw * ch);
     v.reserve(cw * ch);
-    let px = |x: usize, r: usize| -> [f64; 3] {
-        let i = 3 * (r * width + x);
-        [
-            f64::from(rgb[i]),
-            f64::from(rgb[i + 1]),
-            f64::from(rgb[i + 2]),
-        ]
-    };
-    for r in 0..height {
-        for x in 0..width {
-            let [pr, pg, pb] = px(x, r);
-            let l = kr * pr + kg * pg + kb * pb;
-            y.push((ys * l + yo).round().clamp(0.0, 255.0) as u8);
-        }
-    }
     for cr in 0..ch {
+        let rows = 2 * cr..(2 * cr + 2).min(height);
         for cx in 0..cw {
-            let (mut sb, mut sr, mut n) = (0.0, 0.0, 0.0);
-            for r in 2 * cr..(2 * cr + 2).min(height) {
-                for x in 2 * cx..(2 * cx + 2).min(width) {
-                    let [pr, pg, pb] = px(x, r);
-                    let l = kr * pr + kg * pg + kb * pb;
-                    sb += (pb - l) / (2.0 * (1.0 - kb));
-                    sr += (pr - l) / (2.0 * (1.0 - kr));
-                    n += 1.0;
+            let cols = 2 * cx..(2 * cx + 2).min(width);
+            let (mut sr, mut sg, mut sb) = (0i32, 0i32, 0i32);
+            for r in rows.clone() {
+                for x in cols.clone() {
+                    let i = 3 * (r * width + x);
+                    sr += i32::from(rgb[i]);
+                    sg += i32::from(rgb[i + 1]);
+                    sb += i32::from(rgb[i + 2]);
                 }
             }
-            u.push((cs * sb / n + 128.0).round().clamp(0.0, 255.0) as u8);
-            v.push((cs * sr / n + 128.0).round().clamp(0.0, 255.0) as u8);
+            // Mean over the block's n samples, + 128, rounded: the numerator is
+            // positive (|chroma - 128| < 128), so the division is a floor.
+            let n = (rows.len() * cols.len()) as i32;
+            let den = n * one;
+            let chroma = |a: i32, b: i32, c: i32| {
+                ((a * sr + b * sg + c * sb + 128 * den + den / 2) / den).clamp(0, 255) as u8
+            };
+            u.push(chroma(ur, ug, ub));
+            v.push(chroma(vr, vg, vb));
         }
     }
 }
@@ -593,6 +618,64 @@ mod tests {
                     let mut got = vec![7u8; 3 * w * h];
                     yuv420_to_rgb_with(isa, &img, spec, &mut got);
                     assert_eq!(got, want, "{isa:?} {w}x{h} {spec:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_writers_fixed_point_is_within_one_level_of_the_real_matrix() {
+        let (w, h) = (37, 23);
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let rgb: Vec<u8> = (0..3 * w * h)
+            .map(|_| {
+                seed = seed
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                match (seed >> 60) % 4 {
+                    0 => 0,
+                    1 => 255,
+                    _ => (seed >> 33) as u8,
+                }
+            })
+            .collect();
+        for spec in SPECS {
+            let (mut y, mut u, mut v) = (Vec::new(), Vec::new(), Vec::new());
+            rgb_to_yuv420(&rgb, w, h, spec, &mut y, &mut u, &mut v);
+            let (m, yo) = forward_matrix(spec);
+            let px = |x: usize, r: usize, c: usize| f64::from(rgb[3 * (r * w + x) + c]);
+            let lin = |row: [f64; 3], x: usize, r: usize| {
+                row[0] * px(x, r, 0) + row[1] * px(x, r, 1) + row[2] * px(x, r, 2)
+            };
+            for r in 0..h {
+                for x in 0..w {
+                    let want = (lin(m[0], x, r) + yo).clamp(0.0, 255.0);
+                    let got = f64::from(y[r * w + x]);
+                    assert!(
+                        (got - want).abs() < 1.0,
+                        "{spec:?} Y({x}, {r}) {got} vs {want}"
+                    );
+                }
+            }
+            let cw = w.div_ceil(2);
+            for cr in 0..h.div_ceil(2) {
+                for cx in 0..cw {
+                    let (mut su, mut sv, mut n) = (0.0, 0.0, 0.0);
+                    for r in 2 * cr..(2 * cr + 2).min(h) {
+                        for x in 2 * cx..(2 * cx + 2).min(w) {
+                            su += lin(m[1], x, r);
+                            sv += lin(m[2], x, r);
+                            n += 1.0;
+                        }
+                    }
+                    for (plane, sum) in [(&u, su), (&v, sv)] {
+                        let want = (sum / n + 128.0).clamp(0.0, 255.0);
+                        let got = f64::from(plane[cr * cw + cx]);
+                        assert!(
+                            (got - want).abs() < 1.0,
+                            "{spec:?} C({cx}, {cr}) {got} vs {want}"
+                        );
+                    }
                 }
             }
         }

@@ -752,6 +752,7 @@ impl<W: Write + Seek> Mp4VideoWriter<W> {
                 .rate_control_mode(openh264::encoder::RateControlMode::Off)
                 .qp(openh264::encoder::QpRange::new(20, 26))
                 .skip_frames(false)
+                .complexity(openh264::encoder::Complexity::Low)
                 .intra_frame_period(openh264::encoder::IntraFramePeriod::from_num_frames(
                     (self.fps.round() as u32).max(1) * 2,
                 ));
