@@ -418,28 +418,46 @@ pub fn rgb_to_yuv420(
     }));
     u.reserve(cw * ch);
     v.reserve(cw * ch);
+    let mut push = |(sr, sg, sb): (i32, i32, i32), n: i32| {
+        // Mean over the block's n samples, + 128, rounded: the numerator is
+        // positive (|chroma - 128| < 128), so the division is a floor.
+        let den = n * one;
+        let chroma = |a: i32, b: i32, c: i32| {
+            ((a * sr + b * sg + c * sb + 128 * den + den / 2) / den).clamp(0, 255) as u8
+        };
+        u.push(chroma(ur, ug, ub));
+        v.push(chroma(vr, vg, vb));
+    };
+    let px = |i: usize| {
+        (
+            i32::from(rgb[i]),
+            i32::from(rgb[i + 1]),
+            i32::from(rgb[i + 2]),
+        )
+    };
+    let add = |a: (i32, i32, i32), b: (i32, i32, i32)| (a.0 + b.0, a.1 + b.1, a.2 + b.2);
     for cr in 0..ch {
-        let rows = 2 * cr..(2 * cr + 2).min(height);
+        let r0 = 2 * cr;
+        let two_rows = r0 + 1 < height;
         for cx in 0..cw {
-            let cols = 2 * cx..(2 * cx + 2).min(width);
-            let (mut sr, mut sg, mut sb) = (0i32, 0i32, 0i32);
-            for r in rows.clone() {
-                for x in cols.clone() {
-                    let i = 3 * (r * width + x);
-                    sr += i32::from(rgb[i]);
-                    sg += i32::from(rgb[i + 1]);
-                    sb += i32::from(rgb[i + 2]);
+            let (x0, two_cols) = (2 * cx, 2 * cx + 1 < width);
+            let i = 3 * (r0 * width + x0);
+            let mut sum = px(i);
+            let mut n = 1;
+            if two_cols {
+                sum = add(sum, px(i + 3));
+                n += 1;
+            }
+            if two_rows {
+                let j = i + 3 * width;
+                sum = add(sum, px(j));
+                n += 1;
+                if two_cols {
+                    sum = add(sum, px(j + 3));
+                    n += 1;
                 }
             }
-            // Mean over the block's n samples, + 128, rounded: the numerator is
-            // positive (|chroma - 128| < 128), so the division is a floor.
-            let n = (rows.len() * cols.len()) as i32;
-            let den = n * one;
-            let chroma = |a: i32, b: i32, c: i32| {
-                ((a * sr + b * sg + c * sb + 128 * den + den / 2) / den).clamp(0, 255) as u8
-            };
-            u.push(chroma(ur, ug, ub));
-            v.push(chroma(vr, vg, vb));
+            push(sum, n);
         }
     }
 }
