@@ -24,6 +24,16 @@ pub enum Matrix {
     Bt709,
 }
 
+impl Matrix {
+    /// The luma weights `(K_R, K_B)` of red and blue (`K_G = 1 - K_R - K_B`).
+    fn kr_kb(self) -> (f64, f64) {
+        match self {
+            Matrix::Bt601 => (0.299, 0.114),
+            Matrix::Bt709 => (0.2126, 0.0722),
+        }
+    }
+}
+
 /// The value range of a stream's samples.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Range {
@@ -32,6 +42,17 @@ pub enum Range {
     Limited,
     /// Luma and chroma 0..=255 ("PC", "JPEG" range).
     Full,
+}
+
+impl Range {
+    /// `(luma span, luma offset, chroma span)`: luma black at the offset and
+    /// white a span above it; chroma spans its range around 128.
+    fn spans(self) -> (f64, f64, f64) {
+        match self {
+            Range::Limited => (219.0, 16.0, 224.0),
+            Range::Full => (255.0, 0.0, 255.0),
+        }
+    }
 }
 
 /// How a stream's YUV samples map to RGB.
@@ -66,15 +87,10 @@ impl ColourSpec {
     /// The real-valued coefficients `(y_scale, y_offset, c_scale, r_v, g_u, g_v, b_u)`:
     /// `R = y_scale (Y - y_offset) + r_v (V - 128) c_scale`, and so on.
     fn coefficients(&self) -> [f64; 7] {
-        let (kr, kb) = match self.matrix {
-            Matrix::Bt601 => (0.299, 0.114),
-            Matrix::Bt709 => (0.2126, 0.0722),
-        };
+        let (kr, kb) = self.matrix.kr_kb();
         let kg = 1.0 - kr - kb;
-        let (ys, yo, cs) = match self.range {
-            Range::Limited => (255.0 / 219.0, 16.0, 255.0 / 224.0),
-            Range::Full => (1.0, 0.0, 1.0),
-        };
+        let (luma, yo, chroma) = self.range.spans();
+        let (ys, cs) = (255.0 / luma, 255.0 / chroma);
         [
             ys,
             yo,
@@ -361,15 +377,10 @@ fn row_avx2(f: &Fixed, yr: &[u8], ur: &[u8], vr: &[u8], o: &mut [u8]) -> usize {
 /// `(coefficients of R, G, B)` and the offsets `(y_offset, 128)`, range scaling
 /// included.
 fn forward_matrix(spec: ColourSpec) -> ([[f64; 3]; 3], f64) {
-    let (kr, kb) = match spec.matrix {
-        Matrix::Bt601 => (0.299, 0.114),
-        Matrix::Bt709 => (0.2126, 0.0722),
-    };
+    let (kr, kb) = spec.matrix.kr_kb();
     let kg = 1.0 - kr - kb;
-    let (ys, yo, cs) = match spec.range {
-        Range::Limited => (219.0 / 255.0, 16.0, 224.0 / 255.0),
-        Range::Full => (1.0, 0.0, 1.0),
-    };
+    let (luma, yo, chroma) = spec.range.spans();
+    let (ys, cs) = (luma / 255.0, chroma / 255.0);
     let (sb, sr) = (cs / (2.0 * (1.0 - kb)), cs / (2.0 * (1.0 - kr)));
     (
         [
