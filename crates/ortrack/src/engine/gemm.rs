@@ -278,43 +278,29 @@ unsafe impl Send for SendPtr {}
 // SAFETY: as above.
 unsafe impl Sync for SendPtr {}
 
+/// A microkernel's instances indexed by tile height - 1: `tile_table!(x86::k256; 1, 2, 3)`
+/// is `[x86::k256::<1>, x86::k256::<2>, x86::k256::<3>]` (a height past the kernel's
+/// largest repeats it; the drivers never ask for more rows than `mr`).
+macro_rules! tile_table {
+    ($m:ident :: $f:ident; $($h:literal),+) => {
+        [$($m::$f::<$h>),+]
+    };
+    ($f:ident; $($h:literal),+) => {
+        [$($f::<$h>),+]
+    };
+}
+pub(crate) use tile_table;
+
 impl Gemm {
     /// The GEMM for `isa`. Its microkernels are compiled for `isa`'s features; they
     /// are called only through this value, which the token proves the CPU can run.
     pub(crate) fn new(isa: Isa) -> Self {
         let kernels: [Kernel; 8] = match isa.level() {
             #[cfg(target_arch = "x86_64")]
-            IsaLevel::Avx512 => [
-                x86::k512::<1>,
-                x86::k512::<2>,
-                x86::k512::<3>,
-                x86::k512::<4>,
-                x86::k512::<5>,
-                x86::k512::<6>,
-                x86::k512::<7>,
-                x86::k512::<8>,
-            ],
+            IsaLevel::Avx512 => tile_table!(x86::k512; 1, 2, 3, 4, 5, 6, 7, 8),
             #[cfg(target_arch = "x86_64")]
-            IsaLevel::Avx2 => [
-                x86::k256::<1>,
-                x86::k256::<2>,
-                x86::k256::<3>,
-                x86::k256::<4>,
-                x86::k256::<5>,
-                x86::k256::<6>,
-                x86::k256::<6>,
-                x86::k256::<6>,
-            ],
-            _ => [
-                kscalar::<1>,
-                kscalar::<2>,
-                kscalar::<3>,
-                kscalar::<4>,
-                kscalar::<4>,
-                kscalar::<4>,
-                kscalar::<4>,
-                kscalar::<4>,
-            ],
+            IsaLevel::Avx2 => tile_table!(x86::k256; 1, 2, 3, 4, 5, 6, 6, 6),
+            _ => tile_table!(kscalar; 1, 2, 3, 4, 4, 4, 4, 4),
         };
         Self {
             isa,

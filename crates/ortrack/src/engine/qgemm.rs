@@ -55,7 +55,7 @@
 //! broadcast quad of `A`. Depth is padded to a multiple of 4: zero weights, and
 //! activations `u = 128` (zero).
 
-use super::gemm::{split, Activation, SendPtr};
+use super::gemm::{split, tile_table, Activation, SendPtr};
 use super::kernels;
 use super::pool::Workers;
 use crate::isa::{Isa, IsaLevel};
@@ -474,40 +474,12 @@ impl QGemm {
         // checked the features each family's kernels are compiled with.
         let kernels: [QKernel; 6] = match family {
             #[cfg(target_arch = "x86_64")]
-            Int8Kernels::Avx2 => [
-                x86::q256::<1>,
-                x86::q256::<2>,
-                x86::q256::<3>,
-                x86::q256::<4>,
-                x86::q256::<5>,
-                x86::q256::<6>,
-            ],
+            Int8Kernels::Avx2 => tile_table!(x86::q256; 1, 2, 3, 4, 5, 6),
             #[cfg(target_arch = "x86_64")]
-            Int8Kernels::AvxVnni => [
-                x86::q256vnni::<1>,
-                x86::q256vnni::<2>,
-                x86::q256vnni::<3>,
-                x86::q256vnni::<4>,
-                x86::q256vnni::<5>,
-                x86::q256vnni::<6>,
-            ],
+            Int8Kernels::AvxVnni => tile_table!(x86::q256vnni; 1, 2, 3, 4, 5, 6),
             #[cfg(target_arch = "x86_64")]
-            Int8Kernels::Avx512Vnni => [
-                x86::q512vnni::<1>,
-                x86::q512vnni::<2>,
-                x86::q512vnni::<3>,
-                x86::q512vnni::<4>,
-                x86::q512vnni::<5>,
-                x86::q512vnni::<6>,
-            ],
-            _ => [
-                qscalar::<1>,
-                qscalar::<2>,
-                qscalar::<3>,
-                qscalar::<4>,
-                qscalar::<4>,
-                qscalar::<4>,
-            ],
+            Int8Kernels::Avx512Vnni => tile_table!(x86::q512vnni; 1, 2, 3, 4, 5, 6),
+            _ => tile_table!(qscalar; 1, 2, 3, 4, 4, 4),
         };
         let mr = if family == Int8Kernels::Portable {
             4
