@@ -4,9 +4,15 @@
 use std::process::Command;
 
 fn bench_json(args: &[&str]) -> serde_json::Value {
+    bench_json_env(args, &[])
+}
+
+/// `ortrack bench ARGS` with extra environment variables; its last stdout line.
+fn bench_json_env(args: &[&str], env: &[(&str, &str)]) -> serde_json::Value {
     let out = Command::new(env!("CARGO_BIN_EXE_ortrack"))
         .arg("bench")
         .args(args)
+        .envs(env.iter().copied())
         .output()
         .unwrap();
     assert!(
@@ -17,6 +23,19 @@ fn bench_json(args: &[&str]) -> serde_json::Value {
     let text = String::from_utf8(out.stdout).unwrap();
     serde_json::from_str(text.trim().lines().last().unwrap()).unwrap()
 }
+
+/// A short JSON run on one thread: one timed pass, no warm-up, no tracking run.
+const QUICK: [&str; 9] = [
+    "--json",
+    "--iters",
+    "1",
+    "--warmup",
+    "0",
+    "--track-frames",
+    "0",
+    "--threads",
+    "1",
+];
 
 fn positive(v: &serde_json::Value, key: &str) -> f64 {
     let x = v[key]
@@ -37,17 +56,10 @@ fn bench_peak_json_gives_the_peak_at_1_and_n_threads() {
 
 #[test]
 fn bench_json_gives_the_peak_fraction() {
-    let v = bench_json(&[
-        "--json",
-        "--iters",
-        "2",
-        "--warmup",
-        "0",
-        "--track-frames",
-        "0",
-        "--threads",
-        "1",
-    ]);
+    let mut args = QUICK.to_vec();
+    assert_eq!(args[1], "--iters");
+    args[2] = "2"; // two timed passes: a median of more than one
+    let v = bench_json(&args);
     let peak = positive(&v, "peak_gflops");
     let fraction = positive(&v, "peak_fraction");
     let macs = v["macs"].as_u64().unwrap() as f64;
@@ -71,21 +83,10 @@ fn bench_json_gives_the_peak_fraction() {
 
 #[test]
 fn bench_json_names_its_precision_and_int8_kernels() {
-    let base = [
-        "--json",
-        "--iters",
-        "1",
-        "--warmup",
-        "0",
-        "--track-frames",
-        "0",
-        "--threads",
-        "1",
-    ];
-    let fp32 = bench_json(&base);
+    let fp32 = bench_json(&QUICK);
     assert_eq!(fp32["precision"], "fp32", "{fp32}");
     assert!(fp32["int8_kernels"].is_null(), "{fp32}");
-    let mut args = base.to_vec();
+    let mut args = QUICK.to_vec();
     args.extend(["--precision", "int8"]);
     let int8 = bench_json(&args);
     assert_eq!(int8["precision"], "int8", "{int8}");
@@ -96,14 +97,6 @@ fn bench_json_names_its_precision_and_int8_kernels() {
     let known = ["portable", "avx2", "avx-vnni", "avx512-vnni"];
     assert!(known.iter().any(|n| k.starts_with(n)), "{int8}");
     // Capped to the portable level, the portable kernels run.
-    let out = Command::new(env!("CARGO_BIN_EXE_ortrack"))
-        .arg("bench")
-        .args(&args)
-        .env("ORTRACK_ENGINE_ISA", "scalar")
-        .output()
-        .unwrap();
-    assert!(out.status.success());
-    let text = String::from_utf8(out.stdout).unwrap();
-    let v: serde_json::Value = serde_json::from_str(text.trim().lines().last().unwrap()).unwrap();
+    let v = bench_json_env(&args, &[("ORTRACK_ENGINE_ISA", "scalar")]);
     assert_eq!(v["int8_kernels"], "portable", "{v}");
 }
