@@ -324,7 +324,7 @@ where
     T: SequenceTracker + ?Sized,
 {
     use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-    use std::sync::mpsc::{sync_channel, TryRecvError};
+    use std::sync::mpsc::{sync_channel, RecvTimeoutError};
     // Two frames in the queue, one being tracked, one being decoded: four
     // buffers circulate (`spare` brings them back), none allocated after that.
     let (full_tx, full_rx) = sync_channel::<Ahead>(2);
@@ -372,18 +372,14 @@ where
                 // waiting too, for a source that has gone quiet).
                 crate::cancel::check()?;
                 let t = Instant::now();
+                // Queued frames come before a disconnect, so the end of the source
+                // is seen only after its last frame.
                 let slot = loop {
-                    match full_rx.try_recv() {
-                        Ok(Ahead::Frame(slot)) => break slot,
-                        Ok(Ahead::Failed(e)) => return Err(e.into()),
-                        Err(TryRecvError::Disconnected) => return Ok(()),
-                        Err(TryRecvError::Empty) => {}
-                    }
                     match full_rx.recv_timeout(Duration::from_millis(100)) {
                         Ok(Ahead::Frame(slot)) => break slot,
                         Ok(Ahead::Failed(e)) => return Err(e.into()),
-                        Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return Ok(()),
-                        Err(std::sync::mpsc::RecvTimeoutError::Timeout) => crate::cancel::check()?,
+                        Err(RecvTimeoutError::Disconnected) => return Ok(()),
+                        Err(RecvTimeoutError::Timeout) => crate::cancel::check()?,
                     }
                 };
                 summary.decode += t.elapsed();
