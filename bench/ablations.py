@@ -4,6 +4,7 @@ AFKD vs plain KD vs no distillation, trained and scored in miniature.
 
     python3 bench/ablations.py run       # everything from scratch (hours on 2 cores)
     python3 bench/ablations.py rescore   # re-score the committed raw results (seconds)
+    python3 bench/ablations.py rescore --check   # ... and compare with the committed files
 
 The plan is `configs/ablation/study.json`: the training data, the benchmark seeds
 and every variant as a base config plus `--set` overrides. `run` generates the data
@@ -41,6 +42,9 @@ DOCS = ROOT / "docs/ablations"
 RESULTS = DOCS / "results"
 GT = DOCS / "gt"
 LEVELS = ["none", "light", "moderate", "heavy"]
+# The teachers' shared starting point (study.json `teacher_warmup`), scored beside the
+# variants as a reference row when its results exist.
+WARMUP = "teacher_warmup"
 
 
 def log(msg):
@@ -67,23 +71,56 @@ def last_checkpoint(run_dir):
     return ckpts[-1]
 
 
-def train_variant(bin_, plan, name, work, env):
+def train_run(bin_, v, run_dir, log_file, work, env, kind="teacher", teacher=None):
+    """One `ortrack train` / `ortrack distill` run of the plan entry `v` into `run_dir`,
+    continued with `--resume` where `run_dir` already holds checkpoints."""
+    cmd = [bin_, "train" if kind == "teacher" else "distill"]
+    if teacher is not None:
+        cmd += ["--teacher", teacher]
+    cmd += ["--config", ROOT / v["config"], "--data", f"GOT10K={work / 'synth-train'}", "--output", run_dir, "--no-progress"]
+    for s in v["set"]:
+        cmd += ["--set", s]
+    if (run_dir / "checkpoints").is_dir():
+        cmd.append("--resume")
+    with open(log_file, "a") as f:
+        sh(cmd, env=env, stdout=f, stderr=subprocess.STDOUT)
+
+
+def train_warmup(bin_, plan, work, env):
+    """The teachers' shared first epochs (`teacher_warmup` in the plan): one run, no ORR,
+    that every teacher continues from, as the paper's teachers all start from the same
+    pretrained backbone. Skipped when its run has finished; its final checkpoint is
+    kept as `models/ablation/teacher_warmup.safetensors` and scored as a reference."""
+    w = plan.get("teacher_warmup")
+    if w is None:
+        return None
+    run_dir = work / "runs" / WARMUP
+    done = work / "runs" / f"{WARMUP}.done"
+    if not done.exists():
+        log(f"{WARMUP}: training")
+        train_run(bin_, w, run_dir, work / f"{WARMUP}.log", work, env)
+        done.write_text(str(last_checkpoint(run_dir)) + "\n")
+    out = MODELS / f"{WARMUP}.safetensors"
+    if not out.exists():
+        MODELS.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(last_checkpoint(run_dir), out)
+    return run_dir
+
+
+def train_variant(bin_, plan, name, work, env, warmup=None):
     v = plan["variants"][name]
     out = MODELS / f"{name}.safetensors"
     if out.exists():
         log(f"{name}: {out.relative_to(ROOT)} exists, not retrained")
         return
     run_dir = work / "runs" / name
-    cmd = [bin_, "train" if v["kind"] == "teacher" else "distill"]
-    if v["kind"] == "student":
-        cmd += ["--teacher", MODELS / f"{v['teacher']}.safetensors"]
-    cmd += ["--config", ROOT / v["config"], "--data", f"GOT10K={work / 'synth-train'}", "--output", run_dir, "--no-progress"]
-    for s in v["set"]:
-        cmd += ["--set", s]
-    if (run_dir / "checkpoints").is_dir():
-        cmd.append("--resume")
-    with open(work / f"{name}.log", "a") as f:
-        sh(cmd, env=env, stdout=f, stderr=subprocess.STDOUT)
+    if v["kind"] == "teacher" and warmup is not None and not (run_dir / "checkpoints").is_dir():
+        # A teacher starts as a copy of the shared warmup run and resumes it with its
+        # own config: the same weights, optimiser moments and data position.
+        shutil.copytree(warmup, run_dir)
+    log(f"{name}: training")
+    train_run(bin_, v, run_dir, work / f"{name}.log", work, env, kind=v["kind"],
+              teacher=MODELS / f"{v['teacher']}.safetensors" if v["kind"] == "student" else None)
     MODELS.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(last_checkpoint(run_dir), out)
 
@@ -99,8 +136,13 @@ def run(args):
     variants = plan["variants"]
     teachers = [n for n, v in variants.items() if v["kind"] == "teacher"]
     students = [n for n, v in variants.items() if v["kind"] == "student"]
+    # The warmup runs alone, so it gets every thread the jobs would share.
+    warm_env = dict(env, RAYON_NUM_THREADS=str(args.threads * args.jobs))
+    warmup = None
+    if any(not (MODELS / f"{n}.safetensors").exists() for n in [*teachers, WARMUP]):
+        warmup = train_warmup(bin_, plan, work, warm_env)
     with ThreadPoolExecutor(args.jobs) as pool:
-        list(pool.map(lambda n: train_variant(bin_, plan, n, work, env), teachers))
+        list(pool.map(lambda n: train_variant(bin_, plan, n, work, env, warmup), teachers))
         list(pool.map(lambda n: train_variant(bin_, plan, n, work, env), students))
     for set_name, synth_args in eval_sets(plan):
         root = work / "evalsets" / set_name
@@ -120,11 +162,15 @@ def run(args):
         levels = {f"uav_{s['name']}": {"occlusion": s["occlusion"], "attributes": s["attributes"]}
                   for s in summary["sequences"]}
         (GT / f"{set_name}.json").write_text(json.dumps(levels, indent=1, sort_keys=True) + "\n")
-        for name in variants:
+        scored = [*variants, *([WARMUP] if (MODELS / f"{WARMUP}.safetensors").exists() else [])]
+        for name in scored:
             out = RESULTS / name / set_name
-            sh([bin_, "eval", "--benchmark", "uav123-layout", "--root", root,
-                "--checkpoint", MODELS / f"{name}.safetensors", "--output", out,
-                "--jobs", str(args.jobs), "--threads", "1"], env=env)
+            # Finished earlier: boxes for every sequence (the timing files, which
+            # `ortrack eval` would need to skip them itself, are deleted below).
+            if not (out.is_dir() and all((out / f.name).exists() for f in gt.glob("*.txt"))):
+                sh([bin_, "eval", "--benchmark", "uav123-layout", "--root", root,
+                    "--checkpoint", MODELS / f"{name}.safetensors", "--output", out,
+                    "--jobs", str(args.jobs), "--threads", "1"], env=env)
             # The eval runner's timing files: speed is not what this study measures.
             for t in out.glob("*_time.txt"):
                 t.unlink()
@@ -134,20 +180,27 @@ def run(args):
 # ---------------------------------------------------------------- statistics
 
 
+def references():
+    """The reference rows scored beside the variants: `keep_initial_box` always, the
+    shared warmup where its results exist."""
+    return ["keep_initial_box", *([WARMUP] if (RESULTS / WARMUP).is_dir() else [])]
+
+
 def scores(bin_, plan, set_name):
     """{variant: {sequence: per-sequence scores}} from `ortrack analyze`, plus
     `keep_initial_box`: the trivial tracker that never moves the initial box (the
-    floor any tracker must clear)."""
+    floor any tracker must clear), and the shared warmup (see `references`)."""
     with tempfile.TemporaryDirectory() as tmp:
         for f in sorted((GT / set_name).glob("*.txt")):
             lines = f.read_text().splitlines()
             (Path(tmp) / f.name).write_text("\n".join([lines[0]] * len(lines)) + "\n")
         cmd = [bin_, "analyze", "--anno", GT / set_name, "--json", "--results", f"{tmp}=keep_initial_box"]
-        for name in plan["variants"]:
+        scored = [*plan["variants"], *references()[1:]]
+        for name in scored:
             cmd += ["--results", f"{RESULTS / name / set_name}={name}"]
         out = subprocess.run([str(c) for c in cmd], check=True, capture_output=True, text=True).stdout
     doc = json.loads(out)
-    return {n: doc["trackers"][n]["per_sequence"] for n in [*plan["variants"], "keep_initial_box"]}
+    return {n: doc["trackers"][n]["per_sequence"] for n in [*scored, "keep_initial_box"]}
 
 
 def rescore(args):
@@ -155,7 +208,7 @@ def rescore(args):
     bin_ = ortrack_binary(args.ortrack)
     boot = plan["bootstrap"]
     variants = list(plan["variants"])
-    tracked = [*variants, "keep_initial_box"]
+    tracked = [*variants, *references()]
     groups = {"bench": [s for s, _ in eval_sets(plan) if s.startswith("bench_")],
               "heavy": [s for s, _ in eval_sets(plan) if s.startswith("heavy_")]}
     # Per group: per variant, the list of (sequence key, scores, occlusion level).
@@ -194,6 +247,8 @@ def rescore(args):
         }
         if spec["kind"] == "student":
             entry["teacher"] = spec["teacher"]
+        elif WARMUP in plan:
+            entry["starts_from"] = WARMUP
         h = table["heavy"][v]
         if h:
             ha = [x[1]["auc"] for x in h]
@@ -210,6 +265,20 @@ def rescore(args):
         "auc_by_occlusion": {lv: mean([x[1]["auc"] for x in kib if x[2] == lv]) for lv in LEVELS
                              if any(x[2] == lv for x in kib)},
     }
+    if WARMUP in tracked:
+        w, wh = table["bench"][WARMUP], table["heavy"][WARMUP]
+        wa = [x[1]["auc"] for x in w]
+        res[WARMUP] = {
+            "about": "the shared warmup every teacher continues from (no ORR)",
+            "config": plan[WARMUP]["config"], "set": plan[WARMUP]["set"],
+            "checkpoint": f"models/ablation/{WARMUP}.safetensors", "results": f"docs/ablations/results/{WARMUP}",
+            "auc": mean(wa), "auc_ci95": bootstrap_ci(wa, boot["resamples"], rng),
+            "precision": mean([x[1]["precision"] for x in w]),
+            "auc_occluded": mean([x[1]["auc"] for x in w if x[2] != "none"]),
+            "auc_heavy": mean([x[1]["auc"] for x in wh]) if wh else None,
+            "auc_by_occlusion": {lv: mean([x[1]["auc"] for x in w if x[2] == lv]) for lv in LEVELS
+                                 if any(x[2] == lv for x in w)},
+        }
     for a, b in plan["paired"]:
         entry = {}
         for group, suffix in [("bench", ""), ("heavy", "_heavy")]:
@@ -232,9 +301,22 @@ def rescore(args):
         if paper:
             entry["paper"] = paper
         res["paired"][f"{a}-{b}"] = entry
-    (ROOT / "docs/ablations.json").write_text(json.dumps(res, indent=1) + "\n")
-    write_tables(res)
-    write_plot(table["bench"], variants)
+    outputs = {
+        ROOT / "docs/ablations.json": json.dumps(res, indent=1) + "\n",
+        ROOT / "docs/ablations.md": tables_in(ROOT / "docs/ablations.md", res),
+        DOCS / "success_by_occlusion.svg": success_plot(table["bench"], variants),
+    }
+    if getattr(args, "check", False):
+        stale = [p for p, text in outputs.items() if not p.exists() or p.read_text() != text]
+        for p in stale:
+            log(f"{p.relative_to(ROOT)}: differs from what the committed raw results give")
+        if stale:
+            raise SystemExit(f"rescore --check: {len(stale)} file(s) out of date; run `python3 bench/ablations.py rescore`")
+        log("rescore --check: docs/ablations.json, the tables and the plot follow from the raw results")
+        return
+    DOCS.mkdir(parents=True, exist_ok=True)
+    for p, text in outputs.items():
+        p.write_text(text)
     log("wrote docs/ablations.json, the tables in docs/ablations.md and docs/ablations/success_by_occlusion.svg")
 
 
@@ -245,7 +327,8 @@ def fmt_ci(ci):
     return f"[{ci[0]:.1f}, {ci[1]:.1f}]"
 
 
-def write_tables(res):
+def tables_in(md, res):
+    """The text of `md` with the tables between its markers made from `res`."""
     V, P = res["variants"], res["paired"]
     n = res["benchmark"]["sequences"]
     lines = [
@@ -261,6 +344,12 @@ def write_tables(res):
         lines.append(
             f"| `{name}` | {v['about']} | {v['auc']:.1f} | {fmt_ci(v['auc_ci95'])} | {v['precision']:.1f} | "
             f"{v['auc_occluded']:.1f} | {v.get('auc_heavy', float('nan')):.1f} |"
+        )
+    if WARMUP in res:
+        w = res[WARMUP]
+        lines.append(
+            f"| `{WARMUP}` | {w['about']} | {w['auc']:.1f} | {fmt_ci(w['auc_ci95'])} | {w['precision']:.1f} | "
+            f"{w['auc_occluded']:.1f} | {w['auc_heavy']:.1f} |"
         )
     k = res["keep_initial_box"]
     lines.append(
@@ -280,19 +369,19 @@ def write_tables(res):
         )
     lines += ["", "AUC by the sequence's occlusion level (bench seeds; 24 sequences per level):", "",
               "| variant | " + " | ".join(LEVELS) + " |", "| --- |" + " --- |" * len(LEVELS)]
-    for name, v in [*V.items(), ("keep the initial box", res["keep_initial_box"])]:
+    refs = [*([(WARMUP, res[WARMUP])] if WARMUP in res else []), ("keep the initial box", res["keep_initial_box"])]
+    for name, v in [*V.items(), *refs]:
         label = name if name.startswith("keep") else f"`{name}`"
         lines.append(f"| {label} | " + " | ".join(f"{v['auc_by_occlusion'].get(lv, float('nan')):.1f}" for lv in LEVELS) + " |")
-    md = ROOT / "docs/ablations.md"
     text = md.read_text() if md.exists() else "<!-- tables:begin -->\n<!-- tables:end -->\n"
     begin, end = "<!-- tables:begin -->", "<!-- tables:end -->"
     head, rest = text.split(begin, 1)
     _, tail = rest.split(end, 1)
-    md.write_text(head + begin + "\n" + "\n".join(lines) + "\n" + end + tail)
+    return head + begin + "\n" + "\n".join(lines) + "\n" + end + tail
 
 
-def write_plot(rows, variants):
-    """Success curves (mean over sequences) per occlusion level, one panel each, as SVG."""
+def success_plot(rows, variants):
+    """Success curves (mean over sequences) per occlusion level, one panel each, as SVG text."""
     colours = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2"]
     pw, ph, m = 300, 220, 40
     width = len(LEVELS) * (pw + m) + m
@@ -322,8 +411,7 @@ def write_plot(rows, variants):
         out.append(f'<line x1="{m}" y1="{y}" x2="{m + 30}" y2="{y}" stroke="{colours[vi % 7]}" stroke-width="2"{dash}/>')
         out.append(f'<text x="{m + 36}" y="{y + 4}">{v}</text>')
     out.append("</svg>")
-    DOCS.mkdir(parents=True, exist_ok=True)
-    (DOCS / "success_by_occlusion.svg").write_text("\n".join(out) + "\n")
+    return "\n".join(out) + "\n"
 
 
 def main():
@@ -333,6 +421,8 @@ def main():
     ap.add_argument("--work", default="ablation-work", help="run: folder for data and run directories")
     ap.add_argument("--jobs", type=int, default=2, help="run: trainings / eval sequences at once")
     ap.add_argument("--threads", type=int, default=1, help="run: threads per training")
+    ap.add_argument("--check", action="store_true",
+                    help="rescore: compare with the committed files instead of writing them (exit 1 if they differ)")
     args = ap.parse_args()
     (run if args.command == "run" else rescore)(args)
 

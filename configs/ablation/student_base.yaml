@@ -1,7 +1,7 @@
 # The ablation study's student recipe (docs/ablations.md): a 2-block student (half the
 # teacher's 4, as the paper's 6 of 12) distilled from the teacher_mC variant, initialised
-# from the teacher's first 2 blocks and head, 768 steps of batch 16 on the teachers' data,
-# lr 3e-4 dropped 10x after epoch 2, ORR as the teacher (m_C, sigma 0.3). The
+# from the teacher's first 2 blocks and head, 1280 steps of batch 16 on the teachers' data,
+# lr 3e-4 dropped 10x after epoch 4, ORR as the teacher (m_C, sigma 0.3). The
 # distillation term is the ablated factor (study.json): none (KD 0), plain KD (RHO 0) or
 # AFKD (RHO 10).
 DATA:
@@ -40,9 +40,9 @@ TRAIN:
   BACKBONE_MULTIPLIER: 1.0
   DROP_PATH_RATE: 0.0
   BATCH_SIZE: 16
-  EPOCH: 3
+  EPOCH: 5
   LR: 0.0003
-  LR_DROP_EPOCH: 2
+  LR_DROP_EPOCH: 4
   GRAD_CLIP_NORM: 0.1
   NUM_WORKER: 1
   PRINT_INTERVAL: 32

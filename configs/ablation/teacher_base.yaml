@@ -1,8 +1,10 @@
 # The ablation study's teacher recipe (docs/ablations.md). Every teacher variant is this
 # file with one factor changed by `--set` (see study.json): the demo teacher's
 # architecture (4 blocks of width 128, 2 heads, 64/128 px crops, head 64 channels),
-# random initialisation from seed 42, 1536 steps of batch 16 on synthetic GOT-10k-layout
-# scenes of seed 1000 (never an evaluation seed), AdamW lr 5e-4 dropped 10x after epoch 5.
+# random initialisation from seed 42, 6144 steps of batch 16 (24 epochs of 4096 pairs) on
+# synthetic GOT-10k-layout scenes of seed 1000 (never an evaluation seed), AdamW lr 5e-4
+# dropped 10x after epoch 22. Epochs 1-18 are the shared warmup (study.json
+# `teacher_warmup`: this file without ORR), epochs 19-24 each variant's own.
 # ORR uses gamma 2e-4 at sigma 0.3; the operator is the ablated factor.
 DATA:
   MAX_SAMPLE_INTERVAL: 100
@@ -39,9 +41,9 @@ TRAIN:
   BACKBONE_MULTIPLIER: 1.0
   DROP_PATH_RATE: 0.0
   BATCH_SIZE: 16
-  EPOCH: 6
+  EPOCH: 24
   LR: 0.0005
-  LR_DROP_EPOCH: 5
+  LR_DROP_EPOCH: 22
   GRAD_CLIP_NORM: 0.1
   NUM_WORKER: 1
   PRINT_INTERVAL: 32
