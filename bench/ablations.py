@@ -91,7 +91,7 @@ def train_warmup(bin_, plan, work, env):
     that every teacher continues from, as the paper's teachers all start from the same
     pretrained backbone. Skipped when its run has finished; its final checkpoint is
     kept as `models/ablation/teacher_warmup.safetensors` and scored as a reference."""
-    w = plan.get("teacher_warmup")
+    w = plan.get(WARMUP)
     if w is None:
         return None
     run_dir = work / "runs" / WARMUP
