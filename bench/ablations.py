@@ -180,10 +180,16 @@ def run(args):
 # ---------------------------------------------------------------- statistics
 
 
-def references():
-    """The reference rows scored beside the variants: `keep_initial_box` always, the
-    shared warmup where its results exist."""
-    return ["keep_initial_box", *([WARMUP] if (RESULTS / WARMUP).is_dir() else [])]
+def reference_models():
+    """Models scored beside the variants without being one: the shared warmup, where
+    its results exist."""
+    return [WARMUP] if (RESULTS / WARMUP).is_dir() else []
+
+
+def by_occlusion(rows):
+    """Mean AUC per occlusion level present in `rows` of (sequence, scores, level)."""
+    return {lv: mean([x[1]["auc"] for x in rows if x[2] == lv]) for lv in LEVELS
+            if any(x[2] == lv for x in rows)}
 
 
 def scores(bin_, plan, set_name):
@@ -195,7 +201,7 @@ def scores(bin_, plan, set_name):
             lines = f.read_text().splitlines()
             (Path(tmp) / f.name).write_text("\n".join([lines[0]] * len(lines)) + "\n")
         cmd = [bin_, "analyze", "--anno", GT / set_name, "--json", "--results", f"{tmp}=keep_initial_box"]
-        scored = [*plan["variants"], *references()[1:]]
+        scored = [*plan["variants"], *reference_models()]
         for name in scored:
             cmd += ["--results", f"{RESULTS / name / set_name}={name}"]
         out = subprocess.run([str(c) for c in cmd], check=True, capture_output=True, text=True).stdout
@@ -208,7 +214,7 @@ def rescore(args):
     bin_ = ortrack_binary(args.ortrack)
     boot = plan["bootstrap"]
     variants = list(plan["variants"])
-    tracked = [*variants, *references()]
+    tracked = [*variants, "keep_initial_box", *reference_models()]
     groups = {"bench": [s for s, _ in eval_sets(plan) if s.startswith("bench_")],
               "heavy": [s for s, _ in eval_sets(plan) if s.startswith("heavy_")]}
     # Per group: per variant, the list of (sequence key, scores, occlusion level).
@@ -242,8 +248,7 @@ def rescore(args):
             "precision": mean(prec), "precision_ci95": bootstrap_ci(prec, boot["resamples"], rng),
             "auc_occluded": mean(occ), "auc_occluded_ci95": bootstrap_ci(occ, boot["resamples"], rng),
             "occluded_sequences": len(occ),
-            "auc_by_occlusion": {lv: mean([x[1]["auc"] for x in r if x[2] == lv]) for lv in LEVELS
-                                 if any(x[2] == lv for x in r)},
+            "auc_by_occlusion": by_occlusion(r),
         }
         if spec["kind"] == "student":
             entry["teacher"] = spec["teacher"]
@@ -262,8 +267,7 @@ def rescore(args):
         "auc": mean([x[1]["auc"] for x in kib]), "precision": mean([x[1]["precision"] for x in kib]),
         "auc_occluded": mean([x[1]["auc"] for x in kib if x[2] != "none"]),
         "auc_heavy": mean([x[1]["auc"] for x in kibh]) if kibh else None,
-        "auc_by_occlusion": {lv: mean([x[1]["auc"] for x in kib if x[2] == lv]) for lv in LEVELS
-                             if any(x[2] == lv for x in kib)},
+        "auc_by_occlusion": by_occlusion(kib),
     }
     if WARMUP in tracked:
         w, wh = table["bench"][WARMUP], table["heavy"][WARMUP]
@@ -276,8 +280,7 @@ def rescore(args):
             "precision": mean([x[1]["precision"] for x in w]),
             "auc_occluded": mean([x[1]["auc"] for x in w if x[2] != "none"]),
             "auc_heavy": mean([x[1]["auc"] for x in wh]) if wh else None,
-            "auc_by_occlusion": {lv: mean([x[1]["auc"] for x in w if x[2] == lv]) for lv in LEVELS
-                                 if any(x[2] == lv for x in w)},
+            "auc_by_occlusion": by_occlusion(w),
         }
     for a, b in plan["paired"]:
         entry = {}
@@ -306,7 +309,7 @@ def rescore(args):
         ROOT / "docs/ablations.md": tables_in(ROOT / "docs/ablations.md", res),
         DOCS / "success_by_occlusion.svg": success_plot(table["bench"], variants),
     }
-    if getattr(args, "check", False):
+    if args.check:
         stale = [p for p, text in outputs.items() if not p.exists() or p.read_text() != text]
         for p in stale:
             log(f"{p.relative_to(ROOT)}: differs from what the committed raw results give")
@@ -340,16 +343,11 @@ def tables_in(md, res):
         "| variant | what | AUC | 95% CI | Prec@20 | AUC, occluded seqs | AUC, heavy set |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for name, v in V.items():
+    warmup = [(WARMUP, res[WARMUP])] if WARMUP in res else []
+    for name, v in [*V.items(), *warmup]:
         lines.append(
             f"| `{name}` | {v['about']} | {v['auc']:.1f} | {fmt_ci(v['auc_ci95'])} | {v['precision']:.1f} | "
-            f"{v['auc_occluded']:.1f} | {v.get('auc_heavy', float('nan')):.1f} |"
-        )
-    if WARMUP in res:
-        w = res[WARMUP]
-        lines.append(
-            f"| `{WARMUP}` | {w['about']} | {w['auc']:.1f} | {fmt_ci(w['auc_ci95'])} | {w['precision']:.1f} | "
-            f"{w['auc_occluded']:.1f} | {w['auc_heavy']:.1f} |"
+            f"{v['auc_occluded']:.1f} | {float('nan') if v.get('auc_heavy') is None else v['auc_heavy']:.1f} |"
         )
     k = res["keep_initial_box"]
     lines.append(
@@ -369,8 +367,7 @@ def tables_in(md, res):
         )
     lines += ["", "AUC by the sequence's occlusion level (bench seeds; 24 sequences per level):", "",
               "| variant | " + " | ".join(LEVELS) + " |", "| --- |" + " --- |" * len(LEVELS)]
-    refs = [*([(WARMUP, res[WARMUP])] if WARMUP in res else []), ("keep the initial box", res["keep_initial_box"])]
-    for name, v in [*V.items(), *refs]:
+    for name, v in [*V.items(), *warmup, ("keep the initial box", res["keep_initial_box"])]:
         label = name if name.startswith("keep") else f"`{name}`"
         lines.append(f"| {label} | " + " | ".join(f"{v['auc_by_occlusion'].get(lv, float('nan')):.1f}" for lv in LEVELS) + " |")
     text = md.read_text() if md.exists() else "<!-- tables:begin -->\n<!-- tables:end -->\n"
