@@ -11,6 +11,14 @@
 //! Times are the benchmark thread's own CPU time (Linux `schedstat`; wall time
 //! elsewhere), so a busy shared machine does not inflate them.
 //!
+//! Then a real encoder's output: `tests/data/video/bench_high_640x360.mp4` (x264
+//! High profile, CRF 23, 3 B-frames, 48 frames of a synthetic UAV sequence; see
+//! that folder's README), CABAC and B-frames being heavier to decode than the
+//! writer's baseline clips. `ORTRACK_BENCH_VIDEOS=a.mp4,b.mov` adds one group per listed file (any
+//! video `ortrack track --video` reads: an x264 High-profile file, a drone's
+//! recording), timed the same way, so the speed on a user's own content can
+//! be measured beside the synthetic clips.
+//!
 //! `cargo bench -p ortrack --bench video_decode`
 
 use std::io::BufWriter;
@@ -86,6 +94,10 @@ fn clip(width: u32, height: u32) -> tempfile::NamedTempFile {
 }
 
 fn bench(c: &mut Criterion<CpuTime>) {
+    eprintln!(
+        "OpenH264 SIMD kernels (nasm found at build time): {}",
+        env!("ORTRACK_BUILD_NASM")
+    );
     for (w, h) in [(640u32, 360u32), (1280, 720)] {
         let file = clip(w, h);
         let mut g = c.benchmark_group(format!("video_{w}x{h}"));
@@ -126,6 +138,42 @@ fn bench(c: &mut Criterion<CpuTime>) {
         }
         g.finish();
     }
+    let committed = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/video/bench_high_640x360.mp4"
+    );
+    let listed = std::env::var("ORTRACK_BENCH_VIDEOS").unwrap_or_default();
+    let files = std::iter::once(committed).chain(listed.split(',').filter(|p| !p.is_empty()));
+    for path in files {
+        let frames = decode_all(path);
+        let name = std::path::Path::new(path)
+            .file_name()
+            .map_or_else(|| path.to_string(), |n| n.to_string_lossy().into_owned());
+        let mut g = c.benchmark_group(format!("video_file/{name}"));
+        g.sample_size(10)
+            .measurement_time(Duration::from_secs(5))
+            .warm_up_time(Duration::from_secs(1))
+            .throughput(Throughput::Elements(frames as u64));
+        g.bench_function("h264_decode+yuv_to_rgb (per clip)", |b| {
+            b.iter(|| assert_eq!(decode_all(path), frames))
+        });
+        g.finish();
+    }
+}
+
+/// Opens `path` and decodes every frame to RGB; the number of frames.
+fn decode_all(path: &str) -> usize {
+    let mut src = FrameSource::open(std::path::Path::new(path))
+        .unwrap_or_else(|e| panic!("ORTRACK_BENCH_VIDEOS: {path}: {e}"));
+    let mut n = 0;
+    while src
+        .next_frame()
+        .unwrap_or_else(|e| panic!("ORTRACK_BENCH_VIDEOS: {path}: {e}"))
+        .is_some()
+    {
+        n += 1;
+    }
+    n
 }
 
 criterion_group! {

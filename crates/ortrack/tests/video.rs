@@ -83,6 +83,12 @@ fn decode_all(name: &str) -> (Vec<u32>, Vec<Option<f64>>, Vec<FrameBuf>) {
 /// against FFmpeg's raw output). Every other frame of every file, the main
 /// profile B-frames included, is bit-exact, and an error in a non-reference
 /// frame does not propagate.
+/// Frames of `bench_high_640x360.mp4` whose planes differ from FFmpeg's: B-frames
+/// 29, 41, 42, 46 and P-frame 47 (which predicts from a B-pyramid reference), each
+/// in 5 to 31 of its 345,600 samples, all by one level (measured against FFmpeg's
+/// raw output; OpenH264's assembly and C++ paths give the same planes).
+const BENCH_CLIP_DEVIATIONS: [usize; 5] = [29, 41, 42, 46, 47];
+
 const KNOWN_DEVIATIONS: [(&str, usize); 2] = [("high_316x188.mp4", 9), ("high_bt709_full.mov", 5)];
 
 #[test]
@@ -126,6 +132,28 @@ fn h264_planes_are_bit_exact_with_ffmpeg() {
             (320, 192)
         };
         assert_eq!((frames[0].width(), frames[0].height()), (w, h), "{name}");
+    }
+}
+
+/// The benchmark's x264 High-profile clip (`bench_high_640x360.mp4`: 48 frames,
+/// 3 B-frames with pyramid, 8x8 transform, limited range): every frame's planes
+/// have FFmpeg's CRC except [`BENCH_CLIP_DEVIATIONS`].
+#[test]
+fn bench_clip_planes_match_ffmpeg() {
+    let (got, times, frames) = decode_all("bench_high_640x360.mp4");
+    let want = framecrcs("bench_high_640x360.framecrc");
+    assert_eq!((got.len(), want.len()), (48, 48), "frame count");
+    let differing: Vec<usize> = (0..48).filter(|&i| got[i] != want[i]).collect();
+    assert_eq!(
+        differing, BENCH_CLIP_DEVIATIONS,
+        "frames whose planes differ from FFmpeg's"
+    );
+    assert_eq!((frames[0].width(), frames[0].height()), (640, 360));
+    for (i, t) in times.iter().enumerate() {
+        assert!(
+            (t.unwrap() - i as f64 / 25.0).abs() < 1e-6,
+            "frame {i}: {t:?}"
+        );
     }
 }
 

@@ -95,6 +95,11 @@ pub(crate) fn gelu(isa: Isa, x: &mut [f32]) {
         // token's invariant).
         return unsafe { avx512::gelu(x) };
     }
+    #[cfg(target_arch = "x86_64")]
+    if isa.level() == IsaLevel::Avx2 {
+        // SAFETY: an Avx2 token exists only where the CPU has AVX2 and FMA.
+        return unsafe { avx2::gelu(x) };
+    }
     gelu_portable(isa, x)
 }
 
@@ -111,6 +116,12 @@ pub(crate) unsafe fn gelu_rows(isa: Isa, c: *mut f32, rows: usize, ld: usize, w:
         // vouches for the tile.
         return unsafe { avx512::gelu_rows(c, rows, ld, w) };
     }
+    #[cfg(target_arch = "x86_64")]
+    if isa.level() == IsaLevel::Avx2 {
+        // SAFETY: an Avx2 token exists only where the CPU has AVX2 and FMA; the
+        // caller vouches for the tile.
+        return unsafe { avx2::gelu_rows(c, rows, ld, w) };
+    }
     for i in 0..rows {
         // SAFETY: row `i` of the tile: `w` values at `c + i * ld`, valid and not
         // otherwise borrowed (the caller's contract).
@@ -125,6 +136,11 @@ pub(crate) fn softmax(isa: Isa, x: &mut [f32]) {
     if isa.level() == IsaLevel::Avx512 {
         // SAFETY: as in `gelu`.
         return unsafe { avx512::softmax(x) };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if isa.level() == IsaLevel::Avx2 {
+        // SAFETY: as in `gelu`.
+        return unsafe { avx2::softmax(x) };
     }
     softmax_portable(isa, x)
 }
@@ -227,6 +243,16 @@ multiversion! {
     }
 }
 
+/// Symmetric int8 quantisation of one row (see [`quantize_row_portable`]).
+pub(crate) fn quantize_row(isa: Isa, x: &[f32], q: &mut [u8], scale: &mut f32) {
+    #[cfg(target_arch = "x86_64")]
+    if matches!(isa.level(), IsaLevel::Avx2 | IsaLevel::Avx512) {
+        // SAFETY: an AVX2 or AVX-512 token exists only where the CPU has AVX2 and FMA.
+        return unsafe { avx2::quantize_row(x, q, scale) };
+    }
+    quantize_row_portable(isa, x, q, scale)
+}
+
 multiversion! {
     /// Symmetric int8 quantisation of one row (the int8 engine's activations),
     /// stored with zero point 128: `scale = max |x| / 127`,
@@ -234,7 +260,7 @@ multiversion! {
     /// `x.len()` (depth padding) 128, i.e. zero. An all-zero row gets scale 0; a row
     /// with a non-finite value gets a NaN scale (its products are NaN, as in fp32)
     /// and zero values.
-    pub(crate) fn quantize_row(x: &[f32], q: &mut [u8], scale: &mut f32) {
+    pub(crate) fn quantize_row_portable(x: &[f32], q: &mut [u8], scale: &mut f32) {
         let mut m = [0f32; LANES];
         let mut chunks = x.chunks_exact(LANES);
         for c in &mut chunks {
@@ -273,6 +299,74 @@ multiversion! {
             *o = ((y + MAGIC).to_bits().wrapping_sub(0x4B40_0000 - 128)) as u8;
         }
     }
+}
+
+/// Softmax of the attention scores `x` quantised for the product with V (see
+/// [`softmax_quantize_portable`] for the numbers).
+pub(crate) fn softmax_quantize(isa: Isa, x: &mut [f32], q: &mut [u8], scale: &mut f32) {
+    #[cfg(target_arch = "x86_64")]
+    if matches!(isa.level(), IsaLevel::Avx2 | IsaLevel::Avx512) {
+        // SAFETY: an AVX2 or AVX-512 token exists only where the CPU has AVX2 and FMA
+        // (the token's invariant).
+        return unsafe { avx2::softmax_quantize(x, q, scale) };
+    }
+    softmax_quantize_portable(isa, x, q, scale)
+}
+
+multiversion! {
+    /// Softmax of the attention scores `x` quantised for the product with V: the
+    /// unnormalised `e_j = exp(x_j - max)` (in `(0, 1]`) as unsigned bytes
+    /// `u_j = round(255 e_j)` into `q[..x.len()]`, and `scale = 1 / (255 sum_j e_j)`,
+    /// so `p_j ~ scale x u_j` (zero point 0: the largest probability gets all 255
+    /// levels). `x` is overwritten with the `e_j`. A row with a non-finite score gets
+    /// a NaN scale (its outputs are NaN, as in fp32) and zero bytes.
+    pub(crate) fn softmax_quantize_portable(x: &mut [f32], q: &mut [u8], scale: &mut f32) {
+        let mut m = [f32::NEG_INFINITY; LANES];
+        let mut chunks = x.chunks_exact(LANES);
+        for c in &mut chunks {
+            for i in 0..LANES {
+                m[i] = if c[i] > m[i] { c[i] } else { m[i] };
+            }
+        }
+        let mut mx = f32::NEG_INFINITY;
+        for &v in chunks.remainder().iter().chain(m.iter()) {
+            mx = if v > mx { v } else { mx };
+        }
+        let q = &mut q[..x.len()];
+        if lane_sum(x, |v| v * 0.0) != 0.0 || !mx.is_finite() {
+            q.fill(0);
+            *scale = f32::NAN;
+            return;
+        }
+        let sum = lane_sum_mut(x, |v| exp_approx(v - mx));
+        // 1.5 x 2^23 rounding, as in `quantize_row` (e <= 1, so 255 e <= 255).
+        const MAGIC: f32 = 12_582_912.0;
+        for (o, &e) in q.iter_mut().zip(x.iter()) {
+            *o = ((e * 255.0 + MAGIC).to_bits().wrapping_sub(0x4B40_0000)) as u8;
+        }
+        *scale = 1.0 / (255.0 * sum);
+    }
+}
+
+/// `x_i = f(x_i)` in place, returning `sum x_i`, with `LANES` accumulators.
+#[inline(always)]
+fn lane_sum_mut(x: &mut [f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut s = [0f32; LANES];
+    let mut chunks = x.chunks_exact_mut(LANES);
+    for c in &mut chunks {
+        for i in 0..LANES {
+            let e = f(c[i]);
+            c[i] = e;
+            s[i] += e;
+        }
+    }
+    let mut t = 0f32;
+    for v in chunks.into_remainder() {
+        let e = f(*v);
+        *v = e;
+        t += e;
+    }
+    t + s.iter().sum::<f32>()
 }
 
 /// `sum f(x_i)` with `LANES` independent accumulators (vectorisable).
@@ -453,6 +547,297 @@ mod avx512 {
     }
 }
 
+/// GELU, softmax and the quantising softmax with AVX2 + FMA intrinsics: the
+/// polynomials of [`erf_approx`] / [`exp_approx`] with fused multiply-adds (plain
+/// Rust never fuses), `rcp` + one Newton step for the rational erf's division, and
+/// the exponent bits built from the rounded `n` for exp's `2^n`. Tails (fewer than 8
+/// values) go through the scalar approximations.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    const NEAREST: i32 = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
+
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn splat(v: f32) -> __m256 {
+        _mm256_set1_ps(v)
+    }
+
+    /// `exp(x)` lane-wise (Cephes range reduction and polynomial, as `exp_approx`).
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn exp(x: __m256) -> __m256 {
+        let x = _mm256_min_ps(_mm256_max_ps(x, splat(-87.0)), splat(88.0));
+        let n = _mm256_round_ps::<NEAREST>(_mm256_mul_ps(x, splat(std::f32::consts::LOG2_E)));
+        let r = _mm256_fnmadd_ps(n, splat(0.693_359_4), x);
+        let r = _mm256_fnmadd_ps(n, splat(-2.121_944_4e-4), r);
+        let mut p = splat(1.987_569_1e-4);
+        for c in [
+            1.398_2e-3,
+            8.333_452e-3,
+            4.166_579_6e-2,
+            1.666_666_5e-1,
+            5e-1,
+        ] {
+            p = _mm256_fmadd_ps(p, r, splat(c));
+        }
+        let p = _mm256_fmadd_ps(p, _mm256_mul_ps(r, r), _mm256_add_ps(r, splat(1.0)));
+        // 2^n for n in [-126, 127] (x is clamped): the exponent field n + 127.
+        let e = _mm256_slli_epi32::<23>(_mm256_add_epi32(
+            _mm256_cvtps_epi32(n),
+            _mm256_set1_epi32(127),
+        ));
+        _mm256_mul_ps(p, _mm256_castsi256_ps(e))
+    }
+
+    /// `0.5 x (1 + erf(x / sqrt 2))` lane-wise (the rational erf of `erf_approx`).
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn gelu1(t: __m256) -> __m256 {
+        let x = _mm256_mul_ps(t, splat(std::f32::consts::FRAC_1_SQRT_2));
+        let x = _mm256_min_ps(_mm256_max_ps(x, splat(-4.0)), splat(4.0));
+        let x2 = _mm256_mul_ps(x, x);
+        let mut p = splat(-2.726_142_3e-10);
+        for c in [
+            2.770_681_4e-8,
+            -2.101_024e-6,
+            -5.692_506_4e-5,
+            -7.349_906_3e-4,
+            -2.954_600_1e-3,
+            -1.609_603_3e-2,
+        ] {
+            p = _mm256_fmadd_ps(p, x2, splat(c));
+        }
+        let p = _mm256_mul_ps(p, x);
+        let mut q = splat(-1.456_607_2e-5);
+        for c in [-2.133_740_6e-4, -1.682_827e-3, -7.373_329e-3, -1.426_474e-2] {
+            q = _mm256_fmadd_ps(q, x2, splat(c));
+        }
+        // 1/q: 12-bit estimate, one Newton step (r (2 - q r)) to ~2^-23 relative.
+        let r = _mm256_rcp_ps(q);
+        let r = _mm256_mul_ps(r, _mm256_fnmadd_ps(q, r, splat(2.0)));
+        let erf = _mm256_mul_ps(p, r);
+        let h = _mm256_mul_ps(t, splat(0.5));
+        _mm256_fmadd_ps(h, erf, h)
+    }
+
+    /// See [`super::gelu`].
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn gelu(x: &mut [f32]) {
+        let mut chunks = x.chunks_exact_mut(8);
+        for c in &mut chunks {
+            // SAFETY: `c` is 8 values.
+            unsafe { _mm256_storeu_ps(c.as_mut_ptr(), gelu1(_mm256_loadu_ps(c.as_ptr()))) };
+        }
+        for v in chunks.into_remainder() {
+            let t = *v;
+            *v = 0.5 * t * (1.0 + super::erf_approx(t * std::f32::consts::FRAC_1_SQRT_2));
+        }
+    }
+
+    /// See [`super::gelu_rows`].
+    ///
+    /// # Safety
+    /// As [`super::gelu_rows`].
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn gelu_rows(c: *mut f32, rows: usize, ld: usize, w: usize) {
+        for r in 0..rows {
+            // SAFETY: row r of the tile the caller vouches for.
+            gelu(unsafe { std::slice::from_raw_parts_mut(c.add(r * ld), w) });
+        }
+    }
+
+    /// Horizontal max of 8 lanes.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn hmax(v: __m256) -> f32 {
+        let m = _mm_max_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+        let m = _mm_max_ps(m, _mm_movehl_ps(m, m));
+        let m = _mm_max_ss(m, _mm_shuffle_ps::<1>(m, m));
+        _mm_cvtss_f32(m)
+    }
+
+    /// Horizontal sum of 8 lanes.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn hsum(v: __m256) -> f32 {
+        let s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+        let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+        let s = _mm_add_ss(s, _mm_shuffle_ps::<1>(s, s));
+        _mm_cvtss_f32(s)
+    }
+
+    /// `x = exp(x - max x)` in place; returns `(max, sum)` (`max` NaN-propagating
+    /// through the caller's finiteness check, not here).
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn exp_shifted(x: &mut [f32]) -> (f32, f32) {
+        let mut mv = splat(f32::NEG_INFINITY);
+        let mut chunks = x.chunks_exact(8);
+        for c in &mut chunks {
+            // SAFETY: `c` is 8 values.
+            mv = _mm256_max_ps(mv, unsafe { _mm256_loadu_ps(c.as_ptr()) });
+        }
+        let mut mx = hmax(mv);
+        for &v in chunks.remainder() {
+            mx = if v > mx { v } else { mx };
+        }
+        let m = splat(mx);
+        let mut sv = _mm256_setzero_ps();
+        let mut chunks = x.chunks_exact_mut(8);
+        for c in &mut chunks {
+            // SAFETY: `c` is 8 values.
+            unsafe {
+                let e = exp(_mm256_sub_ps(_mm256_loadu_ps(c.as_ptr()), m));
+                _mm256_storeu_ps(c.as_mut_ptr(), e);
+                sv = _mm256_add_ps(sv, e);
+            }
+        }
+        let mut sum = hsum(sv);
+        for v in chunks.into_remainder() {
+            let e = super::exp_approx(*v - mx);
+            *v = e;
+            sum += e;
+        }
+        (mx, sum)
+    }
+
+    /// See [`super::softmax`].
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn softmax(x: &mut [f32]) {
+        let (_, sum) = exp_shifted(x);
+        let inv = 1.0 / sum;
+        let iv = splat(inv);
+        let mut chunks = x.chunks_exact_mut(8);
+        for c in &mut chunks {
+            // SAFETY: `c` is 8 values.
+            unsafe {
+                _mm256_storeu_ps(
+                    c.as_mut_ptr(),
+                    _mm256_mul_ps(_mm256_loadu_ps(c.as_ptr()), iv),
+                )
+            };
+        }
+        for v in chunks.into_remainder() {
+            *v *= inv;
+        }
+    }
+
+    /// See [`super::quantize_row_portable`]: the same bytes (`cvtps2dq` rounds to
+    /// nearest even, as the portable code's 1.5 x 2^23 addition does), in one pass
+    /// for the maximum and the finiteness check and one for the bytes.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn quantize_row(x: &[f32], q: &mut [u8], scale: &mut f32) {
+        let abs = _mm256_castsi256_ps(_mm256_set1_epi32(0x7FFF_FFFF));
+        let (mut mv, mut z) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+        let mut chunks = x.chunks_exact(8);
+        for c in &mut chunks {
+            // SAFETY: `c` is 8 values.
+            let v = unsafe { _mm256_loadu_ps(c.as_ptr()) };
+            mv = _mm256_max_ps(mv, _mm256_and_ps(v, abs));
+            // x * 0 is NaN exactly for the non-finite values (which max drops).
+            z = _mm256_add_ps(z, _mm256_mul_ps(v, _mm256_setzero_ps()));
+        }
+        let (mut amax, mut zr) = (hmax(mv), hsum(z));
+        for &v in chunks.remainder() {
+            let a = v.abs();
+            amax = if a > amax { a } else { amax };
+            zr += v * 0.0;
+        }
+        q.fill(128);
+        if zr != 0.0 {
+            *scale = f32::NAN;
+            return;
+        }
+        if amax == 0.0 {
+            *scale = 0.0;
+            return;
+        }
+        *scale = amax / 127.0;
+        let inv = 127.0 / amax;
+        let (iv, lo, hi) = (splat(inv), splat(-127.0), splat(127.0));
+        let bias = _mm256_set1_epi8(-128);
+        let mut xc = x.chunks_exact(32);
+        let mut qc = q.chunks_exact_mut(32);
+        for (c, o) in (&mut xc).zip(&mut qc) {
+            // SAFETY: `c` is 32 values and `o` 32 bytes.
+            unsafe {
+                let p = c.as_ptr();
+                let r = |i: usize| {
+                    let y = _mm256_mul_ps(_mm256_loadu_ps(p.add(i)), iv);
+                    _mm256_cvtps_epi32(_mm256_min_ps(_mm256_max_ps(y, lo), hi))
+                };
+                // In [-127, 127]: the saturating packs are exact; the permutation undoes
+                // their 128-bit interleave; adding -128 as bytes is adding 128 mod 256.
+                let ab = _mm256_packs_epi32(r(0), r(8));
+                let cd = _mm256_packs_epi32(r(16), r(24));
+                let bytes = _mm256_packs_epi16(ab, cd);
+                let bytes =
+                    _mm256_permutevar8x32_epi32(bytes, _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7));
+                _mm256_storeu_si256(o.as_mut_ptr() as *mut __m256i, _mm256_add_epi8(bytes, bias));
+            }
+        }
+        const MAGIC: f32 = 12_582_912.0;
+        for (o, &v) in qc.into_remainder().iter_mut().zip(xc.remainder()) {
+            let y = (v * inv).clamp(-127.0, 127.0);
+            *o = ((y + MAGIC).to_bits().wrapping_sub(0x4B40_0000 - 128)) as u8;
+        }
+    }
+
+    /// See [`super::softmax_quantize_portable`]: the same numbers, the bytes rounded
+    /// to nearest even by `cvtps2dq` (the MXCSR default) as the portable code does.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn softmax_quantize(x: &mut [f32], q: &mut [u8], scale: &mut f32) {
+        let q = &mut q[..x.len()];
+        // A non-finite score anywhere (x * 0 is NaN exactly for those) makes the row's
+        // scale NaN, as in the portable code.
+        let mut z = _mm256_setzero_ps();
+        let mut chunks = x.chunks_exact(8);
+        for c in &mut chunks {
+            // SAFETY: `c` is 8 values.
+            z = _mm256_add_ps(
+                z,
+                _mm256_mul_ps(unsafe { _mm256_loadu_ps(c.as_ptr()) }, _mm256_setzero_ps()),
+            );
+        }
+        let zr: f32 = chunks.remainder().iter().map(|v| v * 0.0).sum();
+        if hsum(z) + zr != 0.0 {
+            q.fill(0);
+            *scale = f32::NAN;
+            return;
+        }
+        let (_, sum) = exp_shifted(x);
+        let k = splat(255.0);
+        let mut xc = x.chunks_exact(32);
+        let mut qc = q.chunks_exact_mut(32);
+        for (c, o) in (&mut xc).zip(&mut qc) {
+            // SAFETY: `c` is 32 values and `o` 32 bytes.
+            unsafe {
+                let p = c.as_ptr();
+                let a = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(p), k));
+                let b = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(p.add(8)), k));
+                let cc = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(p.add(16)), k));
+                let d = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(p.add(24)), k));
+                // Values are in [0, 255]: the saturating packs are exact; the two packs
+                // interleave 128-bit halves, which the permutation undoes.
+                let ab = _mm256_packus_epi32(a, b);
+                let cd = _mm256_packus_epi32(cc, d);
+                let bytes = _mm256_packus_epi16(ab, cd);
+                let bytes =
+                    _mm256_permutevar8x32_epi32(bytes, _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7));
+                _mm256_storeu_si256(o.as_mut_ptr() as *mut __m256i, bytes);
+            }
+        }
+        const MAGIC: f32 = 12_582_912.0;
+        for (o, &e) in qc.into_remainder().iter_mut().zip(xc.remainder()) {
+            *o = ((e * 255.0 + MAGIC).to_bits().wrapping_sub(0x4B40_0000)) as u8;
+        }
+        *scale = 1.0 / (255.0 * sum);
+    }
+}
+
 /// Exact GELU in f64 (reference for tests).
 #[cfg(test)]
 pub(crate) fn gelu_ref(x: f64) -> f64 {
@@ -506,10 +891,51 @@ mod tests {
                     "{isa} softmax {a} vs {want}"
                 );
             }
+            // The quantising softmax: scale x byte within half a level (1 / 510 of the
+            // largest probability) of the probability, plus the exp error.
+            let (mut e, mut q, mut sc) = (x.to_vec(), vec![7u8; x.len() + 3], 0f32);
+            softmax_quantize(isa, &mut e, &mut q, &mut sc);
+            let pmax = 1.0 / z;
+            for (i, &v) in xd.iter().enumerate() {
+                let want = (v - mx).exp() / z;
+                let got = sc as f64 * q[i] as f64;
+                assert!(
+                    (got - want).abs() <= pmax * (0.5 / 255.0 + 1e-6),
+                    "{isa} softmax_quantize {got} vs {want}"
+                );
+            }
+            assert_eq!(
+                &q[x.len()..],
+                &[7, 7, 7],
+                "{isa}: bytes past the row untouched"
+            );
+            assert!(q.contains(&255), "{isa}: the largest probability is 255");
         }
     }
 
     /// Rows of the attention's length (320) over the whole range the kernels clamp.
+    #[test]
+    fn quantize_row_gives_the_same_bytes_on_every_isa() {
+        for n in [5usize, 37, 64, 333] {
+            // Values on half-level ties too (multiples of 0.5 / 127 of the maximum).
+            let x: Vec<f32> = (0..n)
+                .map(|i| match i % 3 {
+                    0 => (i as f32 * 0.618).fract() * 8.0 - 4.0,
+                    1 => (i % 254) as f32 * 0.5 / 127.0 * 4.0 - 2.0,
+                    _ => -((i as f32 * 0.377).fract()) * 3.0,
+                })
+                .chain([4.0])
+                .collect();
+            let mut want = (vec![0u8; n + 4], 0f32);
+            quantize_row_portable(Isa::scalar(), &x, &mut want.0, &mut want.1);
+            for isa in Isa::all_supported() {
+                let mut got = (vec![0u8; n + 4], 0f32);
+                quantize_row(isa, &x, &mut got.0, &mut got.1);
+                assert_eq!(got, want, "{isa}, {n} values");
+            }
+        }
+    }
+
     #[test]
     fn gelu_and_softmax_match_f64_on_long_rows_on_every_isa() {
         for n in [320usize, 333, 5] {

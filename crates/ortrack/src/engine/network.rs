@@ -131,11 +131,28 @@ impl Linear {
 }
 
 /// The int8 network's quantised activations: the inputs of qkv / fc1 (LayerNorm
-/// outputs), of proj (attention outputs) and of fc2 (GELU / SwiGLU outputs).
+/// outputs), of proj (attention outputs) and of fc2 (GELU / SwiGLU outputs), and
+/// attention's operands.
 struct QuantBuffers {
     h: QRows,
     attn: QRows,
     mlp: QRows,
+    att: QuantAttention,
+}
+
+/// Attention in int8, per head: `softmax(Q K^T) V` with Q per query and K per key
+/// (8 / 7 bits, the scores' scales are `s_q[i] s_k[j]`), the probabilities per query
+/// row as unsigned bytes (zero point 0, the row's largest probability at 255) and V
+/// per channel (7 bits); the softmax itself in fp32.
+struct QuantAttention {
+    /// Queries, row `h * T + r` for head `h`, token `r` (depth = head dim).
+    q: QRows,
+    /// Per head: K^T (`hd x T`, per key), packed per frame.
+    k: Vec<PackedQ>,
+    /// Per head: V (`T x hd`, per channel), packed per frame, zero point 0.
+    v: Vec<PackedQ>,
+    /// Per worker thread: one `QUERY_BLOCK x T` block of quantised probabilities.
+    p: Vec<QRows>,
 }
 
 struct OutConv {
@@ -572,6 +589,16 @@ impl FastNetwork {
                 h: QRows::zeros(t, d),
                 attn: QRows::zeros(t, d),
                 mlp: QRows::zeros(t, hid),
+                att: QuantAttention {
+                    q: QRows::zeros(cfg.num_heads * t, hd),
+                    k: (0..cfg.num_heads)
+                        .map(|_| PackedQ::zeros(hd, t, 128))
+                        .collect(),
+                    v: (0..cfg.num_heads)
+                        .map(|_| PackedQ::zeros(t, hd, 0))
+                        .collect(),
+                    p: (0..threads).map(|_| QRows::zeros(QUERY_BLOCK, t)).collect(),
+                },
             }),
             head1: vec![0.0; s * 3 * widths[0]],
             head2: vec![0.0; 3 * s * widths[1]],
@@ -700,9 +727,9 @@ impl FastNetwork {
             head3,
             head4,
         } = &mut self.b;
-        let (mut hq, mut aq, mut mq) = match q {
-            Some(QuantBuffers { h, attn, mlp }) => (Some(h), Some(attn), Some(mlp)),
-            None => (None, None, None),
+        let (mut hq, mut aq, mut mq, mut attq) = match q {
+            Some(QuantBuffers { h, attn, mlp, att }) => (Some(h), Some(attn), Some(mlp), Some(att)),
+            None => (None, None, None, None),
         };
         let times = &mut self.times;
         let mut clock = Instant::now();
@@ -792,7 +819,9 @@ impl FastNetwork {
             lap(times, &mut stage);
 
             // attention: pack K^T and V per head, then per (head, query block).
-            {
+            if let Some(att) = attq.as_deref_mut() {
+                attention_int8(isa, &qg, nt, att, qkv, attn, scores, (t, d, heads, hd), r0);
+            } else {
                 let qkv_r: &[f32] = qkv;
                 let ktp = kt.as_mut_ptr() as usize;
                 let vp = v.as_mut_ptr() as usize;
@@ -1017,6 +1046,100 @@ impl FastNetwork {
         lap(times, &mut stage);
         debug_assert_eq!(stage, times.len());
     }
+}
+
+/// Attention of one block in int8 (see [`QuantAttention`]): `attn[r0..t]` =
+/// `softmax(q k^T) v` per head from the `[T, 3D]` `qkv` rows (the attention scale is
+/// already in q). `dims` = `(T, D, heads, head dim)`; `scores` holds one
+/// `QUERY_BLOCK x T` block per worker thread.
+#[allow(clippy::too_many_arguments)]
+fn attention_int8(
+    isa: Isa,
+    qg: &QGemm,
+    nt: &Workers,
+    att: &mut QuantAttention,
+    qkv: &[f32],
+    attn: &mut [f32],
+    scores: &mut [f32],
+    (t, d, heads, hd): (usize, usize, usize, usize),
+    r0: usize,
+) {
+    assert!(qkv.len() >= t * 3 * d && attn.len() >= t * d);
+    assert!(scores.len() >= nt.threads() * QUERY_BLOCK * t);
+    assert!(att.k.len() == heads && att.v.len() == heads && att.p.len() >= nt.threads());
+    // Quantise the queries (rows r0..t) and pack K^T and V, per head: three task
+    // kinds per head.
+    {
+        let qw = att.q.writer();
+        let kp = att.k.as_mut_ptr() as usize;
+        let vp = att.v.as_mut_ptr() as usize;
+        nt.run(3 * heads, |i, _| {
+            let hh = i / 3;
+            match i % 3 {
+                0 => {
+                    for r in r0..t {
+                        let src = &qkv[r * 3 * d + hh * hd..r * 3 * d + (hh + 1) * hd];
+                        // SAFETY: this task alone writes head hh's query rows.
+                        unsafe { qw.quantize_row(isa, hh * t + r, src) };
+                    }
+                }
+                1 => {
+                    // SAFETY: task i alone touches k[hh] (i % 3 == 1); the vector holds
+                    // `heads` operands (asserted).
+                    let k = unsafe { &mut *(kp as *mut PackedQ).add(hh) };
+                    k.refill(isa, &qkv[d + hh * hd..], 1, 3 * d);
+                }
+                _ => {
+                    // SAFETY: task i alone touches v[hh] (i % 3 == 2); the vector holds
+                    // `heads` operands (asserted).
+                    let v = unsafe { &mut *(vp as *mut PackedQ).add(hh) };
+                    v.refill(isa, &qkv[2 * d + hh * hd..], 3 * d, 1);
+                }
+            }
+        });
+    }
+    let rows = t - r0;
+    let qb = rows.div_ceil(QUERY_BLOCK);
+    let (q, k, v) = (&att.q, &att.k[..], &att.v[..]);
+    let pp = att.p.as_mut_ptr() as usize;
+    let sp = SendPtr(scores.as_mut_ptr());
+    let ap = SendPtr(attn.as_mut_ptr());
+    nt.run(heads * qb, |task, worker| {
+        let (hh, qi) = (task / qb, task % qb);
+        let r = r0 + qi * QUERY_BLOCK;
+        let m = QUERY_BLOCK.min(t - r);
+        // SAFETY: one score block and one probability block per worker thread (the
+        // buffers hold one per thread, asserted), and a worker runs one task at a time.
+        let (s, p) = unsafe {
+            (
+                std::slice::from_raw_parts_mut(sp.get().add(worker * QUERY_BLOCK * t), m * t),
+                &mut *(pp as *mut QRows).add(worker),
+            )
+        };
+        let mm = QMatMul {
+            m,
+            a: q.rows_from(hh * t + r),
+            b: &k[hh],
+            ldc: t,
+            accumulate: false,
+            act: Activation::None,
+        };
+        qg.run(&mm, s);
+        for (i, row) in s.chunks_exact_mut(t).enumerate() {
+            p.softmax_row(isa, i, row);
+        }
+        let mm = QMatMul {
+            m,
+            a: p.rows_from(0),
+            b: &v[hh],
+            ldc: d,
+            accumulate: false,
+            act: Activation::None,
+        };
+        // SAFETY: task (hh, qi) alone writes rows r..r+m, columns hh*hd..(hh+1)*hd of
+        // the `[T, D]` output (asserted to hold T rows).
+        unsafe { qg.run_ptr(&mm, ap.get().add(r * d + hh * hd)) };
+    });
 }
 
 /// The `after` step of a row-split GEMM: LayerNorm `(gamma, beta)` of the finished

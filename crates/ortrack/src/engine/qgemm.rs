@@ -69,6 +69,47 @@ pub(crate) const MAX_DEPTH: usize = 1 << 17;
 /// The activations' zero point: `u = q + 128`.
 const ZERO_POINT: i32 = 128;
 
+/// `round(y)` (ties to even) clamped to `[-WMAX, WMAX]`, as a byte. Adding 1.5 x 2^23
+/// rounds in the FPU's mode and leaves the integer in the low mantissa bits, so this
+/// vectorises where `round_ties_even` and a saturating cast do not.
+#[inline(always)]
+fn quantize_weight(y: f32) -> i8 {
+    const MAGIC: f32 = 12_582_912.0;
+    let y = y.clamp(-WMAX, WMAX);
+    ((y + MAGIC).to_bits() as i32 - 0x4B40_0000) as i8
+}
+
+/// `max |x_i|`, or NaN if any `x_i` is not finite (the column's scale is then NaN
+/// either way), with 8 independent lanes (vectorisable).
+#[inline(always)]
+fn abs_max(x: &[f32]) -> f32 {
+    let (mut m, mut z) = ([0f32; 8], [0f32; 8]);
+    let mut chunks = x.chunks_exact(8);
+    for c in &mut chunks {
+        for i in 0..8 {
+            let a = c[i].abs();
+            m[i] = if a > m[i] { a } else { m[i] };
+            // x * 0 is NaN exactly for the non-finite values (NaN compares false above).
+            z[i] += c[i] * 0.0;
+        }
+    }
+    let (mut r, mut zs) = (0f32, 0f32);
+    for &v in chunks.remainder() {
+        let a = v.abs();
+        r = if a > r { a } else { r };
+        zs += v * 0.0;
+    }
+    for i in 0..8 {
+        r = if m[i] > r { m[i] } else { r };
+        zs += z[i];
+    }
+    if zs == 0.0 {
+        r
+    } else {
+        f32::NAN
+    }
+}
+
 /// Depth rounded up to a whole number of quads.
 pub(crate) fn padded_depth(k: usize) -> usize {
     k.div_ceil(4) * 4
@@ -77,10 +118,13 @@ pub(crate) fn padded_depth(k: usize) -> usize {
 /// A right-hand operand (`K x N`) quantised per output column, in the panel layout.
 #[derive(Debug, Clone)]
 pub(crate) struct PackedQ {
+    k: usize,
     kp: usize,
     n: usize,
+    /// The zero point of the left-hand rows this operand multiplies (128 or 0).
+    a_zero_point: i32,
     data: Vec<i8>,
-    /// `128 x sum_k q[k][j]` per column (the zero point's share of `acc`).
+    /// `a_zero_point x sum_k q[k][j]` per column (the zero point's share of `acc`).
     corr: Vec<i32>,
     /// `s_w` per column, zero past `n` (padded to whole panels).
     scale: Vec<f32>,
@@ -99,58 +143,189 @@ impl PackedQ {
         cs: usize,
         bias: Option<&[f32]>,
     ) -> Self {
+        let mut b = Self::zeros(k, n, ZERO_POINT);
+        b.refill(Isa::scalar(), src, rs, cs);
+        if let Some(bias) = bias {
+            assert_eq!(bias.len(), n, "bias length");
+            b.bias[..n].copy_from_slice(bias);
+        }
+        b
+    }
+
+    /// An all-zero `k x n` operand (no bias) for a left-hand operand whose zero point
+    /// is `a_zero_point` (128 for [`QRows::quantize_row`] rows, 0 for the unsigned
+    /// rows of [`QRows::softmax_row`]), to be filled per frame by
+    /// [`PackedQ::refill`] without allocating.
+    pub(crate) fn zeros(k: usize, n: usize, a_zero_point: i32) -> Self {
         assert!(
             k <= MAX_DEPTH,
             "depth {k} > {MAX_DEPTH}: int32 could overflow"
         );
-        if k > 0 && n > 0 {
-            let last = (k - 1)
-                .checked_mul(rs)
-                .zip((n - 1).checked_mul(cs))
-                .and_then(|(a, b)| a.checked_add(b));
-            assert!(
-                last.is_some_and(|l| l < src.len()),
-                "quantised pack source too short"
-            );
-        }
+        assert!(
+            a_zero_point == 0 || a_zero_point == ZERO_POINT,
+            "zero point {a_zero_point}"
+        );
         let kp = padded_depth(k);
         let panels = n.div_ceil(QNR);
-        let mut scale = vec![0f32; panels * QNR];
-        let mut corr = vec![0i32; panels * QNR];
-        let mut data = vec![0i8; panels * kp * QNR];
-        for j in 0..n {
-            let amax = (0..k).fold(0f32, |m, kk| m.max(src[kk * rs + j * cs].abs()));
-            if amax == 0.0 || !amax.is_finite() {
-                // An all-zero column; a non-finite weight poisons the column's output
-                // (NaN scale), as it would in fp32.
-                scale[j] = if amax == 0.0 { 0.0 } else { f32::NAN };
-                continue;
-            }
-            scale[j] = amax / WMAX;
-            let inv = WMAX / amax;
-            let (p, jj) = (j / QNR, j % QNR);
-            let mut sum = 0i32;
-            for kk in 0..k {
-                let q = (src[kk * rs + j * cs] * inv)
-                    .round_ties_even()
-                    .clamp(-WMAX, WMAX) as i8;
-                data[(p * kp / 4 + kk / 4) * 4 * QNR + jj * 4 + kk % 4] = q;
-                sum += q as i32;
-            }
-            corr[j] = ZERO_POINT * sum;
-        }
-        let mut b = vec![0f32; panels * QNR];
-        if let Some(bias) = bias {
-            assert_eq!(bias.len(), n, "bias length");
-            b[..n].copy_from_slice(bias);
-        }
         Self {
+            k,
             kp,
             n,
-            data,
-            corr,
-            scale,
-            bias: b,
+            a_zero_point,
+            data: vec![0i8; panels * kp * QNR],
+            corr: vec![0i32; panels * QNR],
+            scale: vec![0f32; panels * QNR],
+            bias: vec![0f32; panels * QNR],
+        }
+    }
+
+    /// Quantises `B[kk][j] = src[kk * rs + j * cs]` (this operand's `k x n`) in place,
+    /// per column, keeping the bias: the per-frame right-hand operands of int8
+    /// attention (K^T and V).
+    pub(crate) fn refill(&mut self, isa: Isa, src: &[f32], rs: usize, cs: usize) {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        fn avx2(b: &mut PackedQ, src: &[f32], rs: usize, cs: usize) {
+            b.refill_body(src, rs, cs)
+        }
+        match isa.level() {
+            // SAFETY: an AVX2 or AVX-512 token exists only where the CPU has AVX2 and
+            // FMA (the token's invariant); the body is safe code.
+            #[cfg(target_arch = "x86_64")]
+            IsaLevel::Avx2 | IsaLevel::Avx512 => unsafe { avx2(self, src, rs, cs) },
+            _ => self.refill_body(src, rs, cs),
+        }
+    }
+
+    #[inline(always)]
+    fn refill_body(&mut self, src: &[f32], rs: usize, cs: usize) {
+        let (k, n, kp) = (self.k, self.n, self.kp);
+        if k == 0 || n == 0 {
+            return;
+        }
+        let last = (k - 1)
+            .checked_mul(rs)
+            .zip((n - 1).checked_mul(cs))
+            .and_then(|(a, b)| a.checked_add(b));
+        assert!(
+            last.is_some_and(|l| l < src.len()),
+            "quantised pack source too short"
+        );
+        let at = |kk: usize, j: usize| (j / QNR * kp / 4 + kk / 4) * 4 * QNR + j % QNR * 4 + kk % 4;
+        // Per-column scales (the column maxima, walked row by row when rows are
+        // contiguous so the loads are).
+        if cs == 1 {
+            self.scale[..n].fill(0.0);
+            for kk in 0..k {
+                for (m, v) in self.scale[..n].iter_mut().zip(&src[kk * rs..kk * rs + n]) {
+                    // NaN-propagating max: a NaN anywhere makes the column's scale NaN.
+                    let a = v.abs();
+                    *m = if a > *m || a.is_nan() { a } else { *m };
+                }
+            }
+        } else if rs == 1 {
+            for j in 0..n {
+                self.scale[j] = abs_max(&src[j * cs..j * cs + k]);
+            }
+        } else {
+            for j in 0..n {
+                self.scale[j] = (0..k).fold(0f32, |m, kk| {
+                    let a = src[kk * rs + j * cs].abs();
+                    if a > m || a.is_nan() {
+                        a
+                    } else {
+                        m
+                    }
+                });
+            }
+        }
+        // An all-zero or non-finite column gets inverse scale 0 (then zero weights, and
+        // scale 0 or NaN, which poisons the column's output as a NaN weight does in fp32).
+        let inv_of = |amax: f32| {
+            if amax > 0.0 && amax.is_finite() {
+                WMAX / amax
+            } else {
+                0.0
+            }
+        };
+        // Sums of the quantised columns accumulate in `corr` and are scaled at the end.
+        self.corr[..n].fill(0);
+        const CHUNK: usize = 64;
+        if cs == 1 {
+            // Rows contiguous (V): quantise 4 rows of up to CHUNK columns into
+            // contiguous scratch (vectorisable), then interleave them into the quads.
+            let mut inv = [0f32; CHUNK];
+            let mut t = [[0i8; CHUNK]; 4];
+            for j0 in (0..n).step_by(CHUNK) {
+                let w = CHUNK.min(n - j0);
+                for (i, &a) in inv[..w].iter_mut().zip(&self.scale[j0..j0 + w]) {
+                    *i = inv_of(a);
+                }
+                for k0 in (0..k).step_by(4) {
+                    for (r, tr) in t.iter_mut().enumerate() {
+                        let kk = k0 + r;
+                        if kk < k {
+                            let row = &src[kk * rs + j0..kk * rs + j0 + w];
+                            for ((o, &v), &i) in tr[..w].iter_mut().zip(row).zip(&inv[..w]) {
+                                *o = quantize_weight(v * i);
+                            }
+                        } else {
+                            tr[..w].fill(0);
+                        }
+                    }
+                    let [t0, t1, t2, t3] = &t;
+                    for (jj, (((&a, &b), &c), &e)) in
+                        t0.iter().zip(t1).zip(t2).zip(t3).take(w).enumerate()
+                    {
+                        let base = at(k0, j0 + jj);
+                        self.data[base..base + 4].copy_from_slice(&[a, b, c, e]);
+                        self.corr[j0 + jj] += a as i32 + b as i32 + c as i32 + e as i32;
+                    }
+                }
+            }
+        } else if rs == 1 {
+            // Columns contiguous (K^T, PyTorch Linear weights): quantise CHUNK values of
+            // a column into scratch, then copy its quads into place.
+            let mut t = [0i8; CHUNK];
+            for j in 0..n {
+                let inv = inv_of(self.scale[j]);
+                for k0 in (0..k).step_by(CHUNK) {
+                    let len = CHUNK.min(k - k0);
+                    let col = &src[j * cs + k0..j * cs + k0 + len];
+                    for (o, &v) in t[..len].iter_mut().zip(col) {
+                        *o = quantize_weight(v * inv);
+                    }
+                    t[len..].fill(0);
+                    self.corr[j] += t[..len].iter().map(|&v| v as i32).sum::<i32>();
+                    for (qq, quad) in t[..padded_depth(len)].chunks_exact(4).enumerate() {
+                        let base = at(k0 + 4 * qq, j);
+                        self.data[base..base + 4].copy_from_slice(quad);
+                    }
+                }
+            }
+        } else {
+            for j in 0..n {
+                let inv = inv_of(self.scale[j]);
+                for kk in 0..k {
+                    let q = quantize_weight(src[kk * rs + j * cs] * inv);
+                    self.data[at(kk, j)] = q;
+                    self.corr[j] += q as i32;
+                }
+            }
+        }
+        for j in 0..n {
+            let amax = self.scale[j];
+            if !amax.is_finite() {
+                // Whatever the rounding made of NaN x 0: zero weights.
+                (0..k).for_each(|kk| self.data[at(kk, j)] = 0);
+                self.corr[j] = 0;
+            }
+            self.scale[j] = if amax.is_finite() {
+                amax / WMAX
+            } else {
+                f32::NAN
+            };
+            self.corr[j] *= self.a_zero_point;
         }
     }
 
@@ -252,6 +427,20 @@ impl QRows {
         kernels::quantize_row(
             isa,
             &src[..self.k],
+            &mut self.data[r * kp..(r + 1) * kp],
+            &mut self.scale[r],
+        );
+    }
+
+    /// Softmax of the scores `src` into row `r` as unsigned bytes with zero point 0
+    /// (`kernels::softmax_quantize`; `src` is overwritten with the unnormalised
+    /// exponentials): the left-hand operand of the product with a [`PackedQ`] made
+    /// with zero point 0.
+    pub(crate) fn softmax_row(&mut self, isa: Isa, r: usize, src: &mut [f32]) {
+        let kp = self.kp;
+        kernels::softmax_quantize(
+            isa,
+            &mut src[..self.k],
             &mut self.data[r * kp..(r + 1) * kp],
             &mut self.scale[r],
         );
@@ -542,7 +731,6 @@ impl QGemm {
     }
 
     /// `C = ...` on one thread.
-    #[cfg(test)]
     pub(crate) fn run(&self, mm: &QMatMul<'_>, c: &mut [f32]) {
         self.check(mm, c.len());
         // SAFETY: bounds checked above; the whole output is ours.
