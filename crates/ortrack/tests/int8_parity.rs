@@ -4,20 +4,21 @@
 //!
 //! Tolerances. The fixture checkpoints are random, untrained networks (fixtures
 //! README section 1), which amplify small perturbations far more than trained ones:
-//! int8 moves their maps by up to ~0.16 where it moves the bundled (trained) demo
-//! model's score map by 8e-3. Each int8 product quantises its input per token to 8
+//! int8 moves their maps by up to ~0.14 where it moves the bundled (trained) demo
+//! model's score map by 9e-3. Each int8 product quantises its input per token to 8
 //! bits and its weights per output channel to 7 bits (`engine::qgemm`), about 1%
 //! relative error per layer on these random weights, which the residual stream
-//! carries through the blocks; the head's Winograd GEMMs add their own. The limits
+//! carries through the blocks; attention's `P V` (probabilities as unsigned bytes, V
+//! per channel in 7 bits) and the head's Winograd GEMMs add their own. The limits
 //! are the measured maxima over the four fixture models, every ISA and both thread
 //! counts, with 1.5x room:
-//! - score map `SCORE_TOL` (measured 0.160), size map `SIZE_TOL` (0.064), offset
-//!   map `OFFSET_TOL` (0.479 cells);
+//! - score map `SCORE_TOL` (measured 0.135), size map `SIZE_TOL` (0.048), offset
+//!   map `OFFSET_TOL` (0.565 cells);
 //! - the score peak: the same cell, or one whose fp32 score is within `SCORE_TOL` of
-//!   the fp32 peak's (ORTrack-DeiT on the portable kernels picks such a near-tie);
+//!   the fp32 peak's (a near-tie can flip);
 //! - the box decoded at the peak, when the cell is the same: `BOX_TOL` (normalised
-//!   coordinates; measured 0.022, 5.6 px of a 256 px crop);
-//! - the trained demo model's score map: `DEMO_TOL` (measured 8.0e-3).
+//!   coordinates; measured 0.033, 8.5 px of a 256 px crop, ORTrack-Eva);
+//! - the trained demo model's score map: `DEMO_TOL` (measured 8.8e-3).
 
 use std::path::{Path, PathBuf};
 
@@ -28,11 +29,11 @@ use ortrack::Isa;
 use ortrack_testing::fixture_f32s as f32s;
 use safetensors::SafeTensors;
 
-const SCORE_TOL: f32 = 0.25;
-const SIZE_TOL: f32 = 0.1;
-const OFFSET_TOL: f32 = 0.75;
-const BOX_TOL: f32 = 0.035;
-const DEMO_TOL: f32 = 0.012;
+const SCORE_TOL: f32 = 0.2;
+const SIZE_TOL: f32 = 0.075;
+const OFFSET_TOL: f32 = 0.85;
+const BOX_TOL: f32 = 0.05;
+const DEMO_TOL: f32 = 0.013;
 
 fn max_abs(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());

@@ -140,15 +140,13 @@ struct QuantBuffers {
     att: QuantAttention,
 }
 
-/// Attention in int8, per head: `softmax(Q K^T) V` with Q per query and K per key
-/// (8 / 7 bits, the scores' scales are `s_q[i] s_k[j]`), the probabilities per query
-/// row as unsigned bytes (zero point 0, the row's largest probability at 255) and V
-/// per channel (7 bits); the softmax itself in fp32.
+/// Attention's second product in int8, per head: `P V` with the probabilities per
+/// query row as unsigned bytes (zero point 0, the row's largest probability at 255,
+/// written by the softmax) and V per channel (7 bits). The scores `Q K^T` stay fp32:
+/// the softmax turns an absolute error of the logits into a relative error of the
+/// probabilities, and quantising Q and K (8 / 7 bits) measurably cost tracking
+/// accuracy (docs/performance-log.md), where `P V` did not.
 struct QuantAttention {
-    /// Queries, row `h * T + r` for head `h`, token `r` (depth = head dim).
-    q: QRows,
-    /// Per head: K^T (`hd x T`, per key), packed per frame.
-    k: Vec<PackedQ>,
     /// Per head: V (`T x hd`, per channel), packed per frame, zero point 0.
     v: Vec<PackedQ>,
     /// Per worker thread: one `QUERY_BLOCK x T` block of quantised probabilities.
@@ -590,10 +588,6 @@ impl FastNetwork {
                 attn: QRows::zeros(t, d),
                 mlp: QRows::zeros(t, hid),
                 att: QuantAttention {
-                    q: QRows::zeros(cfg.num_heads * t, hd),
-                    k: (0..cfg.num_heads)
-                        .map(|_| PackedQ::zeros(hd, t, 128))
-                        .collect(),
                     v: (0..cfg.num_heads)
                         .map(|_| PackedQ::zeros(t, hd, 0))
                         .collect(),
@@ -820,7 +814,18 @@ impl FastNetwork {
 
             // attention: pack K^T and V per head, then per (head, query block).
             if let Some(att) = attq.as_deref_mut() {
-                attention_int8(isa, &qg, nt, att, qkv, attn, scores, (t, d, heads, hd), r0);
+                attention_int8(
+                    isa,
+                    (&g, &qg),
+                    nt,
+                    att,
+                    kt,
+                    qkv,
+                    attn,
+                    scores,
+                    (t, d, heads, hd),
+                    r0,
+                );
             } else {
                 let qkv_r: &[f32] = qkv;
                 let ktp = kt.as_mut_ptr() as usize;
@@ -1048,16 +1053,18 @@ impl FastNetwork {
     }
 }
 
-/// Attention of one block in int8 (see [`QuantAttention`]): `attn[r0..t]` =
-/// `softmax(q k^T) v` per head from the `[T, 3D]` `qkv` rows (the attention scale is
-/// already in q). `dims` = `(T, D, heads, head dim)`; `scores` holds one
-/// `QUERY_BLOCK x T` block per worker thread.
+/// Attention of one block with `P V` in int8 (see [`QuantAttention`]): `attn[r0..t]`
+/// = `softmax(q k^T) v` per head from the `[T, 3D]` `qkv` rows (the attention scale is
+/// already in q); `kt` holds one fp32 K^T operand per head, packed here. `dims` =
+/// `(T, D, heads, head dim)`; `scores` holds one `QUERY_BLOCK x T` block per worker
+/// thread.
 #[allow(clippy::too_many_arguments)]
 fn attention_int8(
     isa: Isa,
-    qg: &QGemm,
+    (g, qg): (&Gemm, &QGemm),
     nt: &Workers,
     att: &mut QuantAttention,
+    kt: &mut [PackedB],
     qkv: &[f32],
     attn: &mut [f32],
     scores: &mut [f32],
@@ -1066,41 +1073,29 @@ fn attention_int8(
 ) {
     assert!(qkv.len() >= t * 3 * d && attn.len() >= t * d);
     assert!(scores.len() >= nt.threads() * QUERY_BLOCK * t);
-    assert!(att.k.len() == heads && att.v.len() == heads && att.p.len() >= nt.threads());
-    // Quantise the queries (rows r0..t) and pack K^T and V, per head: three task
-    // kinds per head.
+    assert!(kt.len() == heads && att.v.len() == heads && att.p.len() >= nt.threads());
+    // Pack K^T (fp32) and quantise V, per head.
     {
-        let qw = att.q.writer();
-        let kp = att.k.as_mut_ptr() as usize;
+        let ktp = kt.as_mut_ptr() as usize;
         let vp = att.v.as_mut_ptr() as usize;
-        nt.run(3 * heads, |i, _| {
-            let hh = i / 3;
-            match i % 3 {
-                0 => {
-                    for r in r0..t {
-                        let src = &qkv[r * 3 * d + hh * hd..r * 3 * d + (hh + 1) * hd];
-                        // SAFETY: this task alone writes head hh's query rows.
-                        unsafe { qw.quantize_row(isa, hh * t + r, src) };
-                    }
-                }
-                1 => {
-                    // SAFETY: task i alone touches k[hh] (i % 3 == 1); the vector holds
-                    // `heads` operands (asserted).
-                    let k = unsafe { &mut *(kp as *mut PackedQ).add(hh) };
-                    k.refill(isa, &qkv[d + hh * hd..], 1, 3 * d);
-                }
-                _ => {
-                    // SAFETY: task i alone touches v[hh] (i % 3 == 2); the vector holds
-                    // `heads` operands (asserted).
-                    let v = unsafe { &mut *(vp as *mut PackedQ).add(hh) };
-                    v.refill(isa, &qkv[2 * d + hh * hd..], 3 * d, 1);
-                }
+        nt.run(2 * heads, |i, _| {
+            let hh = i / 2;
+            if i % 2 == 0 {
+                // SAFETY: task i alone touches kt[hh] (even i); the slice holds `heads`
+                // operands (asserted).
+                let k = unsafe { &mut *(ktp as *mut PackedB).add(hh) };
+                k.pack_strided(&qkv[d + hh * hd..], 1, 3 * d);
+            } else {
+                // SAFETY: task i alone touches v[hh] (odd i); the vector holds `heads`
+                // operands (asserted).
+                let v = unsafe { &mut *(vp as *mut PackedQ).add(hh) };
+                v.refill(isa, &qkv[2 * d + hh * hd..], 3 * d, 1);
             }
         });
     }
     let rows = t - r0;
     let qb = rows.div_ceil(QUERY_BLOCK);
-    let (q, k, v) = (&att.q, &att.k[..], &att.v[..]);
+    let (kt, v): (&[PackedB], &[PackedQ]) = (kt, &att.v);
     let pp = att.p.as_mut_ptr() as usize;
     let sp = SendPtr(scores.as_mut_ptr());
     let ap = SendPtr(attn.as_mut_ptr());
@@ -1116,15 +1111,16 @@ fn attention_int8(
                 &mut *(pp as *mut QRows).add(worker),
             )
         };
-        let mm = QMatMul {
+        let mm = MatMul {
             m,
-            a: q.rows_from(hh * t + r),
-            b: &k[hh],
+            a: &qkv[r * 3 * d + hh * hd..],
+            lda: 3 * d,
+            b: &kt[hh],
             ldc: t,
             accumulate: false,
             act: Activation::None,
         };
-        qg.run(&mm, s);
+        g.run(&mm, s);
         for (i, row) in s.chunks_exact_mut(t).enumerate() {
             p.softmax_row(isa, i, row);
         }
@@ -1287,6 +1283,90 @@ mod tests {
             .zip(b)
             .map(|(x, y)| (*x as f64 - y).abs())
             .fold(0.0, f64::max)
+    }
+
+    /// `attention_int8` against attention in f64 on the same `qkv`, for token counts
+    /// with a partial query block and a depth (T) that is no multiple of 4, with and
+    /// without the last block's trim (`r0 > 0`), on every ISA at 1 and 2 threads. The
+    /// bound is what the two quantisations allow: each probability is within half a
+    /// level (`p_max / 510`) and each V value within half a step (`max |v| / 126`) of
+    /// its real value, so an output is within `T p_max |v|_max / 510 + |v|_max / 126`
+    /// (plus f32 rounding); a wrong layout, scale or padding is off by O(1).
+    #[test]
+    fn int8_attention_is_within_its_quantisation_bound() {
+        let (d, heads) = (24usize, 2usize);
+        let hd = d / heads;
+        for (t, r0) in [(29usize, 0usize), (29, 4), (70, 6)] {
+            let qkv: Vec<f32> = image(t * 3 * d, t as u32)
+                .iter()
+                .enumerate()
+                .map(|(i, v)| v * (1.0 + (i % 7) as f32 * 0.3))
+                .collect();
+            // f64 reference, per head and query row.
+            let mut want = vec![0f64; t * d];
+            let mut bound = vec![0f64; t * d];
+            for hh in 0..heads {
+                let col = |r: usize, part: usize, c: usize| {
+                    qkv[r * 3 * d + part * d + hh * hd + c] as f64
+                };
+                let vmax = (0..t)
+                    .flat_map(|r| (0..hd).map(move |c| (r, c)))
+                    .fold(0f64, |m, (r, c)| m.max(col(r, 2, c).abs()));
+                for i in r0..t {
+                    let logits: Vec<f64> = (0..t)
+                        .map(|j| (0..hd).map(|c| col(i, 0, c) * col(j, 1, c)).sum())
+                        .collect();
+                    let mx = logits.iter().cloned().fold(f64::MIN, f64::max);
+                    let z: f64 = logits.iter().map(|l| (l - mx).exp()).sum();
+                    for c in 0..hd {
+                        want[i * d + hh * hd + c] = (0..t)
+                            .map(|j| (logits[j] - mx).exp() / z * col(j, 2, c))
+                            .sum();
+                        bound[i * d + hh * hd + c] =
+                            t as f64 * vmax / z / 510.0 + vmax / 126.0 + 1e-5;
+                    }
+                }
+            }
+            for isa in Isa::all_supported() {
+                for threads in [1, 2] {
+                    let nt = Workers::new(threads).unwrap();
+                    let mut att = QuantAttention {
+                        v: (0..heads).map(|_| PackedQ::zeros(t, hd, 0)).collect(),
+                        p: (0..threads).map(|_| QRows::zeros(QUERY_BLOCK, t)).collect(),
+                    };
+                    let mut kt: Vec<PackedB> =
+                        (0..heads).map(|_| PackedB::zeros(isa, hd, t)).collect();
+                    let mut scores = vec![0f32; threads * QUERY_BLOCK * t];
+                    let mut attn = vec![f32::NAN; t * d];
+                    attention_int8(
+                        isa,
+                        (&Gemm::new(isa), &QGemm::new(isa)),
+                        &nt,
+                        &mut att,
+                        &mut kt,
+                        &qkv,
+                        &mut attn,
+                        &mut scores,
+                        (t, d, heads, hd),
+                        r0,
+                    );
+                    for i in 0..t * d {
+                        if i / d < r0 {
+                            assert!(attn[i].is_nan(), "{isa} t{threads}: row {} written", i / d);
+                            continue;
+                        }
+                        let err = (attn[i] as f64 - want[i]).abs();
+                        assert!(
+                            err <= bound[i],
+                            "{isa} t{threads} T {t}: out[{i}] = {} vs {} (bound {})",
+                            attn[i],
+                            want[i],
+                            bound[i]
+                        );
+                    }
+                }
+            }
+        }
     }
 
     /// Reduced configurations (odd widths, several query blocks, tails in every

@@ -731,6 +731,7 @@ impl QGemm {
     }
 
     /// `C = ...` on one thread.
+    #[cfg(test)]
     pub(crate) fn run(&self, mm: &QMatMul<'_>, c: &mut [f32]) {
         self.check(mm, c.len());
         // SAFETY: bounds checked above; the whole output is ours.
