@@ -643,9 +643,51 @@ mod avx2 {
     /// As [`super::gelu_rows`].
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn gelu_rows(c: *mut f32, rows: usize, ld: usize, w: usize) {
-        for r in 0..rows {
-            // SAFETY: row r of the tile the caller vouches for.
-            gelu(unsafe { std::slice::from_raw_parts_mut(c.add(r * ld), w) });
+        // Whole 8-lane vectors four at a time: four independent polynomial chains in
+        // flight (one chain is ~50 cycles of dependent FMAs, and a 6 x 16 tile is 12
+        // vectors), then the tails.
+        let full = w / 8;
+        let n = rows * full;
+        let at = |v: usize| (v / full) * ld + (v % full) * 8;
+        let mut v = 0;
+        while v + 4 <= n {
+            // SAFETY: vectors v..v+4 are whole 8-value runs inside rows of the tile the
+            // caller vouches for.
+            unsafe {
+                let p = [
+                    c.add(at(v)),
+                    c.add(at(v + 1)),
+                    c.add(at(v + 2)),
+                    c.add(at(v + 3)),
+                ];
+                let x = [
+                    _mm256_loadu_ps(p[0]),
+                    _mm256_loadu_ps(p[1]),
+                    _mm256_loadu_ps(p[2]),
+                    _mm256_loadu_ps(p[3]),
+                ];
+                let y = [gelu1(x[0]), gelu1(x[1]), gelu1(x[2]), gelu1(x[3])];
+                for i in 0..4 {
+                    _mm256_storeu_ps(p[i], y[i]);
+                }
+            }
+            v += 4;
+        }
+        while v < n {
+            // SAFETY: as above, one vector.
+            unsafe {
+                let p = c.add(at(v));
+                _mm256_storeu_ps(p, gelu1(_mm256_loadu_ps(p)));
+            }
+            v += 1;
+        }
+        if full * 8 < w {
+            for r in 0..rows {
+                // SAFETY: the tail columns of row r of the tile the caller vouches for.
+                gelu(unsafe {
+                    std::slice::from_raw_parts_mut(c.add(r * ld + full * 8), w - full * 8)
+                });
+            }
         }
     }
 
@@ -914,6 +956,35 @@ mod tests {
     }
 
     /// Rows of the attention's length (320) over the whole range the kernels clamp.
+    #[test]
+    fn gelu_rows_is_gelu_on_each_row_of_the_tile_only() {
+        for isa in Isa::all_supported() {
+            for (rows, w) in [(6usize, 16usize), (5, 13), (3, 3), (4, 24), (1, 40)] {
+                let ld = w + 5;
+                let src: Vec<f32> = (0..rows * ld)
+                    .map(|i| (i as f32 * 0.618).fract() * 10.0 - 5.0)
+                    .collect();
+                let mut c = src.clone();
+                // SAFETY: `rows` rows of `w` values at stride `ld` lie within `c`.
+                unsafe { gelu_rows(isa, c.as_mut_ptr(), rows, ld, w) };
+                for r in 0..rows {
+                    for j in 0..ld {
+                        let (got, x) = (c[r * ld + j], src[r * ld + j]);
+                        if j < w {
+                            let want = gelu_ref(x as f64);
+                            assert!(
+                                (got as f64 - want).abs() < 2e-6 * want.abs().max(1.0),
+                                "{isa} {rows}x{w}: gelu({x}) = {got}"
+                            );
+                        } else {
+                            assert_eq!(got, x, "{isa} {rows}x{w}: column {j} outside the tile");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn quantize_row_gives_the_same_bytes_on_every_isa() {
         for n in [5usize, 37, 64, 333] {
