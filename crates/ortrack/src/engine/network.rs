@@ -144,8 +144,9 @@ struct QuantBuffers {
 /// query row as unsigned bytes (zero point 0, the row's largest probability at 255,
 /// written by the softmax) and V per channel (7 bits). The scores `Q K^T` stay fp32:
 /// the softmax turns an absolute error of the logits into a relative error of the
-/// probabilities, and quantising Q and K (8 / 7 bits) measurably cost tracking
-/// accuracy (docs/performance-log.md), where `P V` did not.
+/// probabilities, and quantising Q and K (8 / 7 bits) lost tracking accuracy on the
+/// bench seeds (14 sequences down, 3 up; docs/performance-log.md), where `P V` alone
+/// did not.
 struct QuantAttention {
     /// Per head: V (`T x hd`, per channel), packed per frame, zero point 0.
     v: Vec<PackedQ>,
