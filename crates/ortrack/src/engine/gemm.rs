@@ -112,15 +112,7 @@ impl PackedB {
         if k == 0 || n == 0 {
             return;
         }
-        let last = (k - 1)
-            .checked_mul(rs)
-            .zip((n - 1).checked_mul(cs))
-            .and_then(|(a, b)| a.checked_add(b));
-        assert!(
-            last.is_some_and(|l| l < src.len()),
-            "pack source too short: {} values for {k} x {n} at strides ({rs}, {cs})",
-            src.len()
-        );
+        assert_strided_fits(src.len(), k, n, rs, cs);
         #[cfg(target_arch = "x86_64")]
         let transposing = rs == 1 && self.isa.level() == IsaLevel::Avx512;
         for p in 0..self.panels() {
@@ -260,6 +252,19 @@ impl std::fmt::Debug for Gemm {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "Gemm({}, {}x{})", self.isa, self.mr, self.nr)
     }
+}
+
+/// Panics unless a `k x n` operand read as `src[kk * rs + j * cs]` lies within `len`
+/// values (for `k, n > 0`; the index arithmetic is checked for overflow).
+pub(crate) fn assert_strided_fits(len: usize, k: usize, n: usize, rs: usize, cs: usize) {
+    let last = (k - 1)
+        .checked_mul(rs)
+        .zip((n - 1).checked_mul(cs))
+        .and_then(|(a, b)| a.checked_add(b));
+    assert!(
+        last.is_some_and(|l| l < len),
+        "pack source too short: {len} values for {k} x {n} at strides ({rs}, {cs})"
+    );
 }
 
 /// Raw pointer that may cross to another pool worker (each task writes a disjoint

@@ -42,6 +42,38 @@ macro_rules! multiversion {
     };
 }
 
+/// Cephes `expf`'s polynomial for `exp(r) - 1 - r = r^2 p(r)` on `|r| <= ln 2 / 2`,
+/// highest degree first (Horner), shared by every ISA's exp.
+const EXP_P: [f32; 6] = [
+    1.987_569_1e-4,
+    1.398_2e-3,
+    8.333_452e-3,
+    4.166_579_6e-2,
+    1.666_666_5e-1,
+    5e-1,
+];
+/// `ln 2` split in two for an exact range reduction `r = x - n ln2_hi - n ln2_lo`.
+const LN2_HI: f32 = 0.693_359_4;
+const LN2_LO: f32 = -2.121_944_4e-4;
+/// The rational erf (Eigen / XLA): numerator `x p(x^2)` and denominator `q(x^2)`,
+/// highest degree first, shared by every ISA's GELU.
+const ERF_P: [f32; 7] = [
+    -2.726_142_3e-10,
+    2.770_681_4e-8,
+    -2.101_024e-6,
+    -5.692_506_4e-5,
+    -7.349_906_3e-4,
+    -2.954_600_1e-3,
+    -1.609_603_3e-2,
+];
+const ERF_Q: [f32; 5] = [
+    -1.456_607_2e-5,
+    -2.133_740_6e-4,
+    -1.682_827e-3,
+    -7.373_329e-3,
+    -1.426_474e-2,
+];
+
 /// `exp(x)` for `x` in about [-87, 88] (Cephes `expf`: range reduction by ln 2 and a
 /// degree-5 polynomial; relative error ~2 ulp), branch-free so it vectorises.
 #[inline(always)]
@@ -54,13 +86,11 @@ pub(crate) fn exp_approx(x: f32) -> f32 {
     let y = x * std::f32::consts::LOG2_E + MAGIC;
     let fx = y - MAGIC;
     let n = y.to_bits().wrapping_sub(MAGIC.to_bits());
-    let r = x - fx * 0.693_359_4 - fx * -2.121_944_4e-4;
-    let mut p = 1.987_569_1e-4_f32;
-    p = p * r + 1.398_2e-3;
-    p = p * r + 8.333_452e-3;
-    p = p * r + 4.166_579_6e-2;
-    p = p * r + 1.666_666_5e-1;
-    p = p * r + 5e-1;
+    let r = x - fx * LN2_HI - fx * LN2_LO;
+    let mut p = EXP_P[0];
+    for c in &EXP_P[1..] {
+        p = p * r + c;
+    }
     p = p * r * r + r + 1.0;
     p * f32::from_bits(n.wrapping_add(127) << 23)
 }
@@ -71,19 +101,15 @@ pub(crate) fn exp_approx(x: f32) -> f32 {
 pub(crate) fn erf_approx(x: f32) -> f32 {
     let x = x.clamp(-4.0, 4.0);
     let x2 = x * x;
-    let mut p = -2.726_142_3e-10_f32;
-    p = p * x2 + 2.770_681_4e-8;
-    p = p * x2 + -2.101_024e-6;
-    p = p * x2 + -5.692_506_4e-5;
-    p = p * x2 + -7.349_906_3e-4;
-    p = p * x2 + -2.954_600_1e-3;
-    p = p * x2 + -1.609_603_3e-2;
+    let mut p = ERF_P[0];
+    for c in &ERF_P[1..] {
+        p = p * x2 + c;
+    }
     p *= x;
-    let mut q = -1.456_607_2e-5_f32;
-    q = q * x2 + -2.133_740_6e-4;
-    q = q * x2 + -1.682_827e-3;
-    q = q * x2 + -7.373_329e-3;
-    q = q * x2 + -1.426_474e-2;
+    let mut q = ERF_Q[0];
+    for c in &ERF_Q[1..] {
+        q = q * x2 + c;
+    }
     p / q
 }
 
@@ -408,16 +434,10 @@ mod avx512 {
     fn exp(x: __m512) -> __m512 {
         let x = _mm512_min_ps(_mm512_max_ps(x, splat(-87.0)), splat(88.0));
         let n = _mm512_roundscale_ps::<NEAREST>(_mm512_mul_ps(x, splat(std::f32::consts::LOG2_E)));
-        let r = _mm512_fnmadd_ps(n, splat(0.693_359_4), x);
-        let r = _mm512_fnmadd_ps(n, splat(-2.121_944_4e-4), r);
-        let mut p = splat(1.987_569_1e-4);
-        for c in [
-            1.398_2e-3,
-            8.333_452e-3,
-            4.166_579_6e-2,
-            1.666_666_5e-1,
-            5e-1,
-        ] {
+        let r = _mm512_fnmadd_ps(n, splat(super::LN2_HI), x);
+        let r = _mm512_fnmadd_ps(n, splat(super::LN2_LO), r);
+        let mut p = splat(super::EXP_P[0]);
+        for &c in &super::EXP_P[1..] {
             p = _mm512_fmadd_ps(p, r, splat(c));
         }
         let p = _mm512_fmadd_ps(p, _mm512_mul_ps(r, r), _mm512_add_ps(r, splat(1.0)));
@@ -431,20 +451,13 @@ mod avx512 {
         let x = _mm512_mul_ps(t, splat(std::f32::consts::FRAC_1_SQRT_2));
         let x = _mm512_min_ps(_mm512_max_ps(x, splat(-4.0)), splat(4.0));
         let x2 = _mm512_mul_ps(x, x);
-        let mut p = splat(-2.726_142_3e-10);
-        for c in [
-            2.770_681_4e-8,
-            -2.101_024e-6,
-            -5.692_506_4e-5,
-            -7.349_906_3e-4,
-            -2.954_600_1e-3,
-            -1.609_603_3e-2,
-        ] {
+        let mut p = splat(super::ERF_P[0]);
+        for &c in &super::ERF_P[1..] {
             p = _mm512_fmadd_ps(p, x2, splat(c));
         }
         let p = _mm512_mul_ps(p, x);
-        let mut q = splat(-1.456_607_2e-5);
-        for c in [-2.133_740_6e-4, -1.682_827e-3, -7.373_329e-3, -1.426_474e-2] {
+        let mut q = splat(super::ERF_Q[0]);
+        for &c in &super::ERF_Q[1..] {
             q = _mm512_fmadd_ps(q, x2, splat(c));
         }
         // 1/q: 14-bit estimate, one Newton step (r (2 - q r)) to ~2^-28 relative.
@@ -570,16 +583,10 @@ mod avx2 {
     fn exp(x: __m256) -> __m256 {
         let x = _mm256_min_ps(_mm256_max_ps(x, splat(-87.0)), splat(88.0));
         let n = _mm256_round_ps::<NEAREST>(_mm256_mul_ps(x, splat(std::f32::consts::LOG2_E)));
-        let r = _mm256_fnmadd_ps(n, splat(0.693_359_4), x);
-        let r = _mm256_fnmadd_ps(n, splat(-2.121_944_4e-4), r);
-        let mut p = splat(1.987_569_1e-4);
-        for c in [
-            1.398_2e-3,
-            8.333_452e-3,
-            4.166_579_6e-2,
-            1.666_666_5e-1,
-            5e-1,
-        ] {
+        let r = _mm256_fnmadd_ps(n, splat(super::LN2_HI), x);
+        let r = _mm256_fnmadd_ps(n, splat(super::LN2_LO), r);
+        let mut p = splat(super::EXP_P[0]);
+        for &c in &super::EXP_P[1..] {
             p = _mm256_fmadd_ps(p, r, splat(c));
         }
         let p = _mm256_fmadd_ps(p, _mm256_mul_ps(r, r), _mm256_add_ps(r, splat(1.0)));
@@ -598,20 +605,13 @@ mod avx2 {
         let x = _mm256_mul_ps(t, splat(std::f32::consts::FRAC_1_SQRT_2));
         let x = _mm256_min_ps(_mm256_max_ps(x, splat(-4.0)), splat(4.0));
         let x2 = _mm256_mul_ps(x, x);
-        let mut p = splat(-2.726_142_3e-10);
-        for c in [
-            2.770_681_4e-8,
-            -2.101_024e-6,
-            -5.692_506_4e-5,
-            -7.349_906_3e-4,
-            -2.954_600_1e-3,
-            -1.609_603_3e-2,
-        ] {
+        let mut p = splat(super::ERF_P[0]);
+        for &c in &super::ERF_P[1..] {
             p = _mm256_fmadd_ps(p, x2, splat(c));
         }
         let p = _mm256_mul_ps(p, x);
-        let mut q = splat(-1.456_607_2e-5);
-        for c in [-2.133_740_6e-4, -1.682_827e-3, -7.373_329e-3, -1.426_474e-2] {
+        let mut q = splat(super::ERF_Q[0]);
+        for &c in &super::ERF_Q[1..] {
             q = _mm256_fmadd_ps(q, x2, splat(c));
         }
         // 1/q: 12-bit estimate, one Newton step (r (2 - q r)) to ~2^-23 relative.

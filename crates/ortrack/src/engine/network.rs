@@ -814,83 +814,22 @@ impl FastNetwork {
             lap(times, &mut stage);
 
             // attention: pack K^T and V per head, then per (head, query block).
-            if let Some(att) = attq.as_deref_mut() {
-                attention_int8(
-                    isa,
-                    (&g, &qg),
-                    nt,
-                    att,
-                    kt,
-                    qkv,
-                    attn,
-                    scores,
-                    (t, d, heads, hd),
-                    r0,
-                );
-            } else {
-                let qkv_r: &[f32] = qkv;
-                let ktp = kt.as_mut_ptr() as usize;
-                let vp = v.as_mut_ptr() as usize;
-                nt.run(2 * heads, |i, _| {
-                    let hh = i / 2;
-                    // SAFETY: task i alone touches kt[hh] (even i) or v[hh] (odd i).
-                    unsafe {
-                        if i % 2 == 0 {
-                            (*(ktp as *mut PackedB).add(hh)).pack_strided(
-                                &qkv_r[d + hh * hd..],
-                                1,
-                                3 * d,
-                            );
-                        } else {
-                            (*(vp as *mut PackedB).add(hh)).pack_strided(
-                                &qkv_r[2 * d + hh * hd..],
-                                3 * d,
-                                1,
-                            );
-                        }
-                    }
-                });
-                let (kt_r, v_r): (&[PackedB], &[PackedB]) = (kt, v);
-                let qb = rows.div_ceil(QUERY_BLOCK);
-                let sp = SendPtr(scores.as_mut_ptr());
-                let ap = SendPtr(attn.as_mut_ptr());
-                nt.run(heads * qb, |task, worker| {
-                    let (hh, q) = (task / qb, task % qb);
-                    let r0 = r0 + q * QUERY_BLOCK;
-                    let m = QUERY_BLOCK.min(t - r0);
-                    // SAFETY: one score block per worker thread; a worker runs one task at a time.
-                    let s = unsafe {
-                        std::slice::from_raw_parts_mut(
-                            sp.get().add(worker * QUERY_BLOCK * t),
-                            m * t,
-                        )
-                    };
-                    let mm = MatMul {
-                        m,
-                        a: &qkv_r[r0 * 3 * d + hh * hd..],
-                        lda: 3 * d,
-                        b: &kt_r[hh],
-                        ldc: t,
-                        accumulate: false,
-                        act: Activation::None,
-                    };
-                    g.run(&mm, s);
-                    for row in s.chunks_exact_mut(t) {
-                        kernels::softmax(isa, row);
-                    }
-                    let mm = MatMul {
-                        m,
-                        a: s,
-                        lda: t,
-                        b: &v_r[hh],
-                        ldc: d,
-                        accumulate: false,
-                        act: Activation::None,
-                    };
-                    // SAFETY: task (hh, q) alone writes rows r0..r0+m, columns hh*hd..(hh+1)*hd.
-                    unsafe { g.run_ptr(&mm, ap.get().add(r0 * d + hh * hd)) };
-                });
-            }
+            let values = match attq.as_deref_mut() {
+                Some(att) => Values::Int8(att),
+                None => Values::Fp32(v),
+            };
+            attention(
+                isa,
+                (&g, &qg),
+                nt,
+                kt,
+                values,
+                qkv,
+                attn,
+                scores,
+                (t, d, heads, hd),
+                r0,
+            );
             // int8: the projection's input, quantised per token.
             if let Some(aq) = aq.as_deref_mut() {
                 let (w, attn_r): (QRowsWriter, &[f32]) = (aq.writer(), attn);
@@ -1054,18 +993,26 @@ impl FastNetwork {
     }
 }
 
-/// Attention of one block with `P V` in int8 (see [`QuantAttention`]): `attn[r0..t]`
-/// = `softmax(q k^T) v` per head from the `[T, 3D]` `qkv` rows (the attention scale is
-/// already in q); `kt` holds one fp32 K^T operand per head, packed here. `dims` =
-/// `(T, D, heads, head dim)`; `scores` holds one `QUERY_BLOCK x T` block per worker
-/// thread.
+/// Attention's V operands: fp32 (one packed V per head), or int8 (V per channel and
+/// the probabilities as bytes, see [`QuantAttention`]).
+enum Values<'a> {
+    Fp32(&'a mut [PackedB]),
+    Int8(&'a mut QuantAttention),
+}
+
+/// Attention of one block: `attn[r0..t]` = `softmax(q k^T) v` per head from the
+/// `[T, 3D]` `qkv` rows (the attention scale is already in q), one task per (head,
+/// `QUERY_BLOCK` queries) with its score block softmaxed in L1. `kt` holds one fp32
+/// K^T operand per head and `values` the V operands, both packed here per frame.
+/// `dims` = `(T, D, heads, head dim)`; `scores` holds one `QUERY_BLOCK x T` block per
+/// worker thread.
 #[allow(clippy::too_many_arguments)]
-fn attention_int8(
+fn attention(
     isa: Isa,
     (g, qg): (&Gemm, &QGemm),
     nt: &Workers,
-    att: &mut QuantAttention,
     kt: &mut [PackedB],
+    mut values: Values<'_>,
     qkv: &[f32],
     attn: &mut [f32],
     scores: &mut [f32],
@@ -1074,43 +1021,56 @@ fn attention_int8(
 ) {
     assert!(qkv.len() >= t * 3 * d && attn.len() >= t * d);
     assert!(scores.len() >= nt.threads() * QUERY_BLOCK * t);
-    assert!(kt.len() == heads && att.v.len() == heads && att.p.len() >= nt.threads());
-    // Pack K^T (fp32) and quantise V, per head.
+    assert_eq!(kt.len(), heads);
+    match &values {
+        Values::Fp32(v) => assert_eq!(v.len(), heads),
+        Values::Int8(att) => assert!(att.v.len() == heads && att.p.len() >= nt.threads()),
+    }
+    // Pack K^T and V, one task per (head, operand).
     {
         let ktp = kt.as_mut_ptr() as usize;
-        let vp = att.v.as_mut_ptr() as usize;
+        let (vp, int8) = match &mut values {
+            Values::Fp32(v) => (v.as_mut_ptr() as usize, false),
+            Values::Int8(att) => (att.v.as_mut_ptr() as usize, true),
+        };
         nt.run(2 * heads, |i, _| {
             let hh = i / 2;
+            let src = &qkv[if i % 2 == 0 { d } else { 2 * d } + hh * hd..];
+            // Task i alone touches operand hh of K^T (even i) or of V (odd i); each
+            // holds `heads` operands (asserted); `vp` points at `PackedQ`s exactly when
+            // `int8`.
             if i % 2 == 0 {
-                // SAFETY: task i alone touches kt[hh] (even i); the slice holds `heads`
-                // operands (asserted).
+                // SAFETY: as above, K^T's operand hh.
                 let k = unsafe { &mut *(ktp as *mut PackedB).add(hh) };
-                k.pack_strided(&qkv[d + hh * hd..], 1, 3 * d);
-            } else {
-                // SAFETY: task i alone touches v[hh] (odd i); the vector holds `heads`
-                // operands (asserted).
+                k.pack_strided(src, 1, 3 * d);
+            } else if int8 {
+                // SAFETY: as above, the int8 V operand hh.
                 let v = unsafe { &mut *(vp as *mut PackedQ).add(hh) };
-                v.refill(isa, &qkv[2 * d + hh * hd..], 3 * d, 1);
+                v.refill(isa, src, 3 * d, 1);
+            } else {
+                // SAFETY: as above, the fp32 V operand hh.
+                let v = unsafe { &mut *(vp as *mut PackedB).add(hh) };
+                v.pack_strided(src, 3 * d, 1);
             }
         });
     }
     let rows = t - r0;
     let qb = rows.div_ceil(QUERY_BLOCK);
-    let (kt, v): (&[PackedB], &[PackedQ]) = (kt, &att.v);
-    let pp = att.p.as_mut_ptr() as usize;
+    let kt: &[PackedB] = kt;
+    let (v, quant) = match values {
+        Values::Fp32(v) => (Some(&*v), None),
+        Values::Int8(att) => (None, Some((&att.v[..], att.p.as_mut_ptr() as usize))),
+    };
     let sp = SendPtr(scores.as_mut_ptr());
     let ap = SendPtr(attn.as_mut_ptr());
     nt.run(heads * qb, |task, worker| {
         let (hh, qi) = (task / qb, task % qb);
         let r = r0 + qi * QUERY_BLOCK;
         let m = QUERY_BLOCK.min(t - r);
-        // SAFETY: one score block and one probability block per worker thread (the
-        // buffers hold one per thread, asserted), and a worker runs one task at a time.
-        let (s, p) = unsafe {
-            (
-                std::slice::from_raw_parts_mut(sp.get().add(worker * QUERY_BLOCK * t), m * t),
-                &mut *(pp as *mut QRows).add(worker),
-            )
+        // SAFETY: one score block per worker thread (the buffer holds one per thread,
+        // asserted), and a worker runs one task at a time.
+        let s = unsafe {
+            std::slice::from_raw_parts_mut(sp.get().add(worker * QUERY_BLOCK * t), m * t)
         };
         let mm = MatMul {
             m,
@@ -1122,20 +1082,41 @@ fn attention_int8(
             act: Activation::None,
         };
         g.run(&mm, s);
-        for (i, row) in s.chunks_exact_mut(t).enumerate() {
-            p.softmax_row(isa, i, row);
-        }
-        let mm = QMatMul {
-            m,
-            a: p.rows_from(0),
-            b: &v[hh],
-            ldc: d,
-            accumulate: false,
-            act: Activation::None,
-        };
         // SAFETY: task (hh, qi) alone writes rows r..r+m, columns hh*hd..(hh+1)*hd of
         // the `[T, D]` output (asserted to hold T rows).
-        unsafe { qg.run_ptr(&mm, ap.get().add(r * d + hh * hd)) };
+        let out = unsafe { ap.get().add(r * d + hh * hd) };
+        if let Some((vq, pp)) = quant {
+            // SAFETY: one probability block per worker thread (asserted), as above.
+            let p = unsafe { &mut *(pp as *mut QRows).add(worker) };
+            for (i, row) in s.chunks_exact_mut(t).enumerate() {
+                p.softmax_row(isa, i, row);
+            }
+            let mm = QMatMul {
+                m,
+                a: p.rows_from(0),
+                b: &vq[hh],
+                ldc: d,
+                accumulate: false,
+                act: Activation::None,
+            };
+            // SAFETY: `out` is this task's block (above).
+            unsafe { qg.run_ptr(&mm, out) };
+        } else if let Some(v) = v {
+            for row in s.chunks_exact_mut(t) {
+                kernels::softmax(isa, row);
+            }
+            let mm = MatMul {
+                m,
+                a: s,
+                lda: t,
+                b: &v[hh],
+                ldc: d,
+                accumulate: false,
+                act: Activation::None,
+            };
+            // SAFETY: `out` is this task's block (above).
+            unsafe { g.run_ptr(&mm, out) };
+        }
     });
 }
 
@@ -1286,7 +1267,7 @@ mod tests {
             .fold(0.0, f64::max)
     }
 
-    /// `attention_int8` against attention in f64 on the same `qkv`, for token counts
+    /// `attention` with int8 values against attention in f64 on the same `qkv`, for token counts
     /// with a partial query block and a depth (T) that is no multiple of 4, with and
     /// without the last block's trim (`r0 > 0`), on every ISA at 1 and 2 threads. The
     /// bound is what the two quantisations allow: each probability is within half a
@@ -1339,12 +1320,12 @@ mod tests {
                         (0..heads).map(|_| PackedB::zeros(isa, hd, t)).collect();
                     let mut scores = vec![0f32; threads * QUERY_BLOCK * t];
                     let mut attn = vec![f32::NAN; t * d];
-                    attention_int8(
+                    attention(
                         isa,
                         (&Gemm::new(isa), &QGemm::new(isa)),
                         &nt,
-                        &mut att,
                         &mut kt,
+                        Values::Int8(&mut att),
                         &qkv,
                         &mut attn,
                         &mut scores,

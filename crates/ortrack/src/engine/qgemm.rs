@@ -55,7 +55,7 @@
 //! broadcast quad of `A`. Depth is padded to a multiple of 4: zero weights, and
 //! activations `u = 128` (zero).
 
-use super::gemm::{split, tile_table, Activation, SendPtr};
+use super::gemm::{assert_strided_fits, split, tile_table, Activation, SendPtr};
 use super::kernels;
 use super::pool::Workers;
 use crate::isa::{Isa, IsaLevel};
@@ -203,14 +203,7 @@ impl PackedQ {
         if k == 0 || n == 0 {
             return;
         }
-        let last = (k - 1)
-            .checked_mul(rs)
-            .zip((n - 1).checked_mul(cs))
-            .and_then(|(a, b)| a.checked_add(b));
-        assert!(
-            last.is_some_and(|l| l < src.len()),
-            "quantised pack source too short"
-        );
+        assert_strided_fits(src.len(), k, n, rs, cs);
         let at = |kk: usize, j: usize| (j / QNR * kp / 4 + kk / 4) * 4 * QNR + j % QNR * 4 + kk % 4;
         // Per-column scales (the column maxima, walked row by row when rows are
         // contiguous so the loads are).
