@@ -22,13 +22,14 @@
 //! `cargo bench -p ortrack --bench video_decode`
 
 use std::io::BufWriter;
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use criterion::measurement::{Measurement, ValueFormatter, WallTime};
-use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use criterion::{criterion_group, criterion_main, BenchmarkGroup, Criterion, Throughput};
 use ortrack::data::synth::{SequenceRenderer, SynthAssets, SynthConfig};
 use ortrack::data::video::colour::{yuv420_to_rgb_with, ColourSpec, Yuv420};
-use ortrack::data::video::{FrameSource, Mp4VideoWriter};
+use ortrack::data::video::{FrameSource, Mp4VideoWriter, VideoError};
 use ortrack::data::FrameBuf;
 use ortrack::Isa;
 
@@ -100,20 +101,9 @@ fn bench(c: &mut Criterion<CpuTime>) {
     );
     for (w, h) in [(640u32, 360u32), (1280, 720)] {
         let file = clip(w, h);
-        let mut g = c.benchmark_group(format!("video_{w}x{h}"));
-        g.sample_size(10)
-            .measurement_time(Duration::from_secs(5))
-            .warm_up_time(Duration::from_secs(1))
-            .throughput(Throughput::Elements(FRAMES as u64));
+        let mut g = clip_group(c, format!("video_{w}x{h}"), FRAMES);
         g.bench_function("h264_decode+yuv_to_rgb (per clip)", |b| {
-            b.iter(|| {
-                let mut src = FrameSource::open(file.path()).expect("opens");
-                let mut n = 0;
-                while src.next_frame().expect("decodes").is_some() {
-                    n += 1;
-                }
-                assert_eq!(n, FRAMES);
-            })
+            b.iter(|| assert_eq!(decode_all(file.path()), FRAMES))
         });
         let (w, h) = (w as usize, h as usize);
         let planes: Vec<u8> = (0..w * h * 3 / 2).map(|i| (i * 7 % 251) as u8).collect();
@@ -144,16 +134,10 @@ fn bench(c: &mut Criterion<CpuTime>) {
     );
     let listed = std::env::var("ORTRACK_BENCH_VIDEOS").unwrap_or_default();
     let files = std::iter::once(committed).chain(listed.split(',').filter(|p| !p.is_empty()));
-    for path in files {
+    for path in files.map(Path::new) {
         let frames = decode_all(path);
-        let name = std::path::Path::new(path)
-            .file_name()
-            .map_or_else(|| path.to_string(), |n| n.to_string_lossy().into_owned());
-        let mut g = c.benchmark_group(format!("video_file/{name}"));
-        g.sample_size(10)
-            .measurement_time(Duration::from_secs(5))
-            .warm_up_time(Duration::from_secs(1))
-            .throughput(Throughput::Elements(frames as u64));
+        let name = path.file_name().unwrap_or_default().to_string_lossy();
+        let mut g = clip_group(c, format!("video_file/{name}"), frames);
         g.bench_function("h264_decode+yuv_to_rgb (per clip)", |b| {
             b.iter(|| assert_eq!(decode_all(path), frames))
         });
@@ -161,16 +145,26 @@ fn bench(c: &mut Criterion<CpuTime>) {
     }
 }
 
+/// A benchmark group timing whole clips of `frames` frames (throughput per frame).
+fn clip_group(
+    c: &mut Criterion<CpuTime>,
+    name: String,
+    frames: usize,
+) -> BenchmarkGroup<'_, CpuTime> {
+    let mut g = c.benchmark_group(name);
+    g.sample_size(10)
+        .measurement_time(Duration::from_secs(5))
+        .warm_up_time(Duration::from_secs(1))
+        .throughput(Throughput::Elements(frames as u64));
+    g
+}
+
 /// Opens `path` and decodes every frame to RGB; the number of frames.
-fn decode_all(path: &str) -> usize {
-    let mut src = FrameSource::open(std::path::Path::new(path))
-        .unwrap_or_else(|e| panic!("ORTRACK_BENCH_VIDEOS: {path}: {e}"));
+fn decode_all(path: &Path) -> usize {
+    let fail = |e: VideoError| -> ! { panic!("{}: {e}", path.display()) };
+    let mut src = FrameSource::open(path).unwrap_or_else(|e| fail(e));
     let mut n = 0;
-    while src
-        .next_frame()
-        .unwrap_or_else(|e| panic!("ORTRACK_BENCH_VIDEOS: {path}: {e}"))
-        .is_some()
-    {
+    while src.next_frame().unwrap_or_else(|e| fail(e)).is_some() {
         n += 1;
     }
     n
