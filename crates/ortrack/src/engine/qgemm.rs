@@ -1,5 +1,5 @@
 //! Int8 matrix multiplication with int32 accumulation: the linear layers of
-//! `--precision int8`.
+//! `--precision int8`, and attention's `P V`.
 //!
 //! # Numbers
 //!
@@ -9,8 +9,13 @@
 //! - Activations (`A`, `M x K`): symmetric per row (per token) in 8 bits, quantised
 //!   on the fly by [`QRows::quantize_row`]: `s_a[i] = max_k |a[i][k]| / 127`,
 //!   `q` in `[-127, 127]`, stored as `u = q + 128` (unsigned, `[1, 255]`).
-//! - `acc[i][j] = sum_k u[i][k] q[k][j] - 128 sum_k q[k][j]` (exact in int32; the
-//!   column sums are computed at load), and
+//! - Attention's probabilities (`A`): unsigned per row with zero point 0,
+//!   `p ~ s_p[i] * u`, `u` in `[0, 255]`, written by [`QRows::softmax_row`]; their
+//!   right-hand operand (V) is quantised per column per frame by [`PackedQ::refill`]
+//!   into a [`PackedQ::zeros`] made for zero point 0.
+//! - `acc[i][j] = sum_k u[i][k] q[k][j] - z sum_k q[k][j]` with the left operand's zero
+//!   point `z` (128, or 0) (exact in int32; the column sums are computed when `B` is
+//!   packed), and
 //!   `C[i][j] = fma(acc as f32, s_a[i] * s_w[j], bias[j])` (plus the old `C` for a
 //!   residual).
 //!
