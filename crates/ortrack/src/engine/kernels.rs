@@ -74,6 +74,59 @@ const ERF_Q: [f32; 5] = [
     -1.426_474e-2,
 ];
 
+/// `round(y)` (ties to even) for `|y| <= 2^22`: adding 1.5 x 2^23 rounds in the FPU's
+/// mode and leaves the integer in the low mantissa bits (`bits = 0x4B40_0000 +
+/// round(y)`), so the rounding and the conversion are one add and one integer
+/// subtract, which vectorise (`round_ties_even` and a saturating `as` did not: 1.2 ns
+/// per value, as slow as GELU). The int8 quantisers' rounding.
+#[inline(always)]
+pub(crate) fn round_small(y: f32) -> i32 {
+    (y + 12_582_912.0).to_bits() as i32 - 0x4B40_0000
+}
+
+/// `max |x_i|`, or NaN if any `x_i` is not finite, with `LANES` independent lanes
+/// (vectorisable): the scale of a symmetric quantisation.
+#[inline(always)]
+pub(crate) fn abs_max(x: &[f32]) -> f32 {
+    let mut m = [0f32; LANES];
+    let mut chunks = x.chunks_exact(LANES);
+    for c in &mut chunks {
+        for i in 0..LANES {
+            let a = c[i].abs();
+            m[i] = if a > m[i] { a } else { m[i] };
+        }
+    }
+    let mut amax = 0f32;
+    for &v in chunks.remainder().iter().chain(m.iter()) {
+        let a = v.abs();
+        amax = if a > amax { a } else { amax };
+    }
+    // NaN compares false above; x * 0 is NaN exactly for the non-finite values.
+    if lane_sum(x, |v| v * 0.0) == 0.0 {
+        amax
+    } else {
+        f32::NAN
+    }
+}
+
+/// `x = exp(x - max x)` in place with `LANES` independent lanes; returns `(max, sum)`
+/// of the exponentials: the shared part of the portable softmaxes.
+#[inline(always)]
+fn exp_shifted(x: &mut [f32]) -> (f32, f32) {
+    let mut m = [f32::NEG_INFINITY; LANES];
+    let mut chunks = x.chunks_exact(LANES);
+    for c in &mut chunks {
+        for i in 0..LANES {
+            m[i] = if c[i] > m[i] { c[i] } else { m[i] };
+        }
+    }
+    let mut mx = f32::NEG_INFINITY;
+    for &v in chunks.remainder().iter().chain(m.iter()) {
+        mx = if v > mx { v } else { mx };
+    }
+    (mx, lane_sum_mut(x, |v| exp_approx(v - mx)))
+}
+
 /// `exp(x)` for `x` in about [-87, 88] (Cephes `expf`: range reduction by ln 2 and a
 /// degree-5 polynomial; relative error ~2 ulp), branch-free so it vectorises.
 #[inline(always)]
@@ -221,33 +274,7 @@ multiversion! {
 multiversion! {
     /// [`softmax`] in plain Rust (the AVX2 and baseline builds).
     pub(crate) fn softmax_portable(x: &mut [f32]) {
-        let mut m = [f32::NEG_INFINITY; LANES];
-        let mut chunks = x.chunks_exact(LANES);
-        for c in &mut chunks {
-            for i in 0..LANES {
-                m[i] = if c[i] > m[i] { c[i] } else { m[i] };
-            }
-        }
-        let mut mx = f32::NEG_INFINITY;
-        for &v in chunks.remainder().iter().chain(m.iter()) {
-            mx = if v > mx { v } else { mx };
-        }
-        let mut s = [0f32; LANES];
-        let mut chunks = x.chunks_exact_mut(LANES);
-        for c in &mut chunks {
-            for i in 0..LANES {
-                let e = exp_approx(c[i] - mx);
-                c[i] = e;
-                s[i] += e;
-            }
-        }
-        let mut sum = 0f32;
-        for v in chunks.into_remainder() {
-            let e = exp_approx(*v - mx);
-            *v = e;
-            sum += e;
-        }
-        sum += s.iter().sum::<f32>();
+        let (_, sum) = exp_shifted(x);
         let inv = 1.0 / sum;
         for v in x.iter_mut() {
             *v *= inv;
@@ -287,23 +314,9 @@ multiversion! {
     /// with a non-finite value gets a NaN scale (its products are NaN, as in fp32)
     /// and zero values.
     pub(crate) fn quantize_row_portable(x: &[f32], q: &mut [u8], scale: &mut f32) {
-        let mut m = [0f32; LANES];
-        let mut chunks = x.chunks_exact(LANES);
-        for c in &mut chunks {
-            for i in 0..LANES {
-                let a = c[i].abs();
-                m[i] = if a > m[i] { a } else { m[i] };
-            }
-        }
-        let mut amax = 0f32;
-        for &v in chunks.remainder().iter().chain(m.iter()) {
-            let a = v.abs();
-            amax = if a > amax { a } else { amax };
-        }
-        // NaN compares false above; x * 0 is NaN exactly for the non-finite values.
-        let finite = lane_sum(x, |v| v * 0.0) == 0.0;
+        let amax = abs_max(x);
         q.fill(128);
-        if !finite {
+        if amax.is_nan() {
             *scale = f32::NAN;
             return;
         }
@@ -313,16 +326,8 @@ multiversion! {
         }
         *scale = amax / 127.0;
         let inv = 127.0 / amax;
-        // Adding 1.5 x 2^23 rounds to an integer (ties to even, the FPU's mode) held
-        // in the low mantissa bits: bits = 0x4B40_0000 + round(y) for |y| <= 2^22. So
-        // the rounding and the conversion are one add and one integer subtract,
-        // which vectorise (round_ties_even and a saturating `as` did not: 1.2 ns per
-        // value, as slow as GELU).
-        const MAGIC: f32 = 12_582_912.0;
         for (o, &v) in q.iter_mut().zip(x) {
-            let y = v * inv;
-            let y = y.clamp(-127.0, 127.0);
-            *o = ((y + MAGIC).to_bits().wrapping_sub(0x4B40_0000 - 128)) as u8;
+            *o = (round_small((v * inv).clamp(-127.0, 127.0)) + 128) as u8;
         }
     }
 }
@@ -347,28 +352,21 @@ multiversion! {
     /// levels). `x` is overwritten with the `e_j`. A row with a non-finite score gets
     /// a NaN scale (its outputs are NaN, as in fp32) and zero bytes.
     pub(crate) fn softmax_quantize_portable(x: &mut [f32], q: &mut [u8], scale: &mut f32) {
-        let mut m = [f32::NEG_INFINITY; LANES];
-        let mut chunks = x.chunks_exact(LANES);
-        for c in &mut chunks {
-            for i in 0..LANES {
-                m[i] = if c[i] > m[i] { c[i] } else { m[i] };
-            }
-        }
-        let mut mx = f32::NEG_INFINITY;
-        for &v in chunks.remainder().iter().chain(m.iter()) {
-            mx = if v > mx { v } else { mx };
-        }
         let q = &mut q[..x.len()];
-        if lane_sum(x, |v| v * 0.0) != 0.0 || !mx.is_finite() {
+        if lane_sum(x, |v| v * 0.0) != 0.0 {
             q.fill(0);
             *scale = f32::NAN;
             return;
         }
-        let sum = lane_sum_mut(x, |v| exp_approx(v - mx));
-        // 1.5 x 2^23 rounding, as in `quantize_row` (e <= 1, so 255 e <= 255).
-        const MAGIC: f32 = 12_582_912.0;
+        let (mx, sum) = exp_shifted(x);
+        if !mx.is_finite() {
+            // An empty row.
+            *scale = f32::NAN;
+            return;
+        }
+        // e <= 1, so 255 e <= 255.
         for (o, &e) in q.iter_mut().zip(x.iter()) {
-            *o = ((e * 255.0 + MAGIC).to_bits().wrapping_sub(0x4B40_0000)) as u8;
+            *o = round_small(e * 255.0) as u8;
         }
         *scale = 1.0 / (255.0 * sum);
     }
@@ -691,6 +689,15 @@ mod avx2 {
         }
     }
 
+    /// The 32 bytes of two 32 -> 16 packs and one 16 -> 8 pack of four 8-lane vectors
+    /// `a, b, c, d` (each pack works within 128-bit halves, leaving the 4-byte groups
+    /// as `a0 b0 c0 d0 a1 b1 c1 d1`) put back in the order `a b c d`.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn in_order(packed: __m256i) -> __m256i {
+        _mm256_permutevar8x32_epi32(packed, _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7))
+    }
+
     /// Horizontal max of 8 lanes.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
@@ -811,20 +818,16 @@ mod avx2 {
                     let y = _mm256_mul_ps(_mm256_loadu_ps(p.add(i)), iv);
                     _mm256_cvtps_epi32(_mm256_min_ps(_mm256_max_ps(y, lo), hi))
                 };
-                // In [-127, 127]: the saturating packs are exact; the permutation undoes
-                // their 128-bit interleave; adding -128 as bytes is adding 128 mod 256.
+                // In [-127, 127]: the saturating packs are exact; adding -128 as bytes
+                // is adding 128 mod 256.
                 let ab = _mm256_packs_epi32(r(0), r(8));
                 let cd = _mm256_packs_epi32(r(16), r(24));
-                let bytes = _mm256_packs_epi16(ab, cd);
-                let bytes =
-                    _mm256_permutevar8x32_epi32(bytes, _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7));
+                let bytes = in_order(_mm256_packs_epi16(ab, cd));
                 _mm256_storeu_si256(o.as_mut_ptr() as *mut __m256i, _mm256_add_epi8(bytes, bias));
             }
         }
-        const MAGIC: f32 = 12_582_912.0;
         for (o, &v) in qc.into_remainder().iter_mut().zip(xc.remainder()) {
-            let y = (v * inv).clamp(-127.0, 127.0);
-            *o = ((y + MAGIC).to_bits().wrapping_sub(0x4B40_0000 - 128)) as u8;
+            *o = (super::round_small((v * inv).clamp(-127.0, 127.0)) + 128) as u8;
         }
     }
 
@@ -862,19 +865,15 @@ mod avx2 {
                 let b = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(p.add(8)), k));
                 let cc = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(p.add(16)), k));
                 let d = _mm256_cvtps_epi32(_mm256_mul_ps(_mm256_loadu_ps(p.add(24)), k));
-                // Values are in [0, 255]: the saturating packs are exact; the two packs
-                // interleave 128-bit halves, which the permutation undoes.
+                // Values are in [0, 255]: the saturating packs are exact.
                 let ab = _mm256_packus_epi32(a, b);
                 let cd = _mm256_packus_epi32(cc, d);
-                let bytes = _mm256_packus_epi16(ab, cd);
-                let bytes =
-                    _mm256_permutevar8x32_epi32(bytes, _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7));
+                let bytes = in_order(_mm256_packus_epi16(ab, cd));
                 _mm256_storeu_si256(o.as_mut_ptr() as *mut __m256i, bytes);
             }
         }
-        const MAGIC: f32 = 12_582_912.0;
         for (o, &e) in qc.into_remainder().iter_mut().zip(xc.remainder()) {
-            *o = ((e * 255.0 + MAGIC).to_bits().wrapping_sub(0x4B40_0000)) as u8;
+            *o = super::round_small(e * 255.0) as u8;
         }
         *scale = 1.0 / (255.0 * sum);
     }

@@ -71,7 +71,7 @@ pub enum Precision {
     /// IEEE single precision throughout (the reference's arithmetic).
     #[default]
     Fp32,
-    /// Int8 linear layers.
+    /// Int8 products (the linear layers, attention's `P V`, the head's 3x3 convolutions).
     Int8,
 }
 

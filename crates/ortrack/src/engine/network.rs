@@ -190,7 +190,7 @@ struct Buffers {
     attn: Vec<f32>,
     /// fc1's output `[T, fc1 width]` (SwiGLU: the result in the first half of each row).
     mlp: Vec<f32>,
-    /// Per head: K^T (`hd x T`) and V (`T x hd`), packed per frame.
+    /// Per head: K^T (`hd x T`) and V (`T x hd`, fp32 precision only), packed per frame.
     kt: Vec<PackedB>,
     v: Vec<PackedB>,
     /// Per worker thread: one `QUERY_BLOCK x T` score block.
@@ -572,9 +572,13 @@ impl FastNetwork {
             kt: (0..cfg.num_heads)
                 .map(|_| PackedB::zeros(isa, hd, t))
                 .collect(),
-            v: (0..cfg.num_heads)
-                .map(|_| PackedB::zeros(isa, t, hd))
-                .collect(),
+            // int8 keeps its V in `q.att`.
+            v: match precision {
+                Precision::Fp32 => (0..cfg.num_heads)
+                    .map(|_| PackedB::zeros(isa, t, hd))
+                    .collect(),
+                Precision::Int8 => Vec::new(),
+            },
             scores: vec![0.0; threads * QUERY_BLOCK * t],
             feat: vec![0.0; t * d],
             // The largest Winograd batches: conv1 (d in, 3 w0 out) and the three
@@ -1057,9 +1061,16 @@ fn attention(
     let rows = t - r0;
     let qb = rows.div_ceil(QUERY_BLOCK);
     let kt: &[PackedB] = kt;
-    let (v, quant) = match values {
-        Values::Fp32(v) => (Some(&*v), None),
-        Values::Int8(att) => (None, Some((&att.v[..], att.p.as_mut_ptr() as usize))),
+    // What the tasks read of the V operands (the probability blocks by address: one
+    // per worker thread, each written by its thread alone).
+    #[derive(Clone, Copy)]
+    enum V<'a> {
+        Fp32(&'a [PackedB]),
+        Int8(&'a [PackedQ], usize),
+    }
+    let v = match values {
+        Values::Fp32(v) => V::Fp32(v),
+        Values::Int8(att) => V::Int8(&att.v, att.p.as_mut_ptr() as usize),
     };
     let sp = SendPtr(scores.as_mut_ptr());
     let ap = SendPtr(attn.as_mut_ptr());
@@ -1085,37 +1096,40 @@ fn attention(
         // SAFETY: task (hh, qi) alone writes rows r..r+m, columns hh*hd..(hh+1)*hd of
         // the `[T, D]` output (asserted to hold T rows).
         let out = unsafe { ap.get().add(r * d + hh * hd) };
-        if let Some((vq, pp)) = quant {
-            // SAFETY: one probability block per worker thread (asserted), as above.
-            let p = unsafe { &mut *(pp as *mut QRows).add(worker) };
-            for (i, row) in s.chunks_exact_mut(t).enumerate() {
-                p.softmax_row(isa, i, row);
+        match v {
+            V::Int8(vq, pp) => {
+                // SAFETY: one probability block per worker thread (asserted), as above.
+                let p = unsafe { &mut *(pp as *mut QRows).add(worker) };
+                for (i, row) in s.chunks_exact_mut(t).enumerate() {
+                    p.softmax_row(isa, i, row);
+                }
+                let mm = QMatMul {
+                    m,
+                    a: p.rows_from(0),
+                    b: &vq[hh],
+                    ldc: d,
+                    accumulate: false,
+                    act: Activation::None,
+                };
+                // SAFETY: `out` is this task's block (above).
+                unsafe { qg.run_ptr(&mm, out) };
             }
-            let mm = QMatMul {
-                m,
-                a: p.rows_from(0),
-                b: &vq[hh],
-                ldc: d,
-                accumulate: false,
-                act: Activation::None,
-            };
-            // SAFETY: `out` is this task's block (above).
-            unsafe { qg.run_ptr(&mm, out) };
-        } else if let Some(v) = v {
-            for row in s.chunks_exact_mut(t) {
-                kernels::softmax(isa, row);
+            V::Fp32(v) => {
+                for row in s.chunks_exact_mut(t) {
+                    kernels::softmax(isa, row);
+                }
+                let mm = MatMul {
+                    m,
+                    a: s,
+                    lda: t,
+                    b: &v[hh],
+                    ldc: d,
+                    accumulate: false,
+                    act: Activation::None,
+                };
+                // SAFETY: `out` is this task's block (above).
+                unsafe { g.run_ptr(&mm, out) };
             }
-            let mm = MatMul {
-                m,
-                a: s,
-                lda: t,
-                b: &v[hh],
-                ldc: d,
-                accumulate: false,
-                act: Activation::None,
-            };
-            // SAFETY: `out` is this task's block (above).
-            unsafe { g.run_ptr(&mm, out) };
         }
     });
 }

@@ -74,45 +74,11 @@ pub(crate) const MAX_DEPTH: usize = 1 << 17;
 /// The activations' zero point: `u = q + 128`.
 const ZERO_POINT: i32 = 128;
 
-/// `round(y)` (ties to even) clamped to `[-WMAX, WMAX]`, as a byte. Adding 1.5 x 2^23
-/// rounds in the FPU's mode and leaves the integer in the low mantissa bits, so this
-/// vectorises where `round_ties_even` and a saturating cast do not.
+/// `round(y)` (ties to even, [`kernels::round_small`]) clamped to `[-WMAX, WMAX]`, as
+/// a byte.
 #[inline(always)]
 fn quantize_weight(y: f32) -> i8 {
-    const MAGIC: f32 = 12_582_912.0;
-    let y = y.clamp(-WMAX, WMAX);
-    ((y + MAGIC).to_bits() as i32 - 0x4B40_0000) as i8
-}
-
-/// `max |x_i|`, or NaN if any `x_i` is not finite (the column's scale is then NaN
-/// either way), with 8 independent lanes (vectorisable).
-#[inline(always)]
-fn abs_max(x: &[f32]) -> f32 {
-    let (mut m, mut z) = ([0f32; 8], [0f32; 8]);
-    let mut chunks = x.chunks_exact(8);
-    for c in &mut chunks {
-        for i in 0..8 {
-            let a = c[i].abs();
-            m[i] = if a > m[i] { a } else { m[i] };
-            // x * 0 is NaN exactly for the non-finite values (NaN compares false above).
-            z[i] += c[i] * 0.0;
-        }
-    }
-    let (mut r, mut zs) = (0f32, 0f32);
-    for &v in chunks.remainder() {
-        let a = v.abs();
-        r = if a > r { a } else { r };
-        zs += v * 0.0;
-    }
-    for i in 0..8 {
-        r = if m[i] > r { m[i] } else { r };
-        zs += z[i];
-    }
-    if zs == 0.0 {
-        r
-    } else {
-        f32::NAN
-    }
+    kernels::round_small(y.clamp(-WMAX, WMAX)) as i8
 }
 
 /// Depth rounded up to a whole number of quads.
@@ -185,8 +151,9 @@ impl PackedQ {
     }
 
     /// Quantises `B[kk][j] = src[kk * rs + j * cs]` (this operand's `k x n`) in place,
-    /// per column, keeping the bias: the per-frame right-hand operands of int8
-    /// attention (K^T and V).
+    /// per column, keeping the bias: at load for the weights (`rs = 1`: a PyTorch
+    /// `Linear` weight; `cs = 1`: the head's transformed filters), per frame for int8
+    /// attention's V (`cs = 1`). One of the strides must be 1.
     pub(crate) fn refill(&mut self, isa: Isa, src: &[f32], rs: usize, cs: usize) {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2,fma")]
@@ -208,6 +175,10 @@ impl PackedQ {
         if k == 0 || n == 0 {
             return;
         }
+        assert!(
+            rs == 1 || cs == 1,
+            "quantised pack: strides ({rs}, {cs}), one must be 1"
+        );
         assert_strided_fits(src.len(), k, n, rs, cs);
         let at = |kk: usize, j: usize| (j / QNR * kp / 4 + kk / 4) * 4 * QNR + j % QNR * 4 + kk % 4;
         // Per-column scales (the column maxima, walked row by row when rows are
@@ -221,20 +192,9 @@ impl PackedQ {
                     *m = if a > *m || a.is_nan() { a } else { *m };
                 }
             }
-        } else if rs == 1 {
-            for j in 0..n {
-                self.scale[j] = abs_max(&src[j * cs..j * cs + k]);
-            }
         } else {
             for j in 0..n {
-                self.scale[j] = (0..k).fold(0f32, |m, kk| {
-                    let a = src[kk * rs + j * cs].abs();
-                    if a > m || a.is_nan() {
-                        a
-                    } else {
-                        m
-                    }
-                });
+                self.scale[j] = kernels::abs_max(&src[j * cs..j * cs + k]);
             }
         }
         // An all-zero or non-finite column gets inverse scale 0 (then zero weights, and
@@ -281,8 +241,8 @@ impl PackedQ {
                     }
                 }
             }
-        } else if rs == 1 {
-            // Columns contiguous (K^T, PyTorch Linear weights): quantise CHUNK values of
+        } else {
+            // Columns contiguous (PyTorch Linear weights): quantise CHUNK values of
             // a column into scratch, then copy its quads into place.
             let mut t = [0i8; CHUNK];
             for j in 0..n {
@@ -299,15 +259,6 @@ impl PackedQ {
                         let base = at(k0 + 4 * qq, j);
                         self.data[base..base + 4].copy_from_slice(quad);
                     }
-                }
-            }
-        } else {
-            for j in 0..n {
-                let inv = inv_of(self.scale[j]);
-                for kk in 0..k {
-                    let q = quantize_weight(src[kk * rs + j * cs] * inv);
-                    self.data[at(kk, j)] = q;
-                    self.corr[j] += q as i32;
                 }
             }
         }
