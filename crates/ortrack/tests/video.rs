@@ -74,37 +74,43 @@ fn decode_all(name: &str) -> (Vec<u32>, Vec<Option<f64>>, Vec<FrameBuf>) {
     (crcs, times, frames)
 }
 
-/// Frames where OpenH264 is known to differ from FFmpeg: `(file, frame)`.
-/// Both are non-reference B-frames of x264's High profile (bi-predicted,
-/// 8x8 transform): frame 9 of `high_316x188.mp4` has 31 of its 89,064
-/// samples 1 or 2 levels off FFmpeg, all in the last six rows (motion
-/// vectors reaching below the cropped edge); frame 5 of
-/// `high_bt709_full.mov` has 8 samples 1 or 2 levels off (measured by hand
-/// against FFmpeg's raw output). Every other frame of every file, the main
-/// profile B-frames included, is bit-exact, and an error in a non-reference
-/// frame does not propagate.
-/// Frames of `bench_high_640x360.mp4` whose planes differ from FFmpeg's: B-frames
-/// 29, 41, 42, 46 and P-frame 47 (which predicts from a B-pyramid reference), each
-/// in 5 to 31 of its 345,600 samples, all by one level (measured against FFmpeg's
-/// raw output; OpenH264's assembly and C++ paths give the same planes).
-const BENCH_CLIP_DEVIATIONS: [usize; 5] = [29, 41, 42, 46, 47];
-
-const KNOWN_DEVIATIONS: [(&str, usize); 2] = [("high_316x188.mp4", 9), ("high_bt709_full.mov", 5)];
+/// Frames where OpenH264 is known to differ from FFmpeg: `(file, frame)`
+/// (measured against FFmpeg's raw output).
+/// - Non-reference B-frames of x264's High profile (bi-predicted, 8x8
+///   transform): frame 9 of `high_316x188.mp4` has 31 of its 89,064 samples 1
+///   or 2 levels off FFmpeg, all in the last six rows (motion vectors reaching
+///   below the cropped edge); frame 5 of `high_bt709_full.mov` has 8 samples 1
+///   or 2 levels off.
+/// - The benchmark's clip `bench_high_640x360.mp4` (3 B-frames with pyramid):
+///   B-frames 29, 41, 42, 46 and P-frame 47 (which predicts from a B-pyramid
+///   reference), each in 5 to 31 of its 345,600 samples, all by one level.
+///
+/// Every other frame of every file, the main profile B-frames included, is
+/// bit-exact. OpenH264's assembly and C++ paths give the same planes.
+const KNOWN_DEVIATIONS: [(&str, usize); 7] = [
+    ("high_316x188.mp4", 9),
+    ("high_bt709_full.mov", 5),
+    ("bench_high_640x360.mp4", 29),
+    ("bench_high_640x360.mp4", 41),
+    ("bench_high_640x360.mp4", 42),
+    ("bench_high_640x360.mp4", 46),
+    ("bench_high_640x360.mp4", 47),
+];
 
 #[test]
 fn h264_planes_are_bit_exact_with_ffmpeg() {
-    for (name, crc) in [
-        ("baseline_faststart.mp4", "baseline_faststart.framecrc"),
-        (
-            "main_bframes_moov_at_end.mp4",
-            "main_bframes_moov_at_end.framecrc",
-        ),
-        ("high_316x188.mp4", "high_316x188.framecrc"),
-        ("high_bt709_full.mov", "high_bt709_full.framecrc"),
+    // (file, frames, frame rate, size); the reference CRCs are in NAME.framecrc.
+    for (name, count, fps, size) in [
+        ("baseline_faststart.mp4", 24, 25.0, (320, 192)),
+        ("main_bframes_moov_at_end.mp4", 24, 25.0, (320, 192)),
+        ("high_316x188.mp4", 24, 30000.0 / 1001.0, (316, 188)),
+        ("high_bt709_full.mov", 24, 25.0, (320, 192)),
+        ("bench_high_640x360.mp4", 48, 25.0, (640, 360)),
     ] {
         let (mut got, times, frames) = decode_all(name);
-        let mut want = framecrcs(crc);
-        assert_eq!(got.len(), 24, "{name}: frame count");
+        let stem = name.rsplit_once('.').unwrap().0;
+        let mut want = framecrcs(&format!("{stem}.framecrc"));
+        assert_eq!(got.len(), count, "{name}: frame count");
         for &(_, frame) in KNOWN_DEVIATIONS.iter().filter(|d| d.0 == name) {
             assert_ne!(
                 got[frame], want[frame],
@@ -114,11 +120,6 @@ fn h264_planes_are_bit_exact_with_ffmpeg() {
             want[frame] = 0;
         }
         assert_eq!(got, want, "{name}: decoded planes differ from FFmpeg's");
-        let fps = if name.starts_with("high_316") {
-            30000.0 / 1001.0
-        } else {
-            25.0
-        };
         for (i, t) in times.iter().enumerate() {
             // Container times are integers in the track's timescale: exact to 1 us.
             assert!(
@@ -126,34 +127,8 @@ fn h264_planes_are_bit_exact_with_ffmpeg() {
                 "{name} frame {i}: {t:?}"
             );
         }
-        let (w, h) = if name.starts_with("high_316") {
-            (316, 188)
-        } else {
-            (320, 192)
-        };
+        let (w, h) = size;
         assert_eq!((frames[0].width(), frames[0].height()), (w, h), "{name}");
-    }
-}
-
-/// The benchmark's x264 High-profile clip (`bench_high_640x360.mp4`: 48 frames,
-/// 3 B-frames with pyramid, 8x8 transform, limited range): every frame's planes
-/// have FFmpeg's CRC except [`BENCH_CLIP_DEVIATIONS`].
-#[test]
-fn bench_clip_planes_match_ffmpeg() {
-    let (got, times, frames) = decode_all("bench_high_640x360.mp4");
-    let want = framecrcs("bench_high_640x360.framecrc");
-    assert_eq!((got.len(), want.len()), (48, 48), "frame count");
-    let differing: Vec<usize> = (0..48).filter(|&i| got[i] != want[i]).collect();
-    assert_eq!(
-        differing, BENCH_CLIP_DEVIATIONS,
-        "frames whose planes differ from FFmpeg's"
-    );
-    assert_eq!((frames[0].width(), frames[0].height()), (640, 360));
-    for (i, t) in times.iter().enumerate() {
-        assert!(
-            (t.unwrap() - i as f64 / 25.0).abs() < 1e-6,
-            "frame {i}: {t:?}"
-        );
     }
 }
 
