@@ -5,10 +5,14 @@
 
 Generates the bench preset at each seed (`ortrack synth --preset bench`), tracks it
 with `ortrack eval` at `--precision fp32` and `--precision int8` (the bundled demo
-model and its guards unless `--checkpoint` is given), scores both with
+model and its guards unless `--checkpoint` is given), and once more at fp32 on the
+portable kernels (`ORTRACK_ENGINE_ISA=scalar`, the noise floor: outputs that differ
+from fp32's by float32 summation order alone; `--no-floor` skips it), and at fp32
+with its head maps perturbed by known relative amounts (`--perturb`, default
+1e-4,1e-3,1e-2: `ortrack eval --perturb-maps`), scores them with
 `ortrack analyze --json --per-sequence`, and prints, per seed and over all seeds:
-AUC and Prec@20 of each precision, the mean paired per-sequence difference
-(int8 - fp32) with its 95% percentile bootstrap interval over sequences, the median
+AUC and Prec@20 of each run, the mean paired per-sequence difference
+(run - fp32) with its 95% percentile bootstrap interval over sequences, the median
 per-sequence difference, and how many sequences moved by more than 5 AUC points
 (the tracker kept the target in one run and lost it in the other). `--json PATH`
 also writes the numbers. Finished evaluations in `--work` are reused.
@@ -19,6 +23,7 @@ built with `cargo build --release` if missing).
 
 import argparse
 import json
+import os
 import random
 import statistics
 import subprocess
@@ -26,7 +31,19 @@ from pathlib import Path
 
 from common import ROOT, bootstrap_ci, ortrack_binary, sh
 
-PRECISIONS = ["fp32", "int8"]
+# The runs compared with fp32: name -> (precision, extra environment). `fp32_scalar`
+# is fp32 again on the portable kernels: the same network to float32 rounding (its
+# outputs differ from the vector kernels' by summation order, ~1e-6), so its
+# differences from fp32 are the benchmark's noise floor, what rounding alone does
+# to chaotic trajectories.
+# `fp32_maps_EPS` is fp32 with every head-map value multiplied by `1 + EPS u`
+# (`ortrack eval --perturb-maps`, `u` a reproducible hash in [-1, 1)): how far the
+# benchmark moves from map changes of a known relative size, the yardstick for int8's.
+RUNS = {
+    "fp32": ("fp32", {}, []),
+    "int8": ("int8", {}, []),
+    "fp32_scalar": ("fp32", {"ORTRACK_ENGINE_ISA": "scalar"}, []),
+}
 FLIP = 5.0  # AUC points: a sequence that moved more than this changed trajectory
 
 
@@ -43,14 +60,14 @@ def per_sequence(bin_, root, results):
     return out
 
 
-def summary(pairs, rng, resamples):
-    """pairs: [(fp32 (auc, prec), int8 (auc, prec))] over sequences."""
+def summary(pairs, rng, resamples, name):
+    """pairs: [(fp32 (auc, prec), run `name` (auc, prec))] over sequences."""
     d_auc = [b[0] - a[0] for a, b in pairs]
     d_prec = [b[1] - a[1] for a, b in pairs]
     return {
         "sequences": len(pairs),
-        "auc": {p: statistics.fmean(x[i][0] for x in pairs) for i, p in enumerate(PRECISIONS)},
-        "precision": {p: statistics.fmean(x[i][1] for x in pairs) for i, p in enumerate(PRECISIONS)},
+        "auc": {p: statistics.fmean(x[i][0] for x in pairs) for i, p in enumerate(["fp32", name])},
+        "precision": {p: statistics.fmean(x[i][1] for x in pairs) for i, p in enumerate(["fp32", name])},
         "auc_delta": statistics.fmean(d_auc),
         "auc_delta_ci95": bootstrap_ci(d_auc, resamples, rng),
         "precision_delta": statistics.fmean(d_prec),
@@ -70,45 +87,57 @@ def main():
     ap.add_argument("--checkpoint", help="checkpoint to evaluate (default: the bundled demo model)")
     ap.add_argument("--ortrack", help="the ortrack binary")
     ap.add_argument("--resamples", type=int, default=10000)
+    ap.add_argument("--no-floor", action="store_true", help="skip the fp32_scalar noise-floor run")
+    ap.add_argument("--perturb", default="1e-4,1e-3,1e-2",
+                    help="relative map perturbations of fp32 to run beside int8 ('' for none)")
     ap.add_argument("--json", help="also write the numbers here")
     args = ap.parse_args()
     bin_ = ortrack_binary(args.ortrack)
     work = Path(args.work)
     seeds = [int(s) for s in args.seeds.split(",")]
+    runs = {k: v for k, v in RUNS.items() if not (args.no_floor and k == "fp32_scalar")}
+    for eps in filter(None, args.perturb.split(",")):
+        runs[f"fp32_maps_{eps}"] = ("fp32", {}, ["--perturb-maps", eps])
+    others = [k for k in runs if k != "fp32"]
     rng = random.Random(0)
-    all_pairs, report = [], {"checkpoint": args.checkpoint or "bundled demo model", "seeds": {}}
+    all_pairs = {k: [] for k in others}
+    report = {"checkpoint": args.checkpoint or "bundled demo model", "seeds": {}}
     for seed in seeds:
         data = work / f"bench_{seed}"
         if not (data / "synth.json").exists():
             sh([bin_, "synth", "--preset", "bench", "--seed", seed, "--out", data, "--force"],
                stdout=subprocess.DEVNULL)
         results = {}
-        for p in PRECISIONS:
-            out = work / "results" / p / f"bench_{seed}"
-            cmd = [bin_, "eval", "--benchmark", "synth", "--root", data, "--output", out, "--precision", p]
+        for name, (precision, env, extra) in runs.items():
+            out = work / "results" / name / f"bench_{seed}"
+            cmd = [bin_, "eval", "--benchmark", "synth", "--root", data, "--output", out,
+                   "--precision", precision, *extra]
             if args.checkpoint:
                 cmd += ["--checkpoint", args.checkpoint]
-            sh(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            results[p] = out
+            sh(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, **env})
+            results[name] = out
         seq = per_sequence(bin_, data, results)
-        pairs = [(seq["fp32"][s], seq["int8"][s]) for s in sorted(seq["fp32"])]
-        all_pairs += pairs
-        report["seeds"][str(seed)] = summary(pairs, rng, args.resamples)
-    report["all"] = summary(all_pairs, rng, args.resamples)
+        report["seeds"][str(seed)] = {}
+        for k in others:
+            pairs = [(seq["fp32"][s], seq[k][s]) for s in sorted(seq["fp32"])]
+            all_pairs[k] += pairs
+            report["seeds"][str(seed)][k] = summary(pairs, rng, args.resamples, k)
+    report["all"] = {k: summary(all_pairs[k], rng, args.resamples, k) for k in others}
 
-    def row(name, s):
+    def row(name, k, s):
         ci, pci = s["auc_delta_ci95"], s["precision_delta_ci95"]
-        return (f"| {name} | {s['sequences']} | {s['auc']['fp32']:.1f} | {s['auc']['int8']:.1f} "
+        return (f"| {name} | {k} | {s['sequences']} | {s['auc']['fp32']:.1f} | {s['auc'][k]:.1f} "
                 f"| {s['auc_delta']:+.2f} [{ci[0]:+.2f}, {ci[1]:+.2f}] | {s['precision']['fp32']:.1f} "
-                f"| {s['precision']['int8']:.1f} | {s['precision_delta']:+.2f} [{pci[0]:+.2f}, {pci[1]:+.2f}] "
+                f"| {s['precision'][k]:.1f} | {s['precision_delta']:+.2f} [{pci[0]:+.2f}, {pci[1]:+.2f}] "
                 f"| {s['auc_delta_median']:+.2f} | {s['flipped']['down']} / {s['flipped']['up']} |")
 
-    print("| seed | seqs | AUC fp32 | AUC int8 | AUC int8 - fp32 [95% CI] | Prec fp32 | Prec int8 "
-          "| Prec int8 - fp32 [95% CI] | median AUC delta | seqs down / up > 5 |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for seed in seeds:
-        print(row(str(seed), report["seeds"][str(seed)]))
-    print(row("all", report["all"]))
+    print("| seed | run | seqs | AUC fp32 | AUC run | AUC run - fp32 [95% CI] | Prec fp32 | Prec run "
+          "| Prec run - fp32 [95% CI] | median AUC delta | seqs down / up > 5 |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for k in others:
+        for seed in seeds:
+            print(row(str(seed), k, report["seeds"][str(seed)][k]))
+        print(row("all", k, report["all"][k]))
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
 

@@ -134,3 +134,83 @@ fn eval_names_a_missing_checkpoint() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent.pth.tar"));
 }
+
+#[test]
+fn eval_perturb_maps_changes_the_boxes_and_refuses_a_bad_size() {
+    // The bundled model: no fixtures needed.
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("synth");
+    assert!(ortrack()
+        .args([
+            "synth",
+            "--sequences",
+            "1",
+            "--frames",
+            "20",
+            "--size",
+            "256x144",
+            "--seed",
+            "3"
+        ])
+        .arg("--out")
+        .arg(&root)
+        .status()
+        .unwrap()
+        .success());
+    let boxes = |eps: Option<&str>, out: &str| -> Vec<Vec<f64>> {
+        let mut c = ortrack();
+        c.args(["eval", "--benchmark", "synth", "--jobs", "1"])
+            .arg("--root")
+            .arg(&root)
+            .arg("--output")
+            .arg(dir.path().join(out));
+        if let Some(e) = eps {
+            c.args(["--perturb-maps", e]);
+        }
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let f = std::fs::read_dir(dir.path().join(out))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .find(|p| !p.to_string_lossy().ends_with("_time.txt"))
+            .unwrap();
+        std::fs::read_to_string(f)
+            .unwrap()
+            .lines()
+            .map(|l| l.split('\t').map(|v| v.parse().unwrap()).collect())
+            .collect()
+    };
+    let plain = boxes(None, "plain");
+    assert_eq!(
+        boxes(Some("0"), "zero"),
+        plain,
+        "EPS 0 is the plain network"
+    );
+    let moved = boxes(Some("0.02"), "moved");
+    assert_eq!(moved[0], plain[0], "frame 1 is the given box");
+    let most = plain
+        .iter()
+        .zip(&moved)
+        .flat_map(|(a, b)| a.iter().zip(b).map(|(x, y)| (x - y).abs()))
+        .fold(0.0, f64::max);
+    assert!(most > 0.0, "a 2% perturbation changes some box");
+
+    let o = ortrack()
+        .args(["eval", "--benchmark", "synth", "--perturb-maps", "1.5"])
+        .arg("--root")
+        .arg(&root)
+        .arg("--output")
+        .arg(dir.path().join("bad"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--perturb-maps") && err.contains("[0, 1)"),
+        "{err}"
+    );
+    assert!(
+        !dir.path().join("bad").exists(),
+        "nothing written for a refused run"
+    );
+}

@@ -8,7 +8,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use ortrack::backend::EngineKind;
 use ortrack::eval::datasets::{self, same_sequence, BenchmarkKind, LoadOptions};
 use ortrack::eval::runner::{run_benchmark, TrackError};
-use ortrack::network::TrackingNetwork;
+use ortrack::network::{Perturbed, TrackingNetwork};
 use ortrack::tracker::Tracker;
 
 /// Arguments of `ortrack eval`.
@@ -45,6 +45,11 @@ pub struct Args {
     /// Only these sequences (comma-separated; `uav_bike1` and `bike1` both match).
     #[arg(long, value_delimiter = ',')]
     pub sequences: Vec<String>,
+    /// Sensitivity study: multiply every head-map value by `1 + EPS u`, `u` a
+    /// reproducible hash in [-1, 1) (how far the benchmark moves from map changes
+    /// of this relative size alone; `bench/int8_accuracy.py`).
+    #[arg(long, value_name = "EPS")]
+    pub perturb_maps: Option<f32>,
     /// The tracker's state-update guards.
     #[command(flatten)]
     pub tracker: crate::cmd::TrackerArgs,
@@ -52,6 +57,9 @@ pub struct Args {
 
 /// Runs `ortrack eval`.
 pub fn run(args: Args) -> Result<()> {
+    if let Some(eps) = args.perturb_maps {
+        ortrack::network::perturb::check_eps(eps).map_err(|e| anyhow!("--perturb-maps: {e}"))?;
+    }
     let kind: BenchmarkKind = args
         .benchmark
         .parse()
@@ -92,6 +100,7 @@ pub fn run(args: Args) -> Result<()> {
             .expect("static progress template"),
     );
     let (engine, precision, threads) = (args.engine, args.precision, args.threads);
+    let perturb = args.perturb_maps;
     let params = args.tracker.params(args.checkpoint.is_none());
     let summary = run_benchmark(
         &sequences,
@@ -99,6 +108,10 @@ pub fn run(args: Args) -> Result<()> {
         jobs,
         || -> Result<Tracker<Box<dyn TrackingNetwork>>, TrackError> {
             let net = ortrack::backend::network_from_weights(&weights, engine, precision, threads)?;
+            let net: Box<dyn TrackingNetwork> = match perturb {
+                Some(eps) => Box::new(Perturbed::new(net, eps)?),
+                None => net,
+            };
             Ok(Tracker::new(net, params)?)
         },
         Some(&bar),

@@ -29,9 +29,18 @@ use super::kernels;
 use super::pool::Workers;
 use crate::isa::{Isa, IsaLevel};
 
-/// Depth of one pass over a panel: a `KC x NR` slice of `B` (32 KiB at NR = 32)
-/// stays in L1 while every row tile of `A` streams past it.
-const KC: usize = 256;
+/// Depth of one pass over a panel on AVX-512: a `KC x NR` slice of `B` (32 KiB at
+/// NR = 32) stays in L1 while every row tile of `A` streams past it (tuned on
+/// Sapphire Rapids).
+const KC_AVX512: usize = 256;
+/// The same on AVX2 (NR = 16) and the portable kernel: deep enough that no product
+/// of the network is split in depth (its largest depth is 768: fc2, the patch
+/// embedding, the head's Winograd conv2). Splitting loses here: on the Zen 3 host,
+/// 1 thread, KC = 256 / 384 / 768 gave fc2 (320x192x768) 85-90 / 92 / 96 GFLOP/s
+/// and head conv2 as im2col (256x128x2304, KC = 256 / 768 / 2304) 93 / 96 / 99 of a
+/// 103 GFLOP/s peak: the weight panel streams from L2 with the kernel's prefetch,
+/// and every extra pass reloads and restores C.
+const KC_AVX2: usize = 1024;
 
 /// A right-hand GEMM operand (`K x N`) in the microkernel's panel layout, with an
 /// optional per-column bias.
@@ -245,6 +254,8 @@ pub(crate) struct Gemm {
     isa: Isa,
     mr: usize,
     nr: usize,
+    /// Depth of one pass over a panel ([`KC_AVX512`], [`KC_AVX2`]).
+    kc: usize,
     kernels: [Kernel; 8],
 }
 
@@ -311,6 +322,11 @@ impl Gemm {
             isa,
             mr: isa.tile_rows(),
             nr: isa.panel_width(),
+            kc: if isa.level() == IsaLevel::Avx512 {
+                KC_AVX512
+            } else {
+                KC_AVX2
+            },
             kernels,
         }
     }
@@ -460,16 +476,16 @@ impl Gemm {
         // `rows`, depth k) and B's panels are its own; the kernels are this Gemm's,
         // whose token proves the CPU runs them; `gelu_rows` gets the tile just stored.
         unsafe {
-            let (b, k, nr, mr) = (mm.b, mm.b.k, self.nr, self.mr);
+            let (b, k, nr, mr, kcw) = (mm.b, mm.b.k, self.nr, self.mr, self.kc);
             let relu = mm.act == Activation::Relu;
             let mut tmp = [0f32; 8 * 32];
-            let nk = k.div_ceil(KC).max(1);
-            // Loop order: depth chunk outer, panels inner. The A chunk (rows x KC) stays
-            // in L2 across all panels; each panel's KC x NR slice of B stays in L1
-            // across all row tiles; every weight is read from memory once per call.
+            let nk = k.div_ceil(kcw).max(1);
+            // Loop order: depth chunk outer (`kcw` deep), panels inner. Each panel's
+            // slice of B is reused across all row tiles (from L1 at KC_AVX512, from L2
+            // at KC_AVX2); every weight is read from memory once per call.
             for kc in 0..nk {
-                let k0 = kc * KC;
-                let kl = KC.min(k - k0.min(k));
+                let k0 = kc * kcw;
+                let kl = kcw.min(k - k0.min(k));
                 let first = kc == 0;
                 let last = kc + 1 == nk;
                 let load_c = mm.accumulate || !first;
@@ -487,7 +503,7 @@ impl Gemm {
                     let ahead = if p + 1 < panels.end {
                         b.panel_ptr(p + 1, k0)
                     } else if !last {
-                        b.panel_ptr(panels.start, k0 + KC)
+                        b.panel_ptr(panels.start, k0 + kcw)
                     } else {
                         next.map_or(bp, |nb| nb.panel_ptr(0, 0))
                     };
@@ -899,6 +915,8 @@ mod tests {
                 (20, 300, 50),
                 (9, 520, 64),
                 (33, 64, 17),
+                // Deeper than both depth passes (KC_AVX512, KC_AVX2), with a tail.
+                (7, 2 * KC_AVX2 + 5, 20),
             ] {
                 for (acc, act) in [
                     (false, Activation::None),

@@ -249,6 +249,12 @@ pub(crate) unsafe fn swiglu_rows(
     value: usize,
     w: usize,
 ) {
+    #[cfg(target_arch = "x86_64")]
+    if isa.level() >= IsaLevel::Avx2 {
+        // SAFETY: an Avx2 or Avx512 token proves AVX2 and FMA (`Isa`'s invariant); the
+        // tile is the caller's contract.
+        return unsafe { avx2::swiglu_rows(c, rows, ld, gate, value, w) };
+    }
     for i in 0..rows {
         // SAFETY: row `i`'s two disjoint column ranges, valid by the caller's contract.
         let (g, v) = unsafe {
@@ -689,6 +695,79 @@ mod avx2 {
         }
     }
 
+    /// `g v / (1 + exp(-g))` lane-wise (`silu(g) v`); 1 / (1 + e) by a 12-bit
+    /// estimate and one Newton step. For `g` below about -88, `1 + e` is near
+    /// `f32::MAX` and the estimate flushes to 0: the result is 0, as silu's limit.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn swiglu1(g: __m256, v: __m256) -> __m256 {
+        let d = _mm256_add_ps(exp(_mm256_sub_ps(_mm256_setzero_ps(), g)), splat(1.0));
+        let r = _mm256_rcp_ps(d);
+        let r = _mm256_mul_ps(r, _mm256_fnmadd_ps(d, r, splat(2.0)));
+        _mm256_mul_ps(_mm256_mul_ps(g, v), r)
+    }
+
+    /// See [`super::swiglu_rows`]: whole 8-lane vectors two rows' worth at a time
+    /// (independent chains in flight, as in `gelu_rows`), then the tails.
+    ///
+    /// # Safety
+    /// As [`super::swiglu_rows`].
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn swiglu_rows(
+        c: *mut f32,
+        rows: usize,
+        ld: usize,
+        gate: usize,
+        value: usize,
+        w: usize,
+    ) {
+        let full = w / 8;
+        let n = rows * full;
+        let at = |v: usize| (v / full) * ld + (v % full) * 8;
+        let mut v = 0;
+        while v + 4 <= n {
+            // SAFETY: vectors v..v+4 are whole 8-value runs of the gate and value
+            // columns of rows of the tile the caller vouches for (disjoint ranges).
+            unsafe {
+                let o = [at(v), at(v + 1), at(v + 2), at(v + 3)];
+                let g = o.map(|o| _mm256_loadu_ps(c.add(o + gate)));
+                let x = o.map(|o| _mm256_loadu_ps(c.add(o + value)));
+                let y = [
+                    swiglu1(g[0], x[0]),
+                    swiglu1(g[1], x[1]),
+                    swiglu1(g[2], x[2]),
+                    swiglu1(g[3], x[3]),
+                ];
+                for i in 0..4 {
+                    _mm256_storeu_ps(c.add(o[i] + gate), y[i]);
+                }
+            }
+            v += 4;
+        }
+        while v < n {
+            // SAFETY: as above, one vector.
+            unsafe {
+                let o = at(v);
+                let y = swiglu1(
+                    _mm256_loadu_ps(c.add(o + gate)),
+                    _mm256_loadu_ps(c.add(o + value)),
+                );
+                _mm256_storeu_ps(c.add(o + gate), y);
+            }
+            v += 1;
+        }
+        for r in 0..rows {
+            for j in full * 8..w {
+                // SAFETY: the tail columns of row r, as the caller vouches.
+                unsafe {
+                    let g = c.add(r * ld + gate + j);
+                    let x = *g;
+                    *g = x / (1.0 + super::exp_approx(-x)) * *c.add(r * ld + value + j);
+                }
+            }
+        }
+    }
+
     /// The 32 bytes of two 32 -> 16 packs and one 16 -> 8 pack of four 8-lane vectors
     /// `a, b, c, d` (each pack works within 128-bit halves, leaving the 4-byte groups
     /// as `a0 b0 c0 d0 a1 b1 c1 d1`) put back in the order `a b c d`.
@@ -977,6 +1056,52 @@ mod tests {
                             );
                         } else {
                             assert_eq!(got, x, "{isa} {rows}x{w}: column {j} outside the tile");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn swiglu_rows_is_silu_gate_times_value_on_the_tile_only() {
+        // Gates from -200 to 200 (both ends of exp's clamp), values of both signs.
+        let special = [
+            -200.0f32, -100.0, -88.5, -87.0, -30.0, -1e-3, 0.0, 1e-3, 30.0, 88.5, 200.0,
+        ];
+        for isa in Isa::all_supported() {
+            for (rows, w) in [(6usize, 16usize), (5, 13), (3, 3), (4, 24), (1, 40)] {
+                // Row layout: gates at 1..1 + w, values at w + 3..2w + 3, stride ld.
+                let (gate, value, ld) = (1, w + 3, 2 * w + 6);
+                let src: Vec<f32> = (0..rows * ld)
+                    .map(|i| match i % 7 {
+                        0 => special[(i / 7) % special.len()],
+                        _ => (i as f32 * 0.618).fract() * 24.0 - 12.0,
+                    })
+                    .collect();
+                let mut c = src.clone();
+                // SAFETY: `rows` rows at stride `ld`, each with the disjoint column ranges
+                // gate..gate + w and value..value + w, lie within `c`.
+                unsafe { swiglu_rows(isa, c.as_mut_ptr(), rows, ld, gate, value, w) };
+                for r in 0..rows {
+                    for j in 0..ld {
+                        let got = c[r * ld + j];
+                        if (gate..gate + w).contains(&j) {
+                            let (x, v) = (
+                                src[r * ld + j] as f64,
+                                src[r * ld + j - gate + value] as f64,
+                            );
+                            let want = x / (1.0 + (-x).exp()) * v;
+                            assert!(
+                                (got as f64 - want).abs() <= 1e-6 * want.abs() + 1e-30,
+                                "{isa} {rows}x{w}: silu({x}) * {v} = {got}, want {want}"
+                            );
+                        } else {
+                            assert_eq!(
+                                got,
+                                src[r * ld + j],
+                                "{isa} {rows}x{w}: column {j} outside the gates"
+                            );
                         }
                     }
                 }

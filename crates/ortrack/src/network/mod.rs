@@ -6,10 +6,12 @@
 //! [`TrackingNetwork`], so the tracker, `track`, `eval` and `demo` can run on either.
 
 pub mod config;
+pub mod perturb;
 pub mod profile;
 pub mod schema;
 
 pub use config::{BackboneFamily, ModelConfig};
+pub use perturb::Perturbed;
 pub use schema::{parameter_specs, ParamKind, ParamSpec};
 
 /// The center head's outputs for one search crop (batch 1), row-major over the
@@ -108,6 +110,9 @@ pub enum NetworkError {
         /// Number of values the network expects.
         expected: usize,
     },
+    /// A wrapper's setting is out of range (e.g. [`Perturbed`]'s size).
+    #[error("{0}")]
+    Setting(String),
     /// The backend failed (candle error, device error, ...).
     #[error("network backend: {0}")]
     Backend(String),
