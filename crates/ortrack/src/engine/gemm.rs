@@ -122,8 +122,14 @@ impl PackedB {
             return;
         }
         assert_strided_fits(src.len(), k, n, rs, cs);
+        // The in-register transpose for K^T (`rs == 1`): 16 x 16 on AVX-512, 8 x 8 on
+        // AVX2 (0 = none).
         #[cfg(target_arch = "x86_64")]
-        let transposing = rs == 1 && self.isa.level() == IsaLevel::Avx512;
+        let transpose = match self.isa.level() {
+            IsaLevel::Avx512 if rs == 1 => 16,
+            IsaLevel::Avx2 if rs == 1 => 8,
+            _ => 0,
+        };
         for p in 0..self.panels() {
             let j0 = p * nr;
             let w = nr.min(n - j0);
@@ -131,37 +137,56 @@ impl PackedB {
             if cs == 1 {
                 for kk in 0..k {
                     let s = kk * rs + j0;
+                    // A fixed-size copy is two vector moves; a `w`-long one is a
+                    // `memmove` call (per row of V, every block).
                     if w == 32 && nr == 32 {
-                        // A fixed-size copy is two vector moves; a `w`-long one is a
-                        // `memmove` call (per row of V, every block).
                         let d: &mut [f32; 32] = (&mut panel[kk * 32..kk * 32 + 32])
                             .try_into()
                             .expect("32 values");
                         *d = src[s..s + 32].try_into().expect("32 values");
+                    } else if w == 16 && nr == 16 {
+                        let d: &mut [f32; 16] = (&mut panel[kk * 16..kk * 16 + 16])
+                            .try_into()
+                            .expect("16 values");
+                        *d = src[s..s + 16].try_into().expect("16 values");
                     } else {
                         panel[kk * nr..kk * nr + w].copy_from_slice(&src[s..s + w]);
                     }
                 }
             } else {
-                // Rows 0..kb x columns 0..jb by 16 x 16 in-register transposes (K^T
-                // on AVX-512), the rest element by element.
+                // Rows 0..kb x columns 0..jb by in-register transposes (K^T), the
+                // rest element by element.
                 #[allow(unused_mut)]
                 let (mut kb, mut jb) = (0, 0);
                 #[cfg(target_arch = "x86_64")]
-                if transposing {
-                    (kb, jb) = (k / 16 * 16, w / 16 * 16);
-                    // SAFETY: this operand's token is Avx512, so the CPU has AVX-512F;
-                    // with rs == 1 every block read lies within `src` (the last index
-                    // was checked above) and every write within this panel (nr = 32).
-                    unsafe {
-                        for k0 in (0..kb).step_by(16) {
-                            for jj in (0..jb).step_by(16) {
-                                x86::transpose16(
-                                    src.as_ptr().add((j0 + jj) * cs + k0),
-                                    cs,
-                                    panel.as_mut_ptr().add(k0 * 32 + jj),
-                                    32,
-                                );
+                if transpose > 0 {
+                    let tb = transpose;
+                    (kb, jb) = (k / tb * tb, w / tb * tb);
+                    for k0 in (0..kb).step_by(tb) {
+                        for jj in (0..jb).step_by(tb) {
+                            let (from, to) = ((j0 + jj) * cs + k0, k0 * nr + jj);
+                            // SAFETY: the block reads rows j0 + jj.. j0 + jj + tb - 1 (< n)
+                            // of `src` at stride cs, values k0..k0 + tb (<= k) each: with
+                            // rs == 1 all lie within `src` (its last index was checked
+                            // above); it writes depth rows k0..k0 + tb (<= k) of this
+                            // panel, columns jj..jj + tb (<= w <= nr). The token's level
+                            // proves the CPU has AVX-512F (tb = 16) or AVX2 (tb = 8).
+                            unsafe {
+                                if tb == 16 {
+                                    x86::transpose16(
+                                        src.as_ptr().add(from),
+                                        cs,
+                                        panel.as_mut_ptr().add(to),
+                                        nr,
+                                    );
+                                } else {
+                                    x86::transpose8(
+                                        src.as_ptr().add(from),
+                                        cs,
+                                        panel.as_mut_ptr().add(to),
+                                        nr,
+                                    );
+                                }
                             }
                         }
                     }
@@ -786,6 +811,49 @@ mod x86 {
                 _mm512_storeu_ps(
                     dst.add((12 + m) * lds),
                     _mm512_shuffle_f32x4::<0xDD>(p1, p3),
+                );
+            }
+        }
+    }
+
+    /// `dst[c * lds + i] = src[i * lss + c]` for an 8 x 8 block, in registers (the
+    /// AVX2 form of [`transpose16`]: pair unpacks, 64-bit shuffles, 128-bit lane
+    /// swaps), for packing K^T.
+    ///
+    /// # Safety
+    /// The CPU has AVX2; 8 rows of 8 values readable at `src` (stride `lss`) and
+    /// writable at `dst` (stride `lds`).
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn transpose8(src: *const f32, lss: usize, dst: *mut f32, lds: usize) {
+        // SAFETY: the caller's contract: 8 rows readable at `src`, writable at `dst`.
+        unsafe {
+            let r: [__m256; 8] = std::array::from_fn(|i| _mm256_loadu_ps(src.add(i * lss)));
+            // t[2g], t[2g + 1] per 128-bit half: (a0 b0 a1 b1), (a2 b2 a3 b3) of rows 2g, 2g + 1.
+            let t: [__m256; 8] = std::array::from_fn(|i| {
+                let (a, b) = (r[i / 2 * 2], r[i / 2 * 2 + 1]);
+                if i % 2 == 0 {
+                    _mm256_unpacklo_ps(a, b)
+                } else {
+                    _mm256_unpackhi_ps(a, b)
+                }
+            });
+            // s[4h + m], half l: rows 4h..4h + 3 of column 4l + m.
+            let mut s = [_mm256_setzero_ps(); 8];
+            for h in 0..2 {
+                let (a, b, c, d) = (t[4 * h], t[4 * h + 1], t[4 * h + 2], t[4 * h + 3]);
+                s[4 * h] = _mm256_shuffle_ps::<0x44>(a, c);
+                s[4 * h + 1] = _mm256_shuffle_ps::<0xEE>(a, c);
+                s[4 * h + 2] = _mm256_shuffle_ps::<0x44>(b, d);
+                s[4 * h + 3] = _mm256_shuffle_ps::<0xEE>(b, d);
+            }
+            for m in 0..4 {
+                _mm256_storeu_ps(
+                    dst.add(m * lds),
+                    _mm256_permute2f128_ps::<0x20>(s[m], s[4 + m]),
+                );
+                _mm256_storeu_ps(
+                    dst.add((4 + m) * lds),
+                    _mm256_permute2f128_ps::<0x31>(s[m], s[4 + m]),
                 );
             }
         }

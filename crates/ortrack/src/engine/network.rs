@@ -50,8 +50,13 @@ use crate::network::{
 const LN_EPS: f32 = 1e-6;
 /// BatchNorm2d epsilon of the head.
 const BN_EPS: f64 = 1e-5;
-/// Query rows per attention task: the 32 x T score block stays in L1.
+/// Query rows per attention task, about: the rows are cut into `ceil(rows / 32)`
+/// blocks of whole microkernel tiles (`split` in units of the tile height `mr`), so
+/// only the last block ends in a partial tile (with blocks of exactly 32 rows, AVX2's
+/// 6-row tiles left a 2-row tile in every block).
 const QUERY_BLOCK: usize = 32;
+/// The most rows a block can get: `ceil(32 / mr) mr <= 32 + mr - 1` (`mr <= 8`).
+const QUERY_BLOCK_MAX: usize = QUERY_BLOCK + 7;
 /// Clamp of the score and size maps (`clamp(sigmoid, 1e-4, 1 - 1e-4)`).
 const SIGMOID_CLAMP: f32 = 1e-4;
 
@@ -150,7 +155,7 @@ struct QuantBuffers {
 struct QuantAttention {
     /// Per head: V (`T x hd`, per channel), packed per frame, zero point 0.
     v: Vec<PackedQ>,
-    /// Per worker thread: one `QUERY_BLOCK x T` block of quantised probabilities.
+    /// Per worker thread: one `QUERY_BLOCK_MAX x T` block of quantised probabilities.
     p: Vec<QRows>,
 }
 
@@ -193,7 +198,7 @@ struct Buffers {
     /// Per head: K^T (`hd x T`) and V (`T x hd`, fp32 precision only), packed per frame.
     kt: Vec<PackedB>,
     v: Vec<PackedB>,
-    /// Per worker thread: one `QUERY_BLOCK x T` score block.
+    /// Per worker thread: one `QUERY_BLOCK_MAX x T` score block.
     scores: Vec<f32>,
     /// Final LayerNorm output `[T, D]` (`backbone_feat`).
     feat: Vec<f32>,
@@ -579,7 +584,7 @@ impl FastNetwork {
                     .collect(),
                 Precision::Int8 => Vec::new(),
             },
-            scores: vec![0.0; threads * QUERY_BLOCK * t],
+            scores: vec![0.0; threads * QUERY_BLOCK_MAX * t],
             feat: vec![0.0; t * d],
             // The largest Winograd batches: conv1 (d in, 3 w0 out) and the three
             // branches' conv2 (3 w0 in, 3 w1 out).
@@ -596,7 +601,9 @@ impl FastNetwork {
                     v: (0..cfg.num_heads)
                         .map(|_| PackedQ::zeros(t, hd, 0))
                         .collect(),
-                    p: (0..threads).map(|_| QRows::zeros(QUERY_BLOCK, t)).collect(),
+                    p: (0..threads)
+                        .map(|_| QRows::zeros(QUERY_BLOCK_MAX, t))
+                        .collect(),
                 },
             }),
             head1: vec![0.0; s * 3 * widths[0]],
@@ -1006,9 +1013,9 @@ enum Values<'a> {
 
 /// Attention of one block: `attn[r0..t]` = `softmax(q k^T) v` per head from the
 /// `[T, 3D]` `qkv` rows (the attention scale is already in q), one task per (head,
-/// `QUERY_BLOCK` queries) with its score block softmaxed in L1. `kt` holds one fp32
+/// block of about `QUERY_BLOCK` queries) with its score block softmaxed in cache. `kt` holds one fp32
 /// K^T operand per head and `values` the V operands, both packed here per frame.
-/// `dims` = `(T, D, heads, head dim)`; `scores` holds one `QUERY_BLOCK x T` block per
+/// `dims` = `(T, D, heads, head dim)`; `scores` holds one `QUERY_BLOCK_MAX x T` block per
 /// worker thread.
 #[allow(clippy::too_many_arguments)]
 fn attention(
@@ -1024,7 +1031,7 @@ fn attention(
     r0: usize,
 ) {
     assert!(qkv.len() >= t * 3 * d && attn.len() >= t * d);
-    assert!(scores.len() >= nt.threads() * QUERY_BLOCK * t);
+    assert!(scores.len() >= nt.threads() * QUERY_BLOCK_MAX * t);
     assert_eq!(kt.len(), heads);
     match &values {
         Values::Fp32(v) => assert_eq!(v.len(), heads),
@@ -1060,6 +1067,7 @@ fn attention(
     }
     let rows = t - r0;
     let qb = rows.div_ceil(QUERY_BLOCK);
+    let mr = isa.tile_rows();
     let kt: &[PackedB] = kt;
     // What the tasks read of the V operands (the probability blocks by address: one
     // per worker thread, each written by its thread alone).
@@ -1076,12 +1084,16 @@ fn attention(
     let ap = SendPtr(attn.as_mut_ptr());
     nt.run(heads * qb, |task, worker| {
         let (hh, qi) = (task / qb, task % qb);
-        let r = r0 + qi * QUERY_BLOCK;
-        let m = QUERY_BLOCK.min(t - r);
-        // SAFETY: one score block per worker thread (the buffer holds one per thread,
-        // asserted), and a worker runs one task at a time.
+        // Whole tiles per block: at most ceil(32 / mr) mr <= QUERY_BLOCK_MAX rows, and
+        // at least one tile (qb <= the number of tiles, as mr <= 32).
+        let blk = split(rows, qb, qi, mr);
+        let (r, m) = (r0 + blk.start, blk.len());
+        assert!(m <= QUERY_BLOCK_MAX, "query block of {m} rows");
+        // SAFETY: one `QUERY_BLOCK_MAX x T` score block per worker thread (the buffer
+        // holds one per thread, and m <= QUERY_BLOCK_MAX, both asserted), and a worker
+        // runs one task at a time.
         let s = unsafe {
-            std::slice::from_raw_parts_mut(sp.get().add(worker * QUERY_BLOCK * t), m * t)
+            std::slice::from_raw_parts_mut(sp.get().add(worker * QUERY_BLOCK_MAX * t), m * t)
         };
         let mm = MatMul {
             m,
@@ -1328,11 +1340,13 @@ mod tests {
                     let nt = Workers::new(threads).unwrap();
                     let mut att = QuantAttention {
                         v: (0..heads).map(|_| PackedQ::zeros(t, hd, 0)).collect(),
-                        p: (0..threads).map(|_| QRows::zeros(QUERY_BLOCK, t)).collect(),
+                        p: (0..threads)
+                            .map(|_| QRows::zeros(QUERY_BLOCK_MAX, t))
+                            .collect(),
                     };
                     let mut kt: Vec<PackedB> =
                         (0..heads).map(|_| PackedB::zeros(isa, hd, t)).collect();
-                    let mut scores = vec![0f32; threads * QUERY_BLOCK * t];
+                    let mut scores = vec![0f32; threads * QUERY_BLOCK_MAX * t];
                     let mut attn = vec![f32::NAN; t * d];
                     attention(
                         isa,
