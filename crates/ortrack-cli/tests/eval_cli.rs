@@ -8,6 +8,20 @@ fn ortrack() -> Command {
     Command::new(env!("CARGO_BIN_EXE_ortrack"))
 }
 
+/// `ortrack synth` of `sequences` x `frames` 256x144 frames at `seed` into `root`.
+fn synth(root: &std::path::Path, sequences: u32, frames: u32, seed: u32) {
+    let st = ortrack()
+        .args(["synth", "--size", "256x144"])
+        .args(["--sequences", &sequences.to_string()])
+        .args(["--frames", &frames.to_string()])
+        .args(["--seed", &seed.to_string()])
+        .arg("--out")
+        .arg(root)
+        .status()
+        .unwrap();
+    assert!(st.success(), "ortrack synth");
+}
+
 #[test]
 fn eval_runs_a_generated_benchmark_and_resumes() {
     let Some(_) =
@@ -20,23 +34,7 @@ fn eval_runs_a_generated_benchmark_and_resumes() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("synth");
     let out = dir.path().join("results");
-    let st = ortrack()
-        .args([
-            "synth",
-            "--sequences",
-            "2",
-            "--frames",
-            "12",
-            "--size",
-            "256x144",
-            "--seed",
-            "5",
-        ])
-        .arg("--out")
-        .arg(&root)
-        .status()
-        .unwrap();
-    assert!(st.success());
+    synth(&root, 2, 12, 5);
     let run = || {
         ortrack()
             .args(["eval", "--benchmark", "synth", "--jobs", "2"])
@@ -100,23 +98,7 @@ fn eval_names_a_missing_checkpoint() {
     };
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("synth");
-    assert!(ortrack()
-        .args([
-            "synth",
-            "--sequences",
-            "1",
-            "--frames",
-            "3",
-            "--size",
-            "256x144",
-            "--seed",
-            "1"
-        ])
-        .arg("--out")
-        .arg(&root)
-        .status()
-        .unwrap()
-        .success());
+    synth(&root, 1, 3, 1);
     let o = ortrack()
         .args([
             "eval",
@@ -140,23 +122,7 @@ fn eval_perturb_maps_changes_the_boxes_and_refuses_a_bad_size() {
     // The bundled model: no fixtures needed.
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("synth");
-    assert!(ortrack()
-        .args([
-            "synth",
-            "--sequences",
-            "1",
-            "--frames",
-            "20",
-            "--size",
-            "256x144",
-            "--seed",
-            "3"
-        ])
-        .arg("--out")
-        .arg(&root)
-        .status()
-        .unwrap()
-        .success());
+    synth(&root, 1, 20, 3);
     let boxes = |eps: Option<&str>, out: &str| -> Vec<Vec<f64>> {
         let mut c = ortrack();
         c.args(["eval", "--benchmark", "synth", "--jobs", "1"])

@@ -59,13 +59,16 @@ pub use network::{FastNetwork, Trace};
 pub use params::{ParamSource, SyntheticWeights};
 pub use qgemm::Int8Kernels;
 
-/// The arithmetic of the blocks' linear layers (qkv, proj, fc1, fc2; for EVA-02
-/// the SwiGLU projections are the packed fc1).
+/// The arithmetic of the network's heavy products: the blocks' linear layers (qkv,
+/// proj, fc1, fc2; for EVA-02 the SwiGLU projections are the packed fc1),
+/// attention's `P V` and the Winograd GEMMs of the head's 3x3 convolutions.
 ///
 /// [`Precision::Int8`]: weights quantised symmetrically per output channel at load,
-/// activations per token on the fly, int32 accumulation, dequantised in the GEMM
-/// epilogue; LayerNorm, attention (scores, softmax, x V), GELU / SwiGLU, residuals,
-/// the patch embedding and the head stay in fp32.
+/// activations per token on the fly (attention's probabilities per query row, V per
+/// channel per frame), int32 accumulation, dequantised in the GEMM epilogue;
+/// LayerNorm, the attention scores `Q K^T` and the softmax, GELU / SwiGLU, residuals,
+/// the patch embedding, the Winograd transforms and the head's 1x1 output
+/// convolutions stay in fp32.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Hash)]
 pub enum Precision {
     /// IEEE single precision throughout (the reference's arithmetic).
