@@ -641,56 +641,66 @@ mod avx2 {
         }
     }
 
+    /// Walks the whole 8-lane vectors of a `rows x w` tile at row stride `ld` (vector
+    /// `v` at offset `(v / (w / 8)) ld + 8 (v % (w / 8))`): four at a time through
+    /// `four` (four independent polynomial chains in flight; one chain is ~50 cycles of
+    /// dependent FMAs, and a 6 x 16 tile is 12 vectors), the rest through `one`. The
+    /// last `w % 8` columns of each row are the caller's. Inlined into its
+    /// `target_feature` callers, whose closures then compile with their features.
+    #[inline(always)]
+    fn tile_vectors(
+        rows: usize,
+        ld: usize,
+        w: usize,
+        mut four: impl FnMut([usize; 4]),
+        mut one: impl FnMut(usize),
+    ) {
+        let full = w / 8;
+        let n = rows * full;
+        let at = |v: usize| (v / full) * ld + (v % full) * 8;
+        let mut v = 0;
+        while v + 4 <= n {
+            four([at(v), at(v + 1), at(v + 2), at(v + 3)]);
+            v += 4;
+        }
+        while v < n {
+            one(at(v));
+            v += 1;
+        }
+    }
+
     /// See [`super::gelu_rows`].
     ///
     /// # Safety
     /// As [`super::gelu_rows`].
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn gelu_rows(c: *mut f32, rows: usize, ld: usize, w: usize) {
-        // Whole 8-lane vectors four at a time: four independent polynomial chains in
-        // flight (one chain is ~50 cycles of dependent FMAs, and a 6 x 16 tile is 12
-        // vectors), then the tails.
-        let full = w / 8;
-        let n = rows * full;
-        let at = |v: usize| (v / full) * ld + (v % full) * 8;
-        let mut v = 0;
-        while v + 4 <= n {
-            // SAFETY: vectors v..v+4 are whole 8-value runs inside rows of the tile the
-            // caller vouches for.
-            unsafe {
-                let p = [
-                    c.add(at(v)),
-                    c.add(at(v + 1)),
-                    c.add(at(v + 2)),
-                    c.add(at(v + 3)),
-                ];
-                let x = [
-                    _mm256_loadu_ps(p[0]),
-                    _mm256_loadu_ps(p[1]),
-                    _mm256_loadu_ps(p[2]),
-                    _mm256_loadu_ps(p[3]),
-                ];
+        // Every offset `tile_vectors` gives starts a whole 8-value run inside a row of
+        // the tile the caller vouches for.
+        tile_vectors(
+            rows,
+            ld,
+            w,
+            // SAFETY: runs of the tile, as above.
+            |o| unsafe {
+                let p = o.map(|o| c.add(o));
+                let x = p.map(|p| _mm256_loadu_ps(p));
                 let y = [gelu1(x[0]), gelu1(x[1]), gelu1(x[2]), gelu1(x[3])];
                 for i in 0..4 {
                     _mm256_storeu_ps(p[i], y[i]);
                 }
-            }
-            v += 4;
-        }
-        while v < n {
-            // SAFETY: as above, one vector.
-            unsafe {
-                let p = c.add(at(v));
+            },
+            // SAFETY: runs of the tile, as above.
+            |o| unsafe {
+                let p = c.add(o);
                 _mm256_storeu_ps(p, gelu1(_mm256_loadu_ps(p)));
-            }
-            v += 1;
-        }
-        if full * 8 < w {
+            },
+        );
+        let tail = w / 8 * 8;
+        if tail < w {
             for r in 0..rows {
                 // SAFETY: the tail columns of row r of the tile the caller vouches for.
-                gelu(unsafe {
-                    std::slice::from_raw_parts_mut(c.add(r * ld + full * 8), w - full * 8)
-                });
+                gelu(unsafe { std::slice::from_raw_parts_mut(c.add(r * ld + tail), w - tail) });
             }
         }
     }
@@ -707,8 +717,7 @@ mod avx2 {
         _mm256_mul_ps(_mm256_mul_ps(g, v), r)
     }
 
-    /// See [`super::swiglu_rows`]: whole 8-lane vectors two rows' worth at a time
-    /// (independent chains in flight, as in `gelu_rows`), then the tails.
+    /// See [`super::swiglu_rows`]: the tile's vectors as in `gelu_rows`, then the tails.
     ///
     /// # Safety
     /// As [`super::swiglu_rows`].
@@ -721,15 +730,15 @@ mod avx2 {
         value: usize,
         w: usize,
     ) {
-        let full = w / 8;
-        let n = rows * full;
-        let at = |v: usize| (v / full) * ld + (v % full) * 8;
-        let mut v = 0;
-        while v + 4 <= n {
-            // SAFETY: vectors v..v+4 are whole 8-value runs of the gate and value
-            // columns of rows of the tile the caller vouches for (disjoint ranges).
-            unsafe {
-                let o = [at(v), at(v + 1), at(v + 2), at(v + 3)];
+        // Every offset `tile_vectors` gives starts a whole 8-value run of the gate and
+        // of the value columns of a row of the tile the caller vouches for (disjoint
+        // ranges).
+        tile_vectors(
+            rows,
+            ld,
+            w,
+            // SAFETY: runs of the tile, as above.
+            |o| unsafe {
                 let g = o.map(|o| _mm256_loadu_ps(c.add(o + gate)));
                 let x = o.map(|o| _mm256_loadu_ps(c.add(o + value)));
                 let y = [
@@ -741,23 +750,18 @@ mod avx2 {
                 for i in 0..4 {
                     _mm256_storeu_ps(c.add(o[i] + gate), y[i]);
                 }
-            }
-            v += 4;
-        }
-        while v < n {
-            // SAFETY: as above, one vector.
-            unsafe {
-                let o = at(v);
+            },
+            // SAFETY: runs of the tile, as above.
+            |o| unsafe {
                 let y = swiglu1(
                     _mm256_loadu_ps(c.add(o + gate)),
                     _mm256_loadu_ps(c.add(o + value)),
                 );
                 _mm256_storeu_ps(c.add(o + gate), y);
-            }
-            v += 1;
-        }
+            },
+        );
         for r in 0..rows {
-            for j in full * 8..w {
+            for j in w / 8 * 8..w {
                 // SAFETY: the tail columns of row r, as the caller vouches.
                 unsafe {
                     let g = c.add(r * ld + gate + j);
