@@ -122,13 +122,13 @@ impl PackedB {
             return;
         }
         assert_strided_fits(src.len(), k, n, rs, cs);
-        // The in-register transpose for K^T (`rs == 1`): 16 x 16 on AVX-512, 8 x 8 on
-        // AVX2 (0 = none).
+        // The in-register transpose for K^T (`rs == 1`) and its block side: 16 x 16 on
+        // AVX-512, 8 x 8 on AVX2.
         #[cfg(target_arch = "x86_64")]
-        let transpose = match self.isa.level() {
-            IsaLevel::Avx512 if rs == 1 => 16,
-            IsaLevel::Avx2 if rs == 1 => 8,
-            _ => 0,
+        let transpose: Option<(usize, x86::Transpose)> = match self.isa.level() {
+            IsaLevel::Avx512 if rs == 1 => Some((16, x86::transpose16)),
+            IsaLevel::Avx2 if rs == 1 => Some((8, x86::transpose8)),
+            _ => None,
         };
         for p in 0..self.panels() {
             let j0 = p * nr;
@@ -137,20 +137,13 @@ impl PackedB {
             if cs == 1 {
                 for kk in 0..k {
                     let s = kk * rs + j0;
-                    // A fixed-size copy is two vector moves; a `w`-long one is a
-                    // `memmove` call (per row of V, every block).
-                    if w == 32 && nr == 32 {
-                        let d: &mut [f32; 32] = (&mut panel[kk * 32..kk * 32 + 32])
-                            .try_into()
-                            .expect("32 values");
-                        *d = src[s..s + 32].try_into().expect("32 values");
-                    } else if w == 16 && nr == 16 {
-                        let d: &mut [f32; 16] = (&mut panel[kk * 16..kk * 16 + 16])
-                            .try_into()
-                            .expect("16 values");
-                        *d = src[s..s + 16].try_into().expect("16 values");
-                    } else {
-                        panel[kk * nr..kk * nr + w].copy_from_slice(&src[s..s + w]);
+                    let (dst, from) = (&mut panel[kk * nr..kk * nr + w], &src[s..s + w]);
+                    // A copy of a known 32 or 16 values is a few vector moves; one of
+                    // a run-time length is a `memmove` call (per row of V, every block).
+                    match w {
+                        32 => copy_fixed::<32>(dst, from),
+                        16 => copy_fixed::<16>(dst, from),
+                        _ => dst.copy_from_slice(from),
                     }
                 }
             } else {
@@ -159,8 +152,7 @@ impl PackedB {
                 #[allow(unused_mut)]
                 let (mut kb, mut jb) = (0, 0);
                 #[cfg(target_arch = "x86_64")]
-                if transpose > 0 {
-                    let tb = transpose;
+                if let Some((tb, tr)) = transpose {
                     (kb, jb) = (k / tb * tb, w / tb * tb);
                     for k0 in (0..kb).step_by(tb) {
                         for jj in (0..jb).step_by(tb) {
@@ -169,25 +161,12 @@ impl PackedB {
                             // of `src` at stride cs, values k0..k0 + tb (<= k) each: with
                             // rs == 1 all lie within `src` (its last index was checked
                             // above); it writes depth rows k0..k0 + tb (<= k) of this
-                            // panel, columns jj..jj + tb (<= w <= nr). The token's level
-                            // proves the CPU has AVX-512F (tb = 16) or AVX2 (tb = 8).
+                            // panel, columns jj..jj + tb (<= w <= nr). `tr` is the
+                            // transpose picked for the token's level, which proves the
+                            // CPU has its features (AVX-512F for tb = 16, AVX2 for 8).
                             unsafe {
-                                if tb == 16 {
-                                    x86::transpose16(
-                                        src.as_ptr().add(from),
-                                        cs,
-                                        panel.as_mut_ptr().add(to),
-                                        nr,
-                                    );
-                                } else {
-                                    x86::transpose8(
-                                        src.as_ptr().add(from),
-                                        cs,
-                                        panel.as_mut_ptr().add(to),
-                                        nr,
-                                    );
-                                }
-                            }
+                                tr(src.as_ptr().add(from), cs, panel.as_mut_ptr().add(to), nr)
+                            };
                         }
                     }
                 }
@@ -301,6 +280,15 @@ pub(crate) fn assert_strided_fits(len: usize, k: usize, n: usize, rs: usize, cs:
         last.is_some_and(|l| l < len),
         "pack source too short: {len} values for {k} x {n} at strides ({rs}, {cs})"
     );
+}
+
+/// `dst = src` for slices of exactly `N` values (panics otherwise): a copy of known
+/// size, which compiles to vector moves where `copy_from_slice` of a run-time length
+/// calls `memmove`.
+#[inline(always)]
+fn copy_fixed<const N: usize>(dst: &mut [f32], src: &[f32]) {
+    let d: &mut [f32; N] = dst.try_into().expect("N values");
+    *d = src.try_into().expect("N values");
 }
 
 /// Raw pointer that may cross to another pool worker (each task writes a disjoint
@@ -767,6 +755,10 @@ mod x86 {
             }
         };
     }
+
+    /// An in-register block transpose, `dst[c * lds + i] = src[i * lss + c]`
+    /// ([`transpose16`], [`transpose8`]).
+    pub type Transpose = unsafe fn(*const f32, usize, *mut f32, usize);
 
     /// `dst[c * lds + i] = src[i * lss + c]` for a 16 x 16 block: a transpose in
     /// registers (4 rounds of 16 shuffles), for packing K^T.
