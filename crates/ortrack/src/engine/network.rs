@@ -1039,29 +1039,38 @@ fn attention(
     }
     // Pack K^T and V, one task per (head, operand).
     {
+        // The V operands by address (each task touches one).
+        #[derive(Clone, Copy)]
+        enum VPtr {
+            Fp32(usize),
+            Int8(usize),
+        }
         let ktp = kt.as_mut_ptr() as usize;
-        let (vp, int8) = match &mut values {
-            Values::Fp32(v) => (v.as_mut_ptr() as usize, false),
-            Values::Int8(att) => (att.v.as_mut_ptr() as usize, true),
+        let vp = match &mut values {
+            Values::Fp32(v) => VPtr::Fp32(v.as_mut_ptr() as usize),
+            Values::Int8(att) => VPtr::Int8(att.v.as_mut_ptr() as usize),
         };
         nt.run(2 * heads, |i, _| {
             let hh = i / 2;
             let src = &qkv[if i % 2 == 0 { d } else { 2 * d } + hh * hd..];
             // Task i alone touches operand hh of K^T (even i) or of V (odd i); each
-            // holds `heads` operands (asserted); `vp` points at `PackedQ`s exactly when
-            // `int8`.
-            if i % 2 == 0 {
-                // SAFETY: as above, K^T's operand hh.
-                let k = unsafe { &mut *(ktp as *mut PackedB).add(hh) };
-                k.pack_strided(src, 1, 3 * d);
-            } else if int8 {
-                // SAFETY: as above, the int8 V operand hh.
-                let v = unsafe { &mut *(vp as *mut PackedQ).add(hh) };
-                v.refill(isa, src, 3 * d, 1);
-            } else {
-                // SAFETY: as above, the fp32 V operand hh.
-                let v = unsafe { &mut *(vp as *mut PackedB).add(hh) };
-                v.pack_strided(src, 3 * d, 1);
+            // holds `heads` operands (asserted).
+            match (i % 2, vp) {
+                (0, _) => {
+                    // SAFETY: as above, K^T's operand hh.
+                    let k = unsafe { &mut *(ktp as *mut PackedB).add(hh) };
+                    k.pack_strided(src, 1, 3 * d);
+                }
+                (_, VPtr::Int8(p)) => {
+                    // SAFETY: as above, the int8 V operand hh.
+                    let v = unsafe { &mut *(p as *mut PackedQ).add(hh) };
+                    v.refill(isa, src, 3 * d, 1);
+                }
+                (_, VPtr::Fp32(p)) => {
+                    // SAFETY: as above, the fp32 V operand hh.
+                    let v = unsafe { &mut *(p as *mut PackedB).add(hh) };
+                    v.pack_strided(src, 3 * d, 1);
+                }
             }
         });
     }
