@@ -75,6 +75,7 @@ struct Shadow {
     fp32: FastNetwork,
     int8: FastNetwork,
     maps: HeadMaps,
+    /// The tracker's Hann window (copied in once the tracker exists).
     window: Vec<f32>,
     response: Vec<f32>,
     frames: Vec<FrameDiff>,
@@ -132,12 +133,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         fp32,
         int8,
         maps: HeadMaps::zeros(fs),
-        window: ortrack::tracker::hann::hann2d(fs),
+        window: Vec::new(),
         response: Vec::new(),
         frames: Vec::new(),
         guards: (params.hold_below, params.keep_size_below),
     };
     let mut tracker = Tracker::new(shadow, params)?;
+    let window = tracker.window().to_vec();
+    tracker.network_mut().window = window;
     let mut start = 0;
     for seed in seeds {
         let mut sc = SynthConfig::preset(Preset::Bench);
