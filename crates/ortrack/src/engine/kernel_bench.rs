@@ -98,6 +98,20 @@ pub fn kernel_report(reps: usize) -> String {
             "int8 quantisation 320x768: {:.1} us",
             t.elapsed().as_secs_f64() * 1e6 / reps as f64
         );
+        // Attention's V per head and frame: 320 tokens x 64 channels of the qkv rows.
+        let qkv: Vec<f32> = (0..320 * 576)
+            .map(|i| (i % 89) as f32 * 0.03 - 1.3)
+            .collect();
+        let mut vq = super::qgemm::PackedQ::zeros(320, 64, 0);
+        let t = Instant::now();
+        for _ in 0..reps {
+            vq.refill(isa, &qkv[384..], 576, 1);
+        }
+        let _ = writeln!(
+            out,
+            "int8 V refill 320x64: {:.1} us",
+            t.elapsed().as_secs_f64() * 1e6 / reps as f64
+        );
     }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(2)

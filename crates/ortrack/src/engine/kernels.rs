@@ -566,14 +566,12 @@ mod avx512 {
 
 /// GELU, softmax and the quantising softmax with AVX2 + FMA intrinsics: the
 /// polynomials of [`erf_approx`] / [`exp_approx`] with fused multiply-adds (plain
-/// Rust never fuses), `rcp` + one Newton step for the rational erf's division, and
-/// the exponent bits built from the rounded `n` for exp's `2^n`. Tails (fewer than 8
-/// values) go through the scalar approximations.
+/// Rust never fuses) evaluated by Estrin's scheme, `rcp` + one Newton step for the
+/// rational erf's division, and exp's `2^n` from the bits of the rounding FMA. Tails
+/// (fewer than 8 values) go through the scalar approximations.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use std::arch::x86_64::*;
-
-    const NEAREST: i32 = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
 
     #[inline]
     #[target_feature(enable = "avx2,fma")]
@@ -582,42 +580,56 @@ mod avx2 {
     }
 
     /// `exp(x)` lane-wise (Cephes range reduction and polynomial, as `exp_approx`).
+    /// `n = round(x log2 e)` comes from one FMA with 1.5 x 2^23 + 127 (the integer
+    /// lands in the low mantissa bits, already biased, so the shift by 23 is `2^n`),
+    /// and the polynomial is evaluated by Estrin's scheme: a shorter dependency chain
+    /// than Horner's, which bounded this kernel (the FP scheduler fills with chains
+    /// waiting on their previous step long before the pipes are busy).
     #[inline]
     #[target_feature(enable = "avx2,fma")]
-    fn exp(x: __m256) -> __m256 {
+    pub(super) fn exp(x: __m256) -> __m256 {
+        const MAGIC: f32 = 12_582_912.0 + 127.0;
         let x = _mm256_min_ps(_mm256_max_ps(x, splat(-87.0)), splat(88.0));
-        let n = _mm256_round_ps::<NEAREST>(_mm256_mul_ps(x, splat(std::f32::consts::LOG2_E)));
+        let y = _mm256_fmadd_ps(x, splat(std::f32::consts::LOG2_E), splat(MAGIC));
+        let n = _mm256_sub_ps(y, splat(MAGIC));
         let r = _mm256_fnmadd_ps(n, splat(super::LN2_HI), x);
         let r = _mm256_fnmadd_ps(n, splat(super::LN2_LO), r);
-        let mut p = splat(super::EXP_P[0]);
-        for &c in &super::EXP_P[1..] {
-            p = _mm256_fmadd_ps(p, r, splat(c));
-        }
-        let p = _mm256_fmadd_ps(p, _mm256_mul_ps(r, r), _mm256_add_ps(r, splat(1.0)));
-        // 2^n for n in [-126, 127] (x is clamped): the exponent field n + 127.
-        let e = _mm256_slli_epi32::<23>(_mm256_add_epi32(
-            _mm256_cvtps_epi32(n),
-            _mm256_set1_epi32(127),
-        ));
+        let c = &super::EXP_P;
+        let r2 = _mm256_mul_ps(r, r);
+        let a = _mm256_fmadd_ps(splat(c[0]), r, splat(c[1]));
+        let b = _mm256_fmadd_ps(splat(c[2]), r, splat(c[3]));
+        let d = _mm256_fmadd_ps(splat(c[4]), r, splat(c[5]));
+        let r4 = _mm256_mul_ps(r2, r2);
+        let p = _mm256_fmadd_ps(a, r4, _mm256_fmadd_ps(b, r2, d));
+        let p = _mm256_fmadd_ps(p, r2, _mm256_add_ps(r, splat(1.0)));
+        // 2^n for n in [-126, 127] (x is clamped): y's low mantissa bits hold n + 127.
+        let e = _mm256_slli_epi32::<23>(_mm256_castps_si256(y));
         _mm256_mul_ps(p, _mm256_castsi256_ps(e))
     }
 
-    /// `0.5 x (1 + erf(x / sqrt 2))` lane-wise (the rational erf of `erf_approx`).
+    /// `0.5 x (1 + erf(x / sqrt 2))` lane-wise (the rational erf of `erf_approx`, its
+    /// two polynomials in `y = x^2` by Estrin's scheme, as `exp`).
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     fn gelu1(t: __m256) -> __m256 {
         let x = _mm256_mul_ps(t, splat(std::f32::consts::FRAC_1_SQRT_2));
         let x = _mm256_min_ps(_mm256_max_ps(x, splat(-4.0)), splat(4.0));
-        let x2 = _mm256_mul_ps(x, x);
-        let mut p = splat(super::ERF_P[0]);
-        for &c in &super::ERF_P[1..] {
-            p = _mm256_fmadd_ps(p, x2, splat(c));
-        }
-        let p = _mm256_mul_ps(p, x);
-        let mut q = splat(super::ERF_Q[0]);
-        for &c in &super::ERF_Q[1..] {
-            q = _mm256_fmadd_ps(q, x2, splat(c));
-        }
+        let y = _mm256_mul_ps(x, x);
+        let y2 = _mm256_mul_ps(y, y);
+        let y3 = _mm256_mul_ps(y2, y);
+        // Numerator p(y) = (P0 y^3 + P1 y^2 + P2 y + P3) y^3 + (P4 y^2 + P5 y + P6).
+        let c = &super::ERF_P;
+        let p01 = _mm256_fmadd_ps(splat(c[0]), y, splat(c[1]));
+        let p23 = _mm256_fmadd_ps(splat(c[2]), y, splat(c[3]));
+        let p45 = _mm256_fmadd_ps(splat(c[4]), y, splat(c[5]));
+        let hi = _mm256_fmadd_ps(p01, y2, p23);
+        let lo = _mm256_fmadd_ps(p45, y, splat(c[6]));
+        let p = _mm256_mul_ps(_mm256_fmadd_ps(hi, y3, lo), x);
+        // Denominator q(y) = ((Q0 y + Q1) y^2 + Q2 y + Q3) y + Q4.
+        let d = &super::ERF_Q;
+        let q01 = _mm256_fmadd_ps(splat(d[0]), y, splat(d[1]));
+        let q23 = _mm256_fmadd_ps(splat(d[2]), y, splat(d[3]));
+        let q = _mm256_fmadd_ps(_mm256_fmadd_ps(q01, y2, q23), y, splat(d[4]));
         // 1/q: 12-bit estimate, one Newton step (r (2 - q r)) to ~2^-23 relative.
         let r = _mm256_rcp_ps(q);
         let r = _mm256_mul_ps(r, _mm256_fnmadd_ps(q, r, splat(2.0)));
@@ -869,8 +881,10 @@ mod avx2 {
             // SAFETY: `c` is 8 values.
             let v = unsafe { _mm256_loadu_ps(c.as_ptr()) };
             mv = _mm256_max_ps(mv, _mm256_and_ps(v, abs));
-            // x * 0 is NaN exactly for the non-finite values (which max drops).
-            z = _mm256_add_ps(z, _mm256_mul_ps(v, _mm256_setzero_ps()));
+            // x * 0 is NaN exactly for the non-finite values (which max drops), else
+            // +-0; OR-ing keeps each lane +-0 or NaN, without the latency of an add
+            // chain (3 cycles per vector, which bounded this pass).
+            z = _mm256_or_ps(z, _mm256_mul_ps(v, _mm256_setzero_ps()));
         }
         let (mut amax, mut zr) = (hmax(mv), hsum(z));
         for &v in chunks.remainder() {
@@ -919,13 +933,13 @@ mod avx2 {
     #[target_feature(enable = "avx2,fma")]
     pub(super) fn softmax_quantize(x: &mut [f32], q: &mut [u8], scale: &mut f32) {
         let q = &mut q[..x.len()];
-        // A non-finite score anywhere (x * 0 is NaN exactly for those) makes the row's
-        // scale NaN, as in the portable code.
+        // A non-finite score anywhere (x * 0 is NaN exactly for those, else +-0; OR-ed
+        // as in `quantize_row`) makes the row's scale NaN, as in the portable code.
         let mut z = _mm256_setzero_ps();
         let mut chunks = x.chunks_exact(8);
         for c in &mut chunks {
             // SAFETY: `c` is 8 values.
-            z = _mm256_add_ps(
+            z = _mm256_or_ps(
                 z,
                 _mm256_mul_ps(unsafe { _mm256_loadu_ps(c.as_ptr()) }, _mm256_setzero_ps()),
             );
@@ -988,6 +1002,59 @@ mod tests {
         assert!(max_erf < 1e-6, "erf max abs error {max_erf}");
         // Cephes expf: a few ulp relative (ulp = 6e-8).
         assert!(max_exp < 5e-7, "exp max rel error {max_exp}");
+    }
+
+    #[test]
+    fn quantisers_flag_a_non_finite_value_anywhere_in_the_row_on_every_isa() {
+        // Rows of 4 whole vectors of every width and a tail; the bad value in the
+        // vector part (each lane position) or in the tail.
+        let row: Vec<f32> = (0..37).map(|i| (i as f32 * 0.37).sin() * 3.0).collect();
+        for isa in Isa::all_supported() {
+            let (mut q, mut scale) = (vec![0u8; 40], 0f32);
+            quantize_row(isa, &row, &mut q, &mut scale);
+            assert!(scale.is_finite() && scale > 0.0, "{isa}: finite row");
+            let mut e = row.clone();
+            softmax_quantize(isa, &mut e, &mut q, &mut scale);
+            assert!(scale.is_finite() && scale > 0.0, "{isa}: finite scores");
+            for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+                for at in [0, 5, 13, 31, 36] {
+                    let mut x = row.clone();
+                    x[at] = bad;
+                    quantize_row(isa, &x, &mut q, &mut scale);
+                    assert!(scale.is_nan(), "{isa}: quantize_row, {bad} at {at}");
+                    assert!(q.iter().all(|&b| b == 128), "{isa}: zero values");
+                    softmax_quantize(isa, &mut x, &mut q, &mut scale);
+                    assert!(scale.is_nan(), "{isa}: softmax_quantize, {bad} at {at}");
+                    assert!(q[..37].iter().all(|&b| b == 0), "{isa}: zero bytes");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn vector_exp_is_as_accurate_as_the_portable_one() {
+        #[cfg(target_arch = "x86_64")]
+        if Isa::all_supported()
+            .iter()
+            .any(|i| i.level() == IsaLevel::Avx2)
+        {
+            use std::arch::x86_64::*;
+            let mut max_rel = 0f64;
+            for i in (-87_000..88_000).step_by(8) {
+                let x: [f32; 8] = std::array::from_fn(|l| (i + l as i32) as f32 / 1_000.0);
+                let mut y = [0f32; 8];
+                // SAFETY: an Avx2 token exists, so the CPU has AVX2 and FMA; both
+                // arrays are 8 values.
+                unsafe { _mm256_storeu_ps(y.as_mut_ptr(), avx2::exp(_mm256_loadu_ps(x.as_ptr()))) };
+                for (a, b) in x.iter().zip(&y) {
+                    let want = (*a as f64).exp();
+                    max_rel = max_rel.max(((*b as f64 - want) / want).abs());
+                }
+            }
+            // As the portable exp: a few ulp (the Estrin order and the fused rounding
+            // of n change the last bits only).
+            assert!(max_rel < 5e-7, "AVX2 exp max rel error {max_rel}");
+        }
     }
 
     /// GELU and softmax of `x` on every instruction set against f64: errors below

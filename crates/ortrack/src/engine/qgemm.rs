@@ -86,6 +86,53 @@ pub(crate) fn padded_depth(k: usize) -> usize {
     k.div_ceil(4) * 4
 }
 
+/// One panel quad from four quantised rows of `QNR` columns: `quad[4 c + r] =
+/// rows[r][c]` (column-major in the quad's 4 rows), and `corr[c] += sum_r
+/// rows[r][c]`. SSE2 (part of x86-64): two rounds of byte / word unpacks, and the
+/// column sums from the quads' sign-extended bytes (the per-byte loop did not
+/// vectorise; with the scale pass in registers, int8 attention's V packing per head
+/// went from 36 to 9 us).
+#[cfg(target_arch = "x86_64")]
+fn interleave_quad(rows: [&[i8; QNR]; 4], quad: &mut [i8; 4 * QNR], corr: &mut [i32; QNR]) {
+    use std::arch::x86_64::*;
+    // SAFETY: 16-byte unaligned loads from the four 16-byte rows and from the 16
+    // `i32` of `corr`, 16-byte unaligned stores into the 64-byte quad and into `corr`;
+    // SSE2 is in every x86-64 CPU.
+    unsafe {
+        let [r0, r1, r2, r3] = rows.map(|r| _mm_loadu_si128(r.as_ptr() as *const __m128i));
+        let (ab_lo, ab_hi) = (_mm_unpacklo_epi8(r0, r1), _mm_unpackhi_epi8(r0, r1));
+        let (cd_lo, cd_hi) = (_mm_unpacklo_epi8(r2, r3), _mm_unpackhi_epi8(r2, r3));
+        let q = [
+            _mm_unpacklo_epi16(ab_lo, cd_lo),
+            _mm_unpackhi_epi16(ab_lo, cd_lo),
+            _mm_unpacklo_epi16(ab_hi, cd_hi),
+            _mm_unpackhi_epi16(ab_hi, cd_hi),
+        ];
+        for (i, &v) in q.iter().enumerate() {
+            _mm_storeu_si128(quad.as_mut_ptr().add(16 * i) as *mut __m128i, v);
+            // Each i32 lane of v holds one column's 4 bytes: sign-extend and add.
+            let b0 = _mm_srai_epi32::<24>(_mm_slli_epi32::<24>(v));
+            let b1 = _mm_srai_epi32::<24>(_mm_slli_epi32::<16>(v));
+            let b2 = _mm_srai_epi32::<24>(_mm_slli_epi32::<8>(v));
+            let b3 = _mm_srai_epi32::<24>(v);
+            let sum = _mm_add_epi32(_mm_add_epi32(b0, b1), _mm_add_epi32(b2, b3));
+            let cp = corr.as_mut_ptr().add(4 * i) as *mut __m128i;
+            _mm_storeu_si128(cp, _mm_add_epi32(_mm_loadu_si128(cp), sum));
+        }
+    }
+}
+
+/// See the x86-64 version.
+#[cfg(not(target_arch = "x86_64"))]
+fn interleave_quad(rows: [&[i8; QNR]; 4], quad: &mut [i8; 4 * QNR], corr: &mut [i32; QNR]) {
+    for c in 0..QNR {
+        for (r, row) in rows.iter().enumerate() {
+            quad[4 * c + r] = row[c];
+            corr[c] += row[c] as i32;
+        }
+    }
+}
+
 /// A right-hand operand (`K x N`) quantised per output column, in the panel layout.
 #[derive(Debug, Clone)]
 pub(crate) struct PackedQ {
@@ -183,13 +230,25 @@ impl PackedQ {
         let at = |kk: usize, j: usize| (j / QNR * kp / 4 + kk / 4) * 4 * QNR + j % QNR * 4 + kk % 4;
         // Per-column scales (the column maxima, walked row by row when rows are
         // contiguous so the loads are).
+        const CHUNK: usize = 64;
         if cs == 1 {
-            self.scale[..n].fill(0.0);
-            for kk in 0..k {
-                for (m, v) in self.scale[..n].iter_mut().zip(&src[kk * rs..kk * rs + n]) {
-                    // NaN-propagating max: a NaN anywhere makes the column's scale NaN.
-                    let a = v.abs();
-                    *m = if a > *m || a.is_nan() { a } else { *m };
+            // Per chunk of columns, unconditionally updated: the max of |v|
+            // (`f32::max` ignores NaN) and `sum v x 0`, which is NaN exactly where the
+            // column holds a NaN or an infinity; that column's scale is then NaN. (A
+            // select that kept the NaN compiled to masked stores, microcoded on AMD:
+            // most of the 36 us that V's packing took per head.)
+            for j0 in (0..n).step_by(CHUNK) {
+                let w = CHUNK.min(n - j0);
+                let (mut m, mut z) = ([0f32; CHUNK], [0f32; CHUNK]);
+                for kk in 0..k {
+                    let row = &src[kk * rs + j0..kk * rs + j0 + w];
+                    for ((m, z), &v) in m.iter_mut().zip(z.iter_mut()).zip(row) {
+                        *m = m.max(v.abs());
+                        *z += v * 0.0;
+                    }
+                }
+                for ((s, &m), &z) in self.scale[j0..j0 + w].iter_mut().zip(&m).zip(&z) {
+                    *s = if z == 0.0 { m } else { f32::NAN };
                 }
             }
         } else {
@@ -208,7 +267,6 @@ impl PackedQ {
         };
         // Sums of the quantised columns accumulate in `corr` and are scaled at the end.
         self.corr[..n].fill(0);
-        const CHUNK: usize = 64;
         if cs == 1 {
             // Rows contiguous (V): quantise 4 rows of up to CHUNK columns into
             // contiguous scratch (vectorisable), then interleave them into the quads.
@@ -231,9 +289,32 @@ impl PackedQ {
                             tr[..w].fill(0);
                         }
                     }
+                    // Whole panels of the chunk (j0 is a multiple of CHUNK, so of QNR):
+                    // the quad of 16 columns is 64 contiguous bytes, column-major in
+                    // the 4 rows (`interleave_quad`); the other columns one by one.
+                    let full = w / QNR * QNR;
+                    for p0 in (0..full).step_by(QNR) {
+                        let base = at(k0, j0 + p0);
+                        let quad: &mut [i8; 4 * QNR] = (&mut self.data[base..base + 4 * QNR])
+                            .try_into()
+                            .expect("a panel quad is 4 x QNR bytes");
+                        let rows: [&[i8; QNR]; 4] = std::array::from_fn(|r| {
+                            t[r][p0..p0 + QNR].try_into().expect("QNR columns")
+                        });
+                        let corr: &mut [i32; QNR] = (&mut self.corr[j0 + p0..j0 + p0 + QNR])
+                            .try_into()
+                            .expect("QNR columns");
+                        interleave_quad(rows, quad, corr);
+                    }
                     let [t0, t1, t2, t3] = &t;
-                    for (jj, (((&a, &b), &c), &e)) in
-                        t0.iter().zip(t1).zip(t2).zip(t3).take(w).enumerate()
+                    for (jj, (((&a, &b), &c), &e)) in t0
+                        .iter()
+                        .zip(t1)
+                        .zip(t2)
+                        .zip(t3)
+                        .enumerate()
+                        .take(w)
+                        .skip(full)
                     {
                         let base = at(k0, j0 + jj);
                         self.data[base..base + 4].copy_from_slice(&[a, b, c, e]);
@@ -1206,6 +1287,54 @@ mod tests {
             worst > 0.0,
             "a quantised product cannot be exact on random data"
         );
+    }
+
+    #[test]
+    fn both_packing_orders_quantise_per_column_as_defined() {
+        // Rows contiguous (attention's V, per frame) and columns contiguous (a Linear
+        // weight, at load) of the same K x N operand: the same bytes, column sums and
+        // scales, and those of the definition; widths across QNR and CHUNK tails, odd
+        // depths, and a NaN and an infinite column.
+        for &(k, n) in &[(1, 1), (5, 7), (13, 16), (8, 50), (320, 64), (9, 130)] {
+            let mut seed = (k * 977 + n) as u64;
+            let mut b: Vec<f32> = (0..k * n).map(|_| lcg(&mut seed) * 3.0).collect();
+            if n > 5 {
+                b[(k / 2) * n + 3] = f32::NAN;
+                b[(k - 1) * n + 5] = f32::INFINITY;
+            }
+            // Columns contiguous: bt[j][kk].
+            let bt: Vec<f32> = (0..n * k).map(|i| b[(i % k) * n + i / k]).collect();
+            let by_cols = PackedQ::from_strided(&bt, k, n, 1, k, None);
+            for isa in Isa::all_supported() {
+                let mut by_rows = PackedQ::zeros(k, n, ZERO_POINT);
+                by_rows.refill(isa, &b, n, 1);
+                assert_eq!(by_rows.data, by_cols.data, "{isa} k{k} n{n} bytes");
+                assert_eq!(by_rows.corr, by_cols.corr, "{isa} k{k} n{n} sums");
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&by_rows.scale), bits(&by_cols.scale), "{isa} scales");
+            }
+            for j in 0..n {
+                let col: Vec<f32> = (0..k).map(|kk| b[kk * n + j]).collect();
+                let amax = col.iter().fold(0f32, |m, v| m.max(v.abs()));
+                let finite = col.iter().all(|v| v.is_finite());
+                let mut sum = 0i32;
+                for (kk, &v) in col.iter().enumerate() {
+                    let want = if finite && amax > 0.0 {
+                        quantize_weight(v * (WMAX / amax))
+                    } else {
+                        0
+                    };
+                    assert_eq!(by_cols.quantized(kk, j), want, "k{k} n{n} ({kk}, {j})");
+                    sum += want as i32;
+                }
+                assert_eq!(by_cols.corr[j], ZERO_POINT * sum, "k{k} n{n} column {j}");
+                if finite {
+                    assert_eq!(by_cols.scale[j], amax / WMAX);
+                } else {
+                    assert!(by_cols.scale[j].is_nan(), "k{k} n{n} column {j}");
+                }
+            }
+        }
     }
 
     #[test]
