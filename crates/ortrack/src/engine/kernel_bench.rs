@@ -196,6 +196,47 @@ pub fn kernel_report(reps: usize) -> String {
             cell(row[3])
         );
     }
+    // The MLP's first product with its activation in the epilogue, against the bare
+    // product (1 thread): what GELU (ORTrack-DeiT) and SwiGLU (ORTrack-Eva) cost.
+    let workers = Workers::new(1).expect("engine thread");
+    for (name, n, act) in [
+        ("fc1 + GELU", 768, Activation::Gelu),
+        ("fc1 + SwiGLU", 1024, Activation::SwiGlu { hidden: 512 }),
+    ] {
+        let (m, k) = (320, 192);
+        let a: Vec<f32> = (0..m * k).map(|i| (i % 17) as f32 * 0.01 - 0.08).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| (i % 13) as f32 * 0.01 - 0.06).collect();
+        let pb = PackedB::from_strided(isa, &b, k, n, n, 1);
+        let mut c = vec![0f32; m * n];
+        let mut time = |act| {
+            let mm = MatMul {
+                m,
+                a: &a,
+                lda: k,
+                b: &pb,
+                ldc: n,
+                accumulate: false,
+                act,
+            };
+            median(
+                (0..reps)
+                    .map(|_| {
+                        let t = Instant::now();
+                        g.run_par_rows(&mm, &mut c, &workers, |_, _| {});
+                        t.elapsed().as_secs_f64()
+                    })
+                    .collect(),
+            )
+        };
+        let (bare, with) = (time(Activation::None), time(act));
+        let _ = writeln!(
+            out,
+            "{name} {m}x{n}x{k}, 1t: {:.1} us, bare product {:.1} us, activation {:.1} us",
+            with * 1e6,
+            bare * 1e6,
+            (with - bare) * 1e6
+        );
+    }
     out.push_str(&int8_report(isa, reps));
     out
 }
