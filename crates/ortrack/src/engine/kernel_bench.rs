@@ -8,7 +8,15 @@ use super::gemm::{Activation, Gemm, MatMul, PackedB};
 use super::pool::Workers;
 use crate::isa::Isa;
 
-fn median(mut v: Vec<f64>) -> f64 {
+/// The median of `reps` timed runs of `f`, in seconds.
+fn median_secs(reps: usize, mut f: impl FnMut()) -> f64 {
+    let mut v: Vec<f64> = (0..reps)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64()
+        })
+        .collect();
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
 }
@@ -136,52 +144,40 @@ pub fn kernel_report(reps: usize) -> String {
                 accumulate: false,
                 act: Activation::None,
             };
-            let ours = median(
-                (0..reps)
-                    .map(|_| {
-                        let t = Instant::now();
-                        g.run_par(&mm, &mut c, &workers);
-                        t.elapsed().as_secs_f64()
-                    })
-                    .collect(),
-            );
+            let ours = median_secs(reps, || {
+                g.run_par(&mm, &mut c, &workers);
+            });
             let par = if threads == 1 {
                 ::gemm::Parallelism::None
             } else {
                 ::gemm::Parallelism::Rayon(threads)
             };
-            let theirs = median(
-                (0..reps)
-                    .map(|_| {
-                        let t = Instant::now();
-                        // SAFETY: row-major m x k, k x n, m x n buffers of the right sizes.
-                        pool.install(|| unsafe {
-                            ::gemm::gemm(
-                                m,
-                                n,
-                                k,
-                                c.as_mut_ptr(),
-                                1,
-                                n as isize,
-                                false,
-                                a.as_ptr(),
-                                1,
-                                k as isize,
-                                b.as_ptr(),
-                                1,
-                                n as isize,
-                                0.0,
-                                1.0,
-                                false,
-                                false,
-                                false,
-                                par,
-                            )
-                        });
-                        t.elapsed().as_secs_f64()
-                    })
-                    .collect(),
-            );
+            let theirs = median_secs(reps, || {
+                // SAFETY: row-major m x k, k x n, m x n buffers of the right sizes.
+                pool.install(|| unsafe {
+                    ::gemm::gemm(
+                        m,
+                        n,
+                        k,
+                        c.as_mut_ptr(),
+                        1,
+                        n as isize,
+                        false,
+                        a.as_ptr(),
+                        1,
+                        k as isize,
+                        b.as_ptr(),
+                        1,
+                        n as isize,
+                        0.0,
+                        1.0,
+                        false,
+                        false,
+                        false,
+                        par,
+                    )
+                });
+            });
             row.push((ours, flop / ours / 1e9));
             row.push((theirs, flop / theirs / 1e9));
         }
@@ -218,15 +214,9 @@ pub fn kernel_report(reps: usize) -> String {
                 accumulate: false,
                 act,
             };
-            median(
-                (0..reps)
-                    .map(|_| {
-                        let t = Instant::now();
-                        g.run_par_rows(&mm, &mut c, &workers, |_, _| {});
-                        t.elapsed().as_secs_f64()
-                    })
-                    .collect(),
-            )
+            median_secs(reps, || {
+                g.run_par_rows(&mm, &mut c, &workers, |_, _| {});
+            })
         };
         let (bare, with) = (time(Activation::None), time(act));
         let _ = writeln!(
@@ -279,35 +269,23 @@ fn int8_report(isa: Isa, reps: usize) -> String {
                 accumulate: false,
                 act: Activation::None,
             };
-            let f = median(
-                (0..reps)
-                    .map(|_| {
-                        let t = Instant::now();
-                        g.run_par_rows(&mm, &mut c, &workers, |_, _| {});
-                        t.elapsed().as_secs_f64()
-                    })
-                    .collect(),
-            );
-            let i8t = median(
-                (0..reps)
-                    .map(|_| {
-                        let t = Instant::now();
-                        for r in 0..m {
-                            q.quantize_row(isa, r, &a[r * k..(r + 1) * k]);
-                        }
-                        let mm = QMatMul {
-                            m,
-                            a: q.rows_from(0),
-                            b: &pq,
-                            ldc: n,
-                            accumulate: false,
-                            act: Activation::None,
-                        };
-                        qg.run_par_rows(&mm, &mut c, &workers, |_, _| {});
-                        t.elapsed().as_secs_f64()
-                    })
-                    .collect(),
-            );
+            let f = median_secs(reps, || {
+                g.run_par_rows(&mm, &mut c, &workers, |_, _| {});
+            });
+            let i8t = median_secs(reps, || {
+                for r in 0..m {
+                    q.quantize_row(isa, r, &a[r * k..(r + 1) * k]);
+                }
+                let mm = QMatMul {
+                    m,
+                    a: q.rows_from(0),
+                    b: &pq,
+                    ldc: n,
+                    accumulate: false,
+                    act: Activation::None,
+                };
+                qg.run_par_rows(&mm, &mut c, &workers, |_, _| {});
+            });
             row.push((f, flop / f / 1e9));
             row.push((i8t, flop / i8t / 1e9));
         }
