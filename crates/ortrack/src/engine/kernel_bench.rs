@@ -86,12 +86,12 @@ pub fn kernel_report(reps: usize) -> String {
         let t = Instant::now();
         for _ in 0..reps {
             for row in s.chunks_exact_mut(320) {
-                kernels::softmax(isa, row);
+                std::hint::black_box(kernels::softmax_numerator(isa, row));
             }
         }
         let _ = writeln!(
             out,
-            "softmax 960 rows x 320: {:.1} us",
+            "softmax numerator 960 rows x 320: {:.1} us",
             t.elapsed().as_secs_f64() * 1e6 / reps as f64
         );
         let mut q = super::qgemm::QRows::zeros(320, 768);
@@ -121,6 +121,7 @@ pub fn kernel_report(reps: usize) -> String {
             t.elapsed().as_secs_f64() * 1e6 / reps as f64
         );
     }
+    out.push_str(&attention_report(isa, reps));
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(2)
         .build()
@@ -228,6 +229,56 @@ pub fn kernel_report(reps: usize) -> String {
         );
     }
     out.push_str(&int8_report(isa, reps));
+    out
+}
+
+/// One block's fp32 attention at the ORTrack-DeiT shape (320 tokens, 3 heads of 64:
+/// K^T and V packing, the score products, softmax, the products with V), the fastest
+/// of `reps` runs at 1 and 2 threads: the stage `ortrack bench --profile` calls
+/// "attention", without the rest of a frame around it.
+fn attention_report(isa: Isa, reps: usize) -> String {
+    use super::network::{attention, Values, QUERY_BLOCK_MAX};
+    use super::qgemm::QGemm;
+    let (t, d, heads) = (320usize, 192usize, 3usize);
+    let hd = d / heads;
+    let qkv: Vec<f32> = (0..t * 3 * d)
+        .map(|i| ((i * 7919) % 1009) as f32 / 1009.0 - 0.5)
+        .collect();
+    let (g, qg) = (Gemm::new(isa), QGemm::new(isa));
+    let mut out = String::new();
+    for threads in [1usize, 2] {
+        let nt = Workers::new(threads).expect("engine threads");
+        nt.set_hot(true);
+        let mut kt: Vec<PackedB> = (0..heads).map(|_| PackedB::zeros(isa, hd, t)).collect();
+        let mut v: Vec<PackedB> = (0..heads).map(|_| PackedB::zeros(isa, t, hd)).collect();
+        let mut scores = vec![0f32; threads * QUERY_BLOCK_MAX * t];
+        let mut attn = vec![0f32; t * d];
+        let best = (0..reps)
+            .map(|_| {
+                let s = Instant::now();
+                attention(
+                    isa,
+                    (&g, &qg),
+                    &nt,
+                    &mut kt,
+                    Values::Fp32(&mut v),
+                    &qkv,
+                    &mut attn,
+                    &mut scores,
+                    (t, d, heads, hd),
+                    0,
+                );
+                s.elapsed().as_secs_f64()
+            })
+            .fold(f64::INFINITY, f64::min);
+        let flop = 2.0 * 2.0 * (heads * t * t * hd) as f64;
+        let _ = writeln!(
+            out,
+            "attention 320 tokens x 3 heads, fp32, {threads}t: {:.1} us ({:.1} GFLOP/s in the products), fastest of {reps}",
+            best * 1e6,
+            flop / best / 1e9
+        );
+    }
     out
 }
 

@@ -17,17 +17,17 @@ const LANES: usize = 16;
 /// Defines `pub(crate) fn name(isa: Isa, args...)` dispatching to the body compiled
 /// for AVX-512, AVX2 + FMA or the baseline.
 macro_rules! multiversion {
-    ($(#[$m:meta])* pub(crate) fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $body:block) => {
+    ($(#[$m:meta])* pub(crate) fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         $(#[$m])*
-        pub(crate) fn $name(isa: Isa, $($arg: $ty),*) {
+        pub(crate) fn $name(isa: Isa, $($arg: $ty),*) $(-> $ret)? {
             #[inline(always)]
-            fn body($($arg: $ty),*) $body
+            fn body($($arg: $ty),*) $(-> $ret)? $body
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
-            fn v512($($arg: $ty),*) { body($($arg),*) }
+            fn v512($($arg: $ty),*) $(-> $ret)? { body($($arg),*) }
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx2,fma")]
-            fn v256($($arg: $ty),*) { body($($arg),*) }
+            fn v256($($arg: $ty),*) $(-> $ret)? { body($($arg),*) }
             match isa.level() {
                 // SAFETY: an `Isa` of this level exists only where the CPU has every
                 // feature the body is compiled with (the token's invariant).
@@ -209,19 +209,22 @@ pub(crate) unsafe fn gelu_rows(isa: Isa, c: *mut f32, rows: usize, ld: usize, w:
     }
 }
 
-/// In place, one row: `x = softmax(x)` (max-subtracted).
-pub(crate) fn softmax(isa: Isa, x: &mut [f32]) {
+/// In place, one row: the softmax's numerator `x_j = exp(x_j - max x)` (each in
+/// `(0, 1]`); returns its denominator `sum_j x_j` (NaN if any `x_j` was NaN). The
+/// attention divides its `P V` rows by it instead of dividing `P`: a row of `P` has
+/// as many values as there are tokens, a row of the output only the head's width.
+pub(crate) fn softmax_numerator(isa: Isa, x: &mut [f32]) -> f32 {
     #[cfg(target_arch = "x86_64")]
     if isa.level() == IsaLevel::Avx512 {
         // SAFETY: as in `gelu`.
-        return unsafe { avx512::softmax(x) };
+        return unsafe { avx512::softmax_numerator(x) };
     }
     #[cfg(target_arch = "x86_64")]
     if isa.level() == IsaLevel::Avx2 {
         // SAFETY: as in `gelu`.
-        return unsafe { avx2::softmax(x) };
+        return unsafe { avx2::exp_shifted(x).1 };
     }
-    softmax_portable(isa, x)
+    softmax_numerator_portable(isa, x)
 }
 
 multiversion! {
@@ -278,13 +281,9 @@ multiversion! {
 }
 
 multiversion! {
-    /// [`softmax`] in plain Rust (the AVX2 and baseline builds).
-    pub(crate) fn softmax_portable(x: &mut [f32]) {
-        let (_, sum) = exp_shifted(x);
-        let inv = 1.0 / sum;
-        for v in x.iter_mut() {
-            *v *= inv;
-        }
+    /// [`softmax_numerator`] in plain Rust (the baseline build).
+    pub(crate) fn softmax_numerator_portable(x: &mut [f32]) -> f32 {
+        exp_shifted(x).1
     }
 }
 
@@ -513,13 +512,10 @@ mod avx512 {
         }
     }
 
-    /// See [`super::softmax`].
+    /// See [`super::softmax_numerator`].
     #[target_feature(enable = "avx512f")]
-    pub(super) fn softmax(x: &mut [f32]) {
+    pub(super) fn softmax_numerator(x: &mut [f32]) -> f32 {
         let n = x.len();
-        if n == 0 {
-            return;
-        }
         let p = x.as_mut_ptr();
         let full = n / 16 * 16;
         let m = tail(n - full);
@@ -550,16 +546,7 @@ mod avx512 {
                 _mm512_mask_storeu_ps(p.add(full), m, e);
                 sum = _mm512_mask_add_ps(sum, m, sum, e);
             }
-            let inv = splat(1.0 / _mm512_reduce_add_ps(sum));
-            i = 0;
-            while i < full {
-                _mm512_storeu_ps(p.add(i), _mm512_mul_ps(_mm512_loadu_ps(p.add(i)), inv));
-                i += 16;
-            }
-            if full < n {
-                let v = _mm512_maskz_loadu_ps(m, p.add(full));
-                _mm512_mask_storeu_ps(p.add(full), m, _mm512_mul_ps(v, inv));
-            }
+            _mm512_reduce_add_ps(sum)
         }
     }
 }
@@ -817,7 +804,7 @@ mod avx2 {
     /// through the caller's finiteness check, not here).
     #[inline]
     #[target_feature(enable = "avx2,fma")]
-    fn exp_shifted(x: &mut [f32]) -> (f32, f32) {
+    pub(super) fn exp_shifted(x: &mut [f32]) -> (f32, f32) {
         let mut mv = splat(f32::NEG_INFINITY);
         let mut chunks = x.chunks_exact(8);
         for c in &mut chunks {
@@ -846,27 +833,6 @@ mod avx2 {
             sum += e;
         }
         (mx, sum)
-    }
-
-    /// See [`super::softmax`].
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) fn softmax(x: &mut [f32]) {
-        let (_, sum) = exp_shifted(x);
-        let inv = 1.0 / sum;
-        let iv = splat(inv);
-        let mut chunks = x.chunks_exact_mut(8);
-        for c in &mut chunks {
-            // SAFETY: `c` is 8 values.
-            unsafe {
-                _mm256_storeu_ps(
-                    c.as_mut_ptr(),
-                    _mm256_mul_ps(_mm256_loadu_ps(c.as_ptr()), iv),
-                )
-            };
-        }
-        for v in chunks.into_remainder() {
-            *v *= inv;
-        }
     }
 
     /// See [`super::quantize_row_portable`]: the same bytes (`cvtps2dq` rounds to
@@ -1073,13 +1039,24 @@ mod tests {
                     "{isa} gelu({v}) = {a}, want {want}"
                 );
             }
+            // The numerator exp(x - max) (each <= 1) and the denominator; their
+            // quotient is the softmax.
             let mut s = x.to_vec();
-            softmax(isa, &mut s);
+            let sum = softmax_numerator(isa, &mut s);
+            assert!(
+                (sum as f64 - z).abs() < softmax_tol * z,
+                "{isa} softmax denominator {sum} vs {z}"
+            );
             for (a, &v) in s.iter().zip(&xd) {
-                let want = (v - mx).exp() / z;
+                let want = (v - mx).exp();
                 assert!(
                     (*a as f64 - want).abs() < softmax_tol * want.max(1e-3),
-                    "{isa} softmax {a} vs {want}"
+                    "{isa} softmax numerator {a} vs {want}"
+                );
+                let (p, want) = (*a / sum, want / z);
+                assert!(
+                    (p as f64 - want).abs() < softmax_tol * want.max(1e-3),
+                    "{isa} softmax {p} vs {want}"
                 );
             }
             // The quantising softmax: scale x byte within half a level (1 / 510 of the

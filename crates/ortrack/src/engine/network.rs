@@ -12,8 +12,10 @@
 //!   starting value, and block 0's LayerNorm runs on each thread's rows as soon as
 //!   they are done;
 //! - attention: the 1/sqrt(d) scale is folded into the q rows of the qkv weights;
-//!   per head and per 32-query block, the scores (32 x T) are computed, softmaxed
-//!   and multiplied by V while they sit in L1;
+//!   per head and per 32-query block, the scores (32 x T) are computed, turned into
+//!   the softmax's numerators `exp(s - max)` and multiplied by V while they sit in
+//!   cache, and the 32 x head-width product is divided by the row sums (not the
+//!   32 x T numerators);
 //! - projection and fc2: bias and residual add in the GEMM epilogue, then the next
 //!   LayerNorm (norm2, the next block's norm1, or the final norm) on the same rows;
 //! - fc1: bias + exact GELU on each output tile while it is in L1; for EVA-02's
@@ -56,7 +58,7 @@ const BN_EPS: f64 = 1e-5;
 /// 6-row tiles left a 2-row tile in every block).
 const QUERY_BLOCK: usize = 32;
 /// The most rows a block can get: `ceil(32 / mr) mr <= 32 + mr - 1` (`mr <= 8`).
-const QUERY_BLOCK_MAX: usize = QUERY_BLOCK + 7;
+pub(super) const QUERY_BLOCK_MAX: usize = QUERY_BLOCK + 7;
 /// Clamp of the score and size maps (`clamp(sigmoid, 1e-4, 1 - 1e-4)`).
 const SIGMOID_CLAMP: f32 = 1e-4;
 
@@ -152,7 +154,7 @@ struct QuantBuffers {
 /// probabilities, and quantising Q and K (8 / 7 bits) lost tracking accuracy on the
 /// bench seeds (14 sequences down, 3 up; docs/performance-log.md), where `P V` alone
 /// did not.
-struct QuantAttention {
+pub(super) struct QuantAttention {
     /// Per head: V (`T x hd`, per channel), packed per frame, zero point 0.
     v: Vec<PackedQ>,
     /// Per worker thread: one `QUERY_BLOCK_MAX x T` block of quantised probabilities.
@@ -1013,7 +1015,7 @@ impl FastNetwork {
 
 /// Attention's V operands: fp32 (one packed V per head), or int8 (V per channel and
 /// the probabilities as bytes, see [`QuantAttention`]).
-enum Values<'a> {
+pub(super) enum Values<'a> {
     Fp32(&'a mut [PackedB]),
     Int8(&'a mut QuantAttention),
 }
@@ -1025,7 +1027,7 @@ enum Values<'a> {
 /// `dims` = `(T, D, heads, head dim)`; `scores` holds one `QUERY_BLOCK_MAX x T` block per
 /// worker thread.
 #[allow(clippy::too_many_arguments)]
-fn attention(
+pub(super) fn attention(
     isa: Isa,
     (g, qg): (&Gemm, &QGemm),
     nt: &Workers,
@@ -1143,8 +1145,11 @@ fn attention(
                 unsafe { qg.run_ptr(&mm, out) };
             }
             V::Fp32(v) => {
-                for row in s.chunks_exact_mut(t) {
-                    kernels::softmax(isa, row);
+                // softmax(s) V = diag(1 / sum) (exp(s - max) V): the m x hd product
+                // is divided, not the m x T probabilities.
+                let mut inv = [0f32; QUERY_BLOCK_MAX];
+                for (row, iv) in s.chunks_exact_mut(t).zip(&mut inv) {
+                    *iv = 1.0 / kernels::softmax_numerator(isa, row);
                 }
                 let mm = MatMul {
                     m,
@@ -1157,6 +1162,12 @@ fn attention(
                 };
                 // SAFETY: `out` is this task's block (above).
                 unsafe { g.run_ptr(&mm, out) };
+                for (i, &iv) in inv[..m].iter().enumerate() {
+                    // SAFETY: row i of this task's block: hd values at `out + i d`,
+                    // written by the product above and by no other task.
+                    let o = unsafe { std::slice::from_raw_parts_mut(out.add(i * d), hd) };
+                    o.iter_mut().for_each(|x| *x *= iv);
+                }
             }
         }
     });
@@ -1309,15 +1320,17 @@ mod tests {
             .fold(0.0, f64::max)
     }
 
-    /// `attention` with int8 values against attention in f64 on the same `qkv`, for token counts
-    /// with a partial query block and a depth (T) that is no multiple of 4, with and
-    /// without the last block's trim (`r0 > 0`), on every ISA at 1 and 2 threads. The
-    /// bound is what the two quantisations allow: each probability is within half a
-    /// level (`p_max / 510`) and each V value within half a step (`max |v| / 126`) of
-    /// its real value, so an output is within `T p_max |v|_max / 510 + |v|_max / 126`
-    /// (plus f32 rounding); a wrong layout, scale or padding is off by O(1).
+    /// `attention` in fp32 and with int8 values against attention in f64 on the same
+    /// `qkv`, for token counts with a partial query block and a depth (T) that is no
+    /// multiple of 4, with and without the last block's trim (`r0 > 0`), on every ISA
+    /// at 1 and 2 threads. fp32 is held to `1e-5 (|v|_max + 1)` (f32 rounding of
+    /// O(1) logits and of sums of T terms); int8 to what the two quantisations allow:
+    /// each probability is within half a level (`p_max / 510`) and each V value within
+    /// half a step (`max |v| / 126`) of its real value, so an output is within
+    /// `T p_max |v|_max / 510 + |v|_max / 126` (plus f32 rounding). A wrong layout,
+    /// scale or padding is off by O(1).
     #[test]
-    fn int8_attention_is_within_its_quantisation_bound() {
+    fn attention_matches_f64_within_its_rounding_or_quantisation_bound() {
         let (d, heads) = (24usize, 2usize);
         let hd = d / heads;
         for (t, r0) in [(29usize, 0usize), (29, 4), (70, 6)] {
@@ -1329,6 +1342,7 @@ mod tests {
             // f64 reference, per head and query row.
             let mut want = vec![0f64; t * d];
             let mut bound = vec![0f64; t * d];
+            let mut fp32_bound = vec![0f64; t * d];
             for hh in 0..heads {
                 let col = |r: usize, part: usize, c: usize| {
                     qkv[r * 3 * d + part * d + hh * hd + c] as f64
@@ -1348,17 +1362,24 @@ mod tests {
                             .sum();
                         bound[i * d + hh * hd + c] =
                             t as f64 * vmax / z / 510.0 + vmax / 126.0 + 1e-5;
+                        fp32_bound[i * d + hh * hd + c] = 1e-5 * (vmax + 1.0);
                     }
                 }
             }
             for isa in Isa::all_supported() {
-                for threads in [1, 2] {
+                for (threads, int8) in [(1, false), (2, false), (1, true), (2, true)] {
                     let nt = Workers::new(threads).unwrap();
                     let mut att = QuantAttention {
                         v: (0..heads).map(|_| PackedQ::zeros(t, hd, 0)).collect(),
                         p: (0..threads)
                             .map(|_| QRows::zeros(QUERY_BLOCK_MAX, t))
                             .collect(),
+                    };
+                    let mut v: Vec<PackedB> =
+                        (0..heads).map(|_| PackedB::zeros(isa, t, hd)).collect();
+                    let (values, bound) = match int8 {
+                        true => (Values::Int8(&mut att), &bound),
+                        false => (Values::Fp32(&mut v), &fp32_bound),
                     };
                     let mut kt: Vec<PackedB> =
                         (0..heads).map(|_| PackedB::zeros(isa, hd, t)).collect();
@@ -1369,7 +1390,7 @@ mod tests {
                         (&Gemm::new(isa), &QGemm::new(isa)),
                         &nt,
                         &mut kt,
-                        Values::Int8(&mut att),
+                        values,
                         &qkv,
                         &mut attn,
                         &mut scores,
@@ -1384,7 +1405,7 @@ mod tests {
                         let err = (attn[i] as f64 - want[i]).abs();
                         assert!(
                             err <= bound[i],
-                            "{isa} t{threads} T {t}: out[{i}] = {} vs {} (bound {})",
+                            "{isa} t{threads} int8 {int8} T {t}: out[{i}] = {} vs {} (bound {})",
                             attn[i],
                             want[i],
                             bound[i]
