@@ -1039,12 +1039,36 @@ pub(super) fn attention(
     (t, d, heads, hd): (usize, usize, usize, usize),
     r0: usize,
 ) {
-    assert!(qkv.len() >= t * 3 * d && attn.len() >= t * d);
-    assert!(scores.len() >= nt.threads() * QUERY_BLOCK_MAX * t);
+    // The bounds the raw writes below rely on: every task's output block (rows of
+    // its query block, columns hh hd..(hh + 1) hd) lies inside `attn` and no other
+    // task's block, and each product with V is at most hd wide.
+    let len = |a: usize, b: usize, c: usize| a.checked_mul(b).and_then(|x| x.checked_mul(c));
+    assert!(
+        len(t, 3, d).is_some_and(|n| qkv.len() >= n),
+        "qkv too short"
+    );
+    assert!(
+        len(t, 1, d).is_some_and(|n| attn.len() >= n),
+        "attn too short"
+    );
+    assert!(r0 <= t, "first row {r0} past {t} tokens");
+    assert!(
+        heads.checked_mul(hd).is_some_and(|w| w <= d),
+        "{heads} heads of {hd} > {d}"
+    );
+    let blocks = len(nt.threads(), QUERY_BLOCK_MAX, t);
+    assert!(
+        blocks.is_some_and(|n| scores.len() >= n),
+        "score blocks too short"
+    );
     assert_eq!(kt.len(), heads);
     match &values {
-        Values::Fp32(v) => assert_eq!(v.len(), heads),
-        Values::Int8(att) => assert!(att.v.len() == heads && att.p.len() >= nt.threads()),
+        Values::Fp32(v) => assert!(v.len() == heads && v.iter().all(|v| v.n() <= hd)),
+        Values::Int8(att) => assert!(
+            att.v.len() == heads
+                && att.v.iter().all(|v| v.n() <= hd)
+                && att.p.len() >= nt.threads()
+        ),
     }
     // Pack K^T and V, one task per (head, operand).
     {
@@ -1123,8 +1147,9 @@ pub(super) fn attention(
             act: Activation::None,
         };
         g.run(&mm, s);
-        // SAFETY: task (hh, qi) alone writes rows r..r+m, columns hh*hd..(hh+1)*hd of
-        // the `[T, D]` output (asserted to hold T rows).
+        // SAFETY: task (hh, qi) alone writes rows r..r+m (within r0..T) and columns
+        // hh*hd..(hh+1)*hd of the `[T, D]` output (asserted: `attn` holds T rows of D,
+        // heads x hd <= D, each V at most hd wide).
         let out = unsafe { ap.get().add(r * d + hh * hd) };
         match v {
             V::Int8(vq, pp) => {
@@ -1413,6 +1438,52 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// `attention` is a safe function writing through raw pointers: operands that
+    /// would put a task's output block outside `attn` (or onto another task's) are
+    /// refused with a panic before anything is written, never written out of bounds.
+    #[test]
+    fn attention_refuses_operands_that_do_not_fit() {
+        let isa = Isa::detect();
+        let (g, qg) = (Gemm::new(isa), QGemm::new(isa));
+        let nt = Workers::new(1).unwrap();
+        // (tokens, width, heads, head width, V width, attn length, first row)
+        let cases = [
+            (8usize, 8usize, 2usize, 5usize, 5usize, 64usize, 0usize), // heads x hd > D
+            (8, 8, 2, 4, 6, 64, 0),                                    // V wider than hd
+            (8, 8, 2, 4, 4, 63, 0),                                    // attn one short
+            (8, 8, 2, 4, 4, 64, 9),                                    // r0 past T
+            (usize::MAX / 2, 8, 2, 4, 4, 64, 0),                       // T x 3D overflows
+        ];
+        for (i, &(t, d, heads, hd, vw, alen, r0)) in cases.iter().enumerate() {
+            let tt = t.min(8);
+            // Room past T x 3D, so that only the output bounds can stop a case.
+            let qkv = vec![0.5f32; 8 * 3 * 8 + 64];
+            let mut attn = vec![0f32; alen];
+            let mut kt: Vec<PackedB> = (0..heads).map(|_| PackedB::zeros(isa, hd, tt)).collect();
+            let mut v: Vec<PackedB> = (0..heads).map(|_| PackedB::zeros(isa, tt, vw)).collect();
+            let mut scores = vec![0f32; QUERY_BLOCK_MAX * tt];
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                attention(
+                    isa,
+                    (&g, &qg),
+                    &nt,
+                    &mut kt,
+                    Values::Fp32(&mut v),
+                    &qkv,
+                    &mut attn,
+                    &mut scores,
+                    (t, d, heads, hd),
+                    r0,
+                )
+            }));
+            assert!(r.is_err(), "case {i} was accepted");
+            assert!(
+                attn.iter().all(|&x| x == 0.0),
+                "case {i} wrote before refusing"
+            );
         }
     }
 

@@ -371,7 +371,6 @@ impl PackedQ {
     }
 
     /// Columns `N`.
-    #[cfg(test)]
     pub(crate) fn n(&self) -> usize {
         self.n
     }
