@@ -373,11 +373,15 @@ impl Conv3x3 {
 /// Channels-last 3x3 / pad 1 im2col: `src` is `[fs*fs, c]` at row stride `ld`,
 /// `dst` is `[fs*fs, 9c]` with column `(ky*3 + kx)*c + ch`.
 fn im2col3x3(pool: &Workers, src: &[f32], ld: usize, c: usize, fs: usize, dst: &mut [f32]) {
-    let row_len = fs * 9 * c;
+    // The bound the raw slices below rely on: `fs` rows of pixels, `row_len` values
+    // each, fit in `dst` (overflow-checked: a wrapped product would pass any length).
+    let row_len = fs.checked_mul(9).and_then(|n| n.checked_mul(c));
+    let row_len = row_len.filter(|&r| r.checked_mul(fs).is_some_and(|n| dst.len() >= n));
+    let row_len = row_len.expect("im2col output too short for fs x fs x 9c");
     let dp = SendPtr(dst.as_mut_ptr());
-    assert!(dst.len() >= fs * row_len);
     pool.run(fs, |y, _| {
-        // SAFETY: task y writes only output rows y*fs..(y+1)*fs.
+        // SAFETY: task y alone takes values y*row_len..(y+1)*row_len (pixel row y of
+        // the output), within `dst` as y < fs and fs x row_len <= dst.len() (asserted).
         let out = unsafe { std::slice::from_raw_parts_mut(dp.get().add(y * row_len), row_len) };
         for x in 0..fs {
             for ky in 0..3 {
@@ -1439,6 +1443,31 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// `im2col3x3` hands each task a raw slice of `row_len = 9 fs c` values: sizes
+    /// whose products overflow (here `fs x row_len` wraps to 0, so an empty `dst`
+    /// passed a wrapping check) or a `dst` one value short are refused before a write.
+    #[test]
+    fn im2col3x3_refuses_outputs_that_do_not_fit() {
+        let nt = Workers::new(1).unwrap();
+        let src = vec![1f32; 64];
+        // (c, fs, dst length)
+        let cases = [(1usize, 1usize << 32, 0usize), (2, 2, 2 * 2 * 9 * 2 - 1)];
+        for (i, &(c, fs, len)) in cases.iter().enumerate() {
+            let mut dst = vec![0f32; len];
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                im2col3x3(&nt, &src, c, c, fs, &mut dst)
+            }));
+            assert!(r.is_err(), "case {i} was accepted");
+            assert!(
+                dst.iter().all(|&x| x == 0.0),
+                "case {i} wrote before refusing"
+            );
+        }
+        // The exact size is accepted.
+        let mut dst = vec![0f32; 2 * 2 * 9 * 2];
+        im2col3x3(&nt, &src, 2, 2, 2, &mut dst);
     }
 
     /// `attention` is a safe function writing through raw pointers: operands that
