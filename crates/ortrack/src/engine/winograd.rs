@@ -208,23 +208,40 @@ pub(crate) fn run_batch(
     );
     let nj = jobs.len();
     let side = fs / 2;
+    // The sizes the raw reads and writes below rely on, overflow-checked (a wrapped
+    // product would let short maps and scratch pass): `fs x fs` pixels, and
+    // 16 planes of `tiles` rows for every job (the rows of the quantised U too).
+    let too_large = "Winograd map sizes overflow";
+    let pixels = fs.checked_mul(fs).expect(too_large);
     let tiles = side * side;
+    tiles.checked_mul(16 * MAX_BATCH).expect(too_large);
+    let fits = |len: usize, ld: usize, w: usize| {
+        (pixels - 1)
+            .checked_mul(ld)
+            .and_then(|n| n.checked_add(w))
+            .is_some_and(|n| len >= n)
+    };
+    let planes = |c: usize| tiles.checked_mul(16).and_then(|n| n.checked_mul(c));
     // Offsets of each job's U and M planes in the scratch.
     let (mut u_off, mut m_off) = ([0usize; MAX_BATCH + 1], [0usize; MAX_BATCH + 1]);
     let mut dsts = [SendPtr(std::ptr::null_mut()); MAX_BATCH];
     for (j, job) in jobs.iter_mut().enumerate() {
         let (cin, cout) = (job.conv.cin, job.conv.cout);
         assert!(
-            job.ld >= cin && job.src.len() >= (fs * fs - 1) * job.ld + cin,
+            job.ld >= cin && fits(job.src.len(), job.ld, cin),
             "input too short"
         );
         assert!(
-            job.ldc >= cout && job.dst.len() >= (fs * fs - 1) * job.ldc + cout,
+            job.ldc >= cout && fits(job.dst.len(), job.ldc, cout),
             "output too short"
         );
         assert!(scratch.zeros.len() >= cin, "Winograd scratch too small");
-        u_off[j + 1] = u_off[j] + 16 * tiles * cin;
-        m_off[j + 1] = m_off[j] + 16 * tiles * cout;
+        u_off[j + 1] = planes(cin)
+            .and_then(|n| n.checked_add(u_off[j]))
+            .expect(too_large);
+        m_off[j + 1] = planes(cout)
+            .and_then(|n| n.checked_add(m_off[j]))
+            .expect(too_large);
         dsts[j] = SendPtr(job.dst.as_mut_ptr());
     }
     assert!(
@@ -269,8 +286,10 @@ pub(crate) fn run_batch(
                     }
                 }
             }
-            // SAFETY: every d[e] has cin readable values (a row of src, or zeros);
-            // this task alone writes the rows `tile` of job j's 16 planes of U.
+            // SAFETY: every d[e] has cin readable values (a row of src, which holds
+            // fs x fs rows at stride ld, or zeros: asserted, overflow-checked); this
+            // task alone writes the rows `tile` of job j's 16 planes of U, which lie
+            // below u_off[j + 1] <= u.len() (asserted).
             unsafe {
                 let o: [*mut f32; 16] =
                     std::array::from_fn(|e| up.get().add(u_off[j] + (e * tiles + tile) * cin));
@@ -347,7 +366,8 @@ pub(crate) fn run_batch(
                 std::array::from_fn(|e| m[m_off[j] + (e * tiles + tile) * cout..].as_ptr());
             let (y, x) = (2 * ty, 2 * tx);
             // SAFETY: the four output pixels of this tile are rows of job j's dst that
-            // no other task writes; each has cout writable values (checked above).
+            // no other task writes; each has cout writable values (dst holds fs x fs
+            // rows at stride ldc >= cout: asserted above, overflow-checked).
             unsafe {
                 let o = [
                     dp.get().add((y * fs + x) * ldc),
@@ -728,6 +748,70 @@ mod tests {
             }
         }
         out
+    }
+
+    /// `run_batch` reads the input maps and writes the scratch and the output maps
+    /// through raw pointers: sizes whose products overflow (an output stride with
+    /// `15 ldc + cout` wrapping to 3, which passed a wrapping check and put pixel 1 at
+    /// a wild address; `fs = 2^32`, where `fs x fs` wraps to 0) and maps or scratch one
+    /// value short are refused before anything is written.
+    #[test]
+    fn run_batch_refuses_maps_and_scratch_that_do_not_fit() {
+        let isa = Isa::detect();
+        let (gemm, pool) = (Gemm::new(isa), Workers::new(1).unwrap());
+        let (cin, cout) = (3usize, 2usize);
+        let (w, b) = (rand(cout * 9 * cin, 1), [0.5f32; 2]);
+        let conv = WinogradConv3x3::new(isa, Precision::Fp32, &w, &b, cin, cout);
+        let (src_ok, dst_ok) = (4 * 4 * cin, 4 * 4 * cout);
+        // 15 x this = 1 (mod 2^64).
+        let wrap15 = 0xEEEE_EEEE_EEEE_EEEFusize;
+        assert_eq!(15usize.wrapping_mul(wrap15), 1);
+        // (fs, src length, dst length, dst row stride, scratch for fs)
+        let cases = [
+            (4usize, src_ok, 3usize, wrap15, 4usize),
+            (1 << 32, 0, 0, cout, 2),
+            (4, src_ok - 1, dst_ok, cout, 4),
+            (4, src_ok, dst_ok - 1, cout, 4),
+            (4, src_ok, dst_ok, cout, 2),
+        ];
+        for (i, &(fs, sl, dl, ldc, sfs)) in cases.iter().enumerate() {
+            let src = vec![1f32; sl];
+            let mut dst = vec![0f32; dl];
+            let mut scratch = WinogradScratch::new(sfs, cin, cout);
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                conv.run(
+                    &gemm,
+                    &pool,
+                    fs,
+                    &src,
+                    cin,
+                    &mut dst,
+                    ldc,
+                    false,
+                    &mut scratch,
+                )
+            }));
+            assert!(r.is_err(), "case {i} was accepted");
+            assert!(dst.iter().all(|&x| x == 0.0), "case {i} wrote its output");
+            assert!(
+                scratch.u.iter().chain(&scratch.m).all(|&x| x == 0.0),
+                "case {i} wrote its scratch"
+            );
+        }
+        // The exact sizes are accepted.
+        let (src, mut dst) = (vec![1f32; src_ok], vec![0f32; dst_ok]);
+        let mut scratch = WinogradScratch::new(4, cin, cout);
+        conv.run(
+            &gemm,
+            &pool,
+            4,
+            &src,
+            cin,
+            &mut dst,
+            cout,
+            false,
+            &mut scratch,
+        );
     }
 
     #[test]
