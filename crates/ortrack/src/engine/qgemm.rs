@@ -537,13 +537,15 @@ impl QRowsWriter {
     /// As [`QRowsWriter::quantize_row`], and no task writes these rows while the
     /// view is in use.
     pub(crate) unsafe fn view<'a>(&self, r0: usize, m: usize) -> QView<'a> {
+        // Overflow-checked: a wrapped `r0 + m` would pass for any `r0`.
         assert!(
-            r0 + m <= self.rows,
-            "rows {r0}..{} of {}",
-            r0 + m,
+            r0.checked_add(m).is_some_and(|end| end <= self.rows),
+            "rows {r0} + {m} of {}",
             self.rows
         );
-        // SAFETY: in bounds (checked); not written meanwhile (the contract).
+        // SAFETY: rows r0..r0 + m lie within the `rows` rows of the buffers (checked,
+        // so (r0 + m) kp <= their length does not overflow); not written meanwhile
+        // (the contract).
         unsafe {
             QView {
                 kp: self.kp,
@@ -1181,6 +1183,22 @@ mod tests {
             }
         }
         c
+    }
+
+    /// `QRowsWriter::view` bounds its rows itself (its contract covers aliasing
+    /// only): a row range past the buffer, including one whose end `r0 + m` wraps
+    /// around, is refused with a panic instead of becoming slices out of bounds.
+    #[test]
+    fn writer_views_past_the_rows_are_refused() {
+        let mut q = QRows::zeros(4, 8);
+        let w = q.writer();
+        for (r0, m) in [(usize::MAX, 2usize), (3, 2), (5, 0)] {
+            // SAFETY: `q` is alive and not otherwise borrowed, and nothing writes it.
+            let r = std::panic::catch_unwind(|| unsafe { w.view(r0, m) }.scale.len());
+            assert!(r.is_err(), "rows {r0} + {m} of 4 accepted");
+        }
+        // SAFETY: as above.
+        assert_eq!(unsafe { w.view(1, 3) }.scale.len(), 3);
     }
 
     #[test]
