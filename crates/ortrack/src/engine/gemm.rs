@@ -60,12 +60,15 @@ impl PackedB {
     pub(crate) fn zeros(isa: Isa, k: usize, n: usize) -> Self {
         let nr = isa.panel_width();
         let panels = n.div_ceil(nr);
+        // The kernels read whole `k x nr` panels from `data` (`panel_ptr`): its length
+        // must be exactly this product, overflow-checked.
+        let len = panels.checked_mul(k).and_then(|x| x.checked_mul(nr));
         Self {
             isa,
             k,
             n,
             nr,
-            data: vec![0.0; panels * k * nr],
+            data: vec![0.0; len.expect("packed operand size overflows")],
             bias: None,
         }
     }
@@ -486,7 +489,8 @@ impl Gemm {
         next: Option<&PackedB>,
     ) {
         // SAFETY: the caller vouches for C's rows and panels; `check` bounded A (rows
-        // `rows`, depth k) and B's panels are its own; the kernels are this Gemm's,
+        // `rows`, depth k) and B's panels are its own (`zeros` sized `data` to whole
+        // panels, overflow-checked); the kernels are this Gemm's,
         // whose token proves the CPU runs them; `gelu_rows` gets the tile just stored.
         unsafe {
             let (b, k, nr, mr, kcw) = (mm.b, mm.b.k, self.nr, self.mr, self.kc);
@@ -921,6 +925,17 @@ mod tests {
     /// Per-frame packing (K^T: transposing, row stride 1; V: contiguous rows) puts
     /// every value where the microkernel reads it and zeros in the padding, on every
     /// instruction set, with whole 16 x 16 blocks and remainders in both directions.
+    /// The GEMM reads whole `k x NR` panels of a `PackedB`, so `zeros` must allocate
+    /// exactly that many values: a shape whose size overflows (2^40 x 2^30 wrapped to
+    /// 0: an empty operand claiming 2^70 values) is refused with a panic.
+    #[test]
+    fn an_operand_whose_size_overflows_is_refused() {
+        for isa in Isa::all_supported() {
+            let r = std::panic::catch_unwind(|| PackedB::zeros(isa, 1 << 40, 1 << 30).data.len());
+            assert!(r.is_err(), "{isa}: accepted");
+        }
+    }
+
     #[test]
     fn strided_packing_matches_the_logical_operand() {
         let mut seed = 3u64;
