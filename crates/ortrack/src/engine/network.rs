@@ -795,18 +795,19 @@ impl FastNetwork {
             accumulate: true,
             act: Activation::None,
         };
-        g.run_par_rows(
-            &mm,
-            x,
-            nt,
+        // SAFETY: the GEMM's tasks get disjoint row ranges within 0..T, once each;
+        // `hp` is the `[T, d]` buffer `h` (T x d values)
+        // and `hq` holds T rows; neither is otherwise accessed during the product.
+        let after = unsafe {
             ln_rows(
                 isa,
                 d,
                 Some((&blocks[0].ln1_g, &blocks[0].ln1_b)),
                 hp,
                 hq.as_deref_mut().map(|q| (q.writer(), 0)),
-            ),
-        );
+            )
+        };
+        g.run_par_rows(&mm, x, nt, after);
         if let Some(tr) = trace.as_deref_mut() {
             tr.tokens_in = x.clone();
         }
@@ -871,6 +872,18 @@ impl FastNetwork {
             // x += attn proj, then norm2 -> h (rows r0..t).
             // SAFETY: r0 <= t rows of the `[T, d]` buffer behind `hp`.
             let hp_r0 = SendPtr(unsafe { hp.get().add(r0 * d) });
+            // SAFETY: the GEMM's tasks get disjoint ranges of its t - r0 rows, once
+            // each: rows r0.. of `h` behind `hp_r0` and of `hq` (T rows), neither
+            // otherwise accessed during the product.
+            let after = unsafe {
+                ln_rows(
+                    isa,
+                    d,
+                    Some((&blk.ln2_g, &blk.ln2_b)),
+                    hp_r0,
+                    hq.as_deref_mut().map(|q| (q.writer(), r0)),
+                )
+            };
             blk.proj.run_rows(
                 &g,
                 &qg,
@@ -882,13 +895,7 @@ impl FastNetwork {
                 true,
                 Activation::None,
                 nt,
-                ln_rows(
-                    isa,
-                    d,
-                    Some((&blk.ln2_g, &blk.ln2_b)),
-                    hp_r0,
-                    hq.as_deref_mut().map(|q| (q.writer(), r0)),
-                ),
+                after,
             );
             lap(times, &mut stage);
 
@@ -943,7 +950,10 @@ impl FastNetwork {
                 true,
                 Activation::None,
                 nt,
-                ln_rows(isa, d, ln, dst, qn),
+                // SAFETY: the GEMM's tasks get disjoint ranges of its t - r0 rows,
+                // once each: rows r0.. of `feat` (last block, r0 <= t) or of `h` and
+                // `hq` (r0 = 0), T rows of d each, none otherwise accessed meanwhile.
+                unsafe { ln_rows(isa, d, ln, dst, qn) },
             );
             if let Some(tr) = trace.as_deref_mut() {
                 if bi == 0 {
@@ -1206,7 +1216,16 @@ pub(super) fn attention(
 /// rows of `src` into the same rows of `dst` (`[T, d]`), or a copy when `ln` is `None`;
 /// with `q = (writer, r0)`, each result row `r` is also quantised into row `r0 + r`
 /// (the int8 input of the next product).
-fn ln_rows<'a>(
+///
+/// # Safety
+/// The returned closure writes through `dst` and `q` unchecked, so for as long as it
+/// lives, every call `(rows, src)` must have: `dst` valid for writes of rows `rows`
+/// (`d` values at `dst + r d` each) that no one else accesses meanwhile (calls that
+/// run at the same time get disjoint rows), and with `q = (writer, r0)`, the writer's
+/// `QRows` alive and not otherwise borrowed, and rows `r0 + r` quantised by no other
+/// call at the same time (the row itself is bounds-checked). A row-split GEMM's
+/// `after` gets each task's own row range, once.
+unsafe fn ln_rows<'a>(
     isa: Isa,
     d: usize,
     ln: Option<(&'a [f32], &'a [f32])>,
@@ -1215,7 +1234,7 @@ fn ln_rows<'a>(
 ) -> impl Fn(std::ops::Range<usize>, &mut [f32]) + Sync + 'a {
     move |rows, src| {
         for (i, r) in rows.enumerate() {
-            // SAFETY: each task writes only its own rows of `dst`, a `[T, d]` buffer.
+            // SAFETY: row r of `dst`, valid and this call's alone (the contract).
             let o = unsafe { std::slice::from_raw_parts_mut(dst.get().add(r * d), d) };
             let x = &src[i * d..(i + 1) * d];
             match ln {
@@ -1223,7 +1242,8 @@ fn ln_rows<'a>(
                 None => o.copy_from_slice(x),
             }
             if let Some((w, r0)) = q {
-                // SAFETY: as for `dst`: each task quantises only its own rows.
+                // SAFETY: the writer's rows alive and row r0 + r this call's alone
+                // (the contract).
                 unsafe { w.quantize_row(isa, r0 + r, o) };
             }
         }
