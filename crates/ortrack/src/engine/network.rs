@@ -774,7 +774,8 @@ impl FastNetwork {
                     (search, cfg.search_size, r - gz, tz + (r - gz) * gs)
                 };
                 let n = size / p;
-                // SAFETY: task r alone writes tokens tok0..tok0+n of cols and x.
+                // SAFETY: task r alone writes tokens tok0..tok0+n (<= T) of cols and x,
+                // which hold T rows of k and of d (sizes `validate` checked for overflow).
                 let (dst, xr) = unsafe {
                     (
                         std::slice::from_raw_parts_mut(cp.get().add(tok0 * k), n * k),
@@ -796,7 +797,7 @@ impl FastNetwork {
             act: Activation::None,
         };
         // SAFETY: the GEMM's tasks get disjoint row ranges within 0..T, once each;
-        // `hp` is the `[T, d]` buffer `h` (T x d values)
+        // `hp` is the `[T, d]` buffer `h` (T x d values: `validate` checked the size)
         // and `hq` holds T rows; neither is otherwise accessed during the product.
         let after = unsafe {
             ln_rows(
@@ -1300,6 +1301,29 @@ fn validate(cfg: &ModelConfig) -> Result<(), EngineError> {
     {
         return bad(format!("degenerate sizes in {cfg:?}"));
     }
+    // Every buffer size the engine allocates, overflow-checked: the forward pass
+    // writes the token rows (`T x D`, `T x 3 p^2`, ...) through raw pointers sized by
+    // these products, and a wrapped one would allocate a buffer too short for them.
+    let sizes = || -> Option<()> {
+        let (p, d) = (cfg.patch_size, cfg.embed_dim);
+        let (gz, gs) = (cfg.template_size / p, cfg.search_size / p);
+        let t = gz.checked_mul(gz)?.checked_add(gs.checked_mul(gs)?)?;
+        // The widest token row: qkv, a patch, or fc1 (at most 2 x ratio x D).
+        let patch = p.checked_mul(p)?.checked_mul(3)?;
+        let fc1 = cfg.mlp_ratio.checked_mul(d)?.checked_mul(2)?;
+        t.checked_mul(d.checked_mul(3)?.max(patch).max(fc1))?;
+        t.checked_mul(super::MAX_THREADS * QUERY_BLOCK_MAX)?;
+        // The head's maps and im2col windows (S = gs^2 pixels, widths <= head_channels).
+        let head = d.max(cfg.head_channels.checked_mul(3)?).checked_mul(9)?;
+        gs.checked_mul(gs)?.checked_mul(head)?;
+        // The inputs (3 x size^2 values each).
+        let side = cfg.template_size.max(cfg.search_size);
+        side.checked_mul(side)?.checked_mul(3)?;
+        Some(())
+    };
+    if sizes().is_none() {
+        return bad(format!("sizes in {cfg:?} overflow"));
+    }
     Ok(())
 }
 
@@ -1688,6 +1712,69 @@ mod tests {
             }
             other => panic!("expected a shape error, got {other:?}"),
         }
+    }
+
+    /// The forward pass writes token rows through raw pointers into buffers sized
+    /// from the configuration: one whose sizes overflow is refused before any
+    /// parameter is read or buffer allocated (a configuration is data: a checkpoint
+    /// carries one). The first case made every buffer and input check wrap to a few
+    /// values on 1024 threads (T = 2^54 + 4 tokens of D = 2^10, 32-pixel patches of a 2^32-pixel
+    /// template), which an empty template then passed.
+    #[test]
+    fn a_configuration_whose_sizes_overflow_is_refused() {
+        struct NoParams;
+        impl ParamSource for NoParams {
+            fn param(&self, name: &str, _: &[usize]) -> Result<&[f32], EngineError> {
+                Err(EngineError::MissingParam { name: name.into() })
+            }
+        }
+        let base = ModelConfig {
+            family: BackboneFamily::Vit,
+            embed_dim: 1024,
+            depth: 1,
+            num_heads: 1,
+            mlp_ratio: 1,
+            patch_size: 32,
+            template_size: 1 << 32,
+            search_size: 64,
+            head_channels: 8,
+        };
+        let cases = [
+            base.clone(),
+            ModelConfig {
+                template_size: 64,
+                patch_size: 1,
+                search_size: 1 << 32,
+                ..base.clone()
+            },
+            ModelConfig {
+                template_size: 64,
+                mlp_ratio: usize::MAX / 1024,
+                ..base.clone()
+            },
+            ModelConfig {
+                template_size: 64,
+                head_channels: usize::MAX / 2,
+                ..base.clone()
+            },
+            ModelConfig {
+                template_size: 64,
+                embed_dim: usize::MAX / 2,
+                ..base.clone()
+            },
+        ];
+        for (i, cfg) in cases.iter().enumerate() {
+            assert!(validate(cfg).is_err(), "case {i} validated");
+            let e = FastNetwork::with_precision(cfg, &NoParams, 1, Isa::detect(), Precision::Fp32)
+                .expect_err("refused");
+            assert!(matches!(e, EngineError::Config(_)), "case {i}: {e}");
+        }
+        // The reduced configurations still validate.
+        assert!(validate(&ModelConfig {
+            template_size: 64,
+            ..base
+        })
+        .is_ok());
     }
 
     #[test]
