@@ -177,6 +177,10 @@ pub enum TrackerError {
     /// [`Tracker::track`] before [`Tracker::initialize`].
     #[error("track() called before initialize()")]
     NotInitialized,
+    /// [`Tracker::predict`] without a search crop from [`Tracker::crop_search`]
+    /// since the last prediction, initialisation or state change.
+    #[error("predict() called without a search crop (crop_search() first)")]
+    NoSearchCrop,
     /// The frame is too small to crop from (the reference's crop leaves out the
     /// last row and column, so a frame needs at least 2x2 pixels).
     #[error(
@@ -246,6 +250,18 @@ pub struct Tracker<N: TrackingNetwork> {
     frame_size: (usize, usize),
     last: Option<StepDetails>,
     timing: StepTiming,
+    pending: Option<PendingSearch>,
+}
+
+/// A search crop cut by [`Tracker::crop_search`] (in `Tracker::search`), awaiting
+/// [`Tracker::predict`].
+#[derive(Debug, Clone, Copy)]
+struct PendingSearch {
+    prev: [f64; 4],
+    geometry: CropGeometry,
+    resize_factor: f64,
+    started: Instant,
+    cut: Instant,
 }
 
 impl<N: TrackingNetwork> std::fmt::Debug for Tracker<N> {
@@ -328,6 +344,7 @@ impl<N: TrackingNetwork> Tracker<N> {
             frame_size: (0, 0),
             last: None,
             timing: StepTiming::default(),
+            pending: None,
         })
     }
 
@@ -374,12 +391,23 @@ impl<N: TrackingNetwork> Tracker<N> {
         self.state = Some(bbox);
         self.frame_size = (w, h);
         self.last = None;
+        self.pending = None;
         Ok(())
     }
 
     /// Tracks the target into `frame` and returns its box and confidence.
-    /// On error the state is left unchanged.
+    /// On error the state is left unchanged. The same as [`Tracker::crop_search`]
+    /// then [`Tracker::predict`].
     pub fn track(&mut self, frame: &Frame<'_>) -> Result<Prediction, TrackerError> {
+        self.crop_search(frame)?;
+        self.predict()
+    }
+
+    /// The half of [`Tracker::track`] that reads `frame`: cuts the search region
+    /// around the current box and normalises it, for [`Tracker::predict`]. A caller
+    /// whose frame may change once it is handed back (a Python array, with the GIL
+    /// released for the network) reads it here only. On error nothing changes.
+    pub fn crop_search(&mut self, frame: &Frame<'_>) -> Result<(), TrackerError> {
         let prev = self.state.ok_or(TrackerError::NotInitialized)?;
         let (w, h) = (frame.width(), frame.height());
         if (w, h) != self.frame_size {
@@ -390,7 +418,7 @@ impl<N: TrackingNetwork> Tracker<N> {
                 want_h: self.frame_size.1,
             });
         }
-        let t0 = Instant::now();
+        let started = Instant::now();
         let geometry = self
             .sampler
             .sample_into(
@@ -407,7 +435,29 @@ impl<N: TrackingNetwork> Tracker<N> {
         let resize_factor = geometry.resize_factor(self.search_size);
         self.normalizer
             .normalize_into(&self.search_u8, &mut self.search);
-        let t1 = Instant::now();
+        self.pending = Some(PendingSearch {
+            prev,
+            geometry,
+            resize_factor,
+            started,
+            cut: Instant::now(),
+        });
+        Ok(())
+    }
+
+    /// The half of [`Tracker::track`] after the frame is read: the network on the
+    /// template and the crop of the last [`Tracker::crop_search`], the box decoded
+    /// and the state updated. Each crop is predicted from once; on error the state
+    /// is left unchanged (and the crop is spent).
+    pub fn predict(&mut self) -> Result<Prediction, TrackerError> {
+        let PendingSearch {
+            prev,
+            geometry,
+            resize_factor,
+            started,
+            cut,
+        } = self.pending.take().ok_or(TrackerError::NoSearchCrop)?;
+        let (w, h) = self.frame_size;
         self.network
             .forward(&self.template, &self.search, &mut self.maps)?;
         let t2 = Instant::now();
@@ -428,8 +478,8 @@ impl<N: TrackingNetwork> Tracker<N> {
         });
         let t3 = Instant::now();
         self.timing = StepTiming {
-            preprocess: t1 - t0,
-            network: t2 - t1,
+            preprocess: cut - started,
+            network: t2 - cut,
             postprocess: t3 - t2,
         };
         Ok(Prediction {
@@ -478,6 +528,8 @@ impl<N: TrackingNetwork> Tracker<N> {
             return Err(TrackerError::NotInitialized);
         }
         self.state = Some(bbox);
+        // A search crop cut around the old box is stale.
+        self.pending = None;
         Ok(())
     }
 
@@ -587,6 +639,40 @@ mod tests {
         let d = t.last_step().unwrap();
         assert_eq!(d.cell, 136);
         assert_eq!(d.search_geometry.crop_size, 160);
+    }
+
+    /// `track` is `crop_search` then `predict`; a crop is predicted from once, and
+    /// initialising or setting the state drops a crop cut around the old box.
+    #[test]
+    fn crop_search_then_predict_is_track() {
+        let f = FrameBuf::filled(320, 240, [90, 120, 150]).unwrap();
+        let (mut a, mut b) = (
+            Tracker::new(net(5 * 16 + 11), TrackerParams::default()).unwrap(),
+            Tracker::new(net(5 * 16 + 11), TrackerParams::default()).unwrap(),
+        );
+        assert!(matches!(
+            b.crop_search(&f.view()),
+            Err(TrackerError::NotInitialized)
+        ));
+        assert!(matches!(b.predict(), Err(TrackerError::NoSearchCrop)));
+        for t in [&mut a, &mut b] {
+            t.initialize(&f.view(), [140.0, 100.0, 40.0, 40.0]).unwrap();
+        }
+        for _ in 0..3 {
+            let want = a.track(&f.view()).unwrap();
+            b.crop_search(&f.view()).unwrap();
+            assert_eq!(b.predict().unwrap(), want);
+            assert_eq!(b.state(), a.state());
+            assert!(matches!(b.predict(), Err(TrackerError::NoSearchCrop)));
+        }
+        assert_eq!(b.network().calls, 3);
+        b.crop_search(&f.view()).unwrap();
+        b.set_state([100.0, 100.0, 20.0, 20.0]).unwrap();
+        assert!(matches!(b.predict(), Err(TrackerError::NoSearchCrop)));
+        b.crop_search(&f.view()).unwrap();
+        b.initialize(&f.view(), [140.0, 100.0, 40.0, 40.0]).unwrap();
+        assert!(matches!(b.predict(), Err(TrackerError::NoSearchCrop)));
+        assert_eq!(b.network().calls, 3);
     }
 
     #[test]
