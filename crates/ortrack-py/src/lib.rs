@@ -15,7 +15,7 @@
 //! threads run in parallel.
 
 use std::path::PathBuf;
-use std::sync::{Mutex, MutexGuard};
+use std::sync::{Mutex, MutexGuard, TryLockError};
 
 use numpy::ndarray::{ArrayView3, Axis};
 use numpy::{PyArray3, PyArrayDescrMethods, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
@@ -167,6 +167,24 @@ fn pack_rgb(view: &ArrayView3<'_, u8>, bgr: bool, buf: &mut Vec<u8>) {
 
 /// The tracker and the buffer it packs frames into when they cannot be read in
 /// place.
+/// Locks `m` from a thread holding the GIL. A thread that holds one of these locks
+/// while the GIL is released (a tracking step, a video decode) re-takes the GIL
+/// before it unlocks, so a thread that waited for the lock with the GIL held would
+/// deadlock with it; here the wait runs with the GIL released, and the lock is only
+/// ever taken with the GIL held by `try_lock`.
+fn lock_attached<'a, T: Send>(py: Python<'_>, m: &'a Mutex<T>) -> MutexGuard<'a, T> {
+    loop {
+        match m.try_lock() {
+            Ok(g) => return g,
+            // A panic inside the library has been reported already (a tracker's
+            // state is rewritten by the next `initialize`; a video source is
+            // closed on error).
+            Err(TryLockError::Poisoned(e)) => return e.into_inner(),
+            Err(TryLockError::WouldBlock) => py.detach(|| drop(m.lock())),
+        }
+    }
+}
+
 struct State {
     tracker: Tracker<Box<dyn TrackingNetwork>>,
     packed: Vec<u8>,
@@ -190,8 +208,9 @@ struct State {
 ///
 /// Frames are numpy ``uint8`` arrays of shape ``(H, W, 3)``, RGB, or BGR (as
 /// OpenCV reads them) with ``bgr=True``. Packed RGB arrays, slices included,
-/// are read in place; the GIL is released while a frame is tracked, so do not
-/// write to a frame from another thread during ``track``.
+/// are read in place, with the GIL held while the frame is read (the search
+/// crop); the GIL is released for the network, so other Python threads run
+/// during most of a step.
 #[pyclass(name = "Tracker", module = "ortrack", frozen)]
 struct PyTracker {
     state: Mutex<State>,
@@ -204,20 +223,18 @@ struct PyTracker {
 }
 
 impl PyTracker {
-    fn lock(&self) -> MutexGuard<'_, State> {
-        // A panic inside the library would have been reported already; the
-        // tracker's state is rewritten by the next `initialize`.
-        self.state.lock().unwrap_or_else(|e| e.into_inner())
-    }
-
-    /// Runs `step` on `frame` with the GIL released: in place when its pixels
-    /// are packed RGB, else from the packed buffer.
+    /// One step on `frame`: `read`, the part that reads the frame, then `rest`
+    /// with the GIL released. A packed RGB array is read in place by `read` with
+    /// the GIL held, so no Python thread can write to it meanwhile (the rest of the
+    /// step does not touch it); any other layout is first packed into the
+    /// tracker's buffer, and then the whole step runs with the GIL released.
     fn with_frame<T: Send>(
         &self,
         py: Python<'_>,
         frame: &Bound<'_, PyAny>,
-        step: impl FnOnce(&mut Tracker<Box<dyn TrackingNetwork>>, &Frame<'_>) -> Result<T, TrackerError>
+        read: impl FnOnce(&mut Tracker<Box<dyn TrackingNetwork>>, &Frame<'_>) -> Result<(), TrackerError>
             + Send,
+        rest: impl FnOnce(&mut Tracker<Box<dyn TrackingNetwork>>) -> Result<T, TrackerError> + Send,
     ) -> PyResult<T> {
         let arr = frame_array(frame)?;
         let ro = arr
@@ -233,28 +250,33 @@ impl PyTracker {
         } else {
             packed_row_stride(&view)
         };
+        let mut st = lock_attached(py, &self.state);
         match in_place {
             Some(stride) => {
-                let len = stride * (h - 1) + 3 * w;
-                // SAFETY: the array's pixels are packed RGB rows `stride` bytes
-                // apart (checked above), so the `len` bytes from its first
-                // element are inside its buffer; `ro` keeps the array alive and
-                // borrowed read-only (no Rust writer) until we return.
-                let data = unsafe { std::slice::from_raw_parts(view.as_ptr(), len) };
-                let f = Frame::new(data, w, h, stride).map_err(value_err)?;
-                py.detach(|| step(&mut self.lock().tracker, &f))
-                    .map_err(tracker_err)
+                {
+                    let len = stride * (h - 1) + 3 * w;
+                    // SAFETY: the array's pixels are packed RGB rows `stride` bytes
+                    // apart (checked above), so the `len` bytes from its first
+                    // element are inside its buffer; `ro` keeps the array alive and
+                    // borrowed read-only (no Rust writer), and the GIL is held for
+                    // as long as this slice lives (this block), so no Python code
+                    // writes to the array meanwhile.
+                    let data = unsafe { std::slice::from_raw_parts(view.as_ptr(), len) };
+                    let f = Frame::new(data, w, h, stride).map_err(value_err)?;
+                    read(&mut st.tracker, &f).map_err(tracker_err)?;
+                }
+                let st: &mut State = &mut st;
+                py.detach(|| rest(&mut st.tracker)).map_err(tracker_err)
             }
             None => {
-                let mut st = self.lock();
+                let st: &mut State = &mut st;
                 let mut buf = std::mem::take(&mut st.packed);
-                drop(st);
                 pack_rgb(&view, self.bgr, &mut buf);
                 let r = py.detach(|| {
-                    let mut st = self.lock();
                     let r = Frame::packed(&buf, w, h)
                         .map_err(TrackerError::from)
-                        .and_then(|f| step(&mut st.tracker, &f));
+                        .and_then(|f| read(&mut st.tracker, &f))
+                        .and_then(|()| rest(&mut st.tracker));
                     st.packed = buf;
                     r
                 });
@@ -367,7 +389,7 @@ impl PyTracker {
         r#box: &Bound<'_, PyAny>,
     ) -> PyResult<()> {
         let b = extract_box(r#box, "box")?;
-        self.with_frame(py, frame, |t, f| t.initialize(f, b))
+        self.with_frame(py, frame, |t, f| t.initialize(f, b), |_| Ok(()))
     }
 
     /// Tracks the target into ``frame``: returns ``((x, y, w, h), score)``, the
@@ -377,22 +399,23 @@ impl PyTracker {
         py: Python<'_>,
         frame: &Bound<'_, PyAny>,
     ) -> PyResult<((f64, f64, f64, f64), f32)> {
-        let p = self.with_frame(py, frame, |t, f| t.track(f))?;
+        let p = self.with_frame(py, frame, |t, f| t.crop_search(f), |t| t.predict())?;
         let [x, y, w, h] = p.bbox;
         Ok(((x, y, w, h), p.score))
     }
 
     /// The current box ``(x, y, w, h)``, or None before ``initialize``.
     #[getter]
-    fn state(&self) -> Option<(f64, f64, f64, f64)> {
-        self.lock().tracker.state().map(|[x, y, w, h]| (x, y, w, h))
+    fn state(&self, py: Python<'_>) -> Option<(f64, f64, f64, f64)> {
+        let st = lock_attached(py, &self.state);
+        st.tracker.state().map(|[x, y, w, h]| (x, y, w, h))
     }
 
     /// Seconds the library spent in the last ``track`` call:
     /// ``{"preprocess", "network", "postprocess", "total"}``.
     #[getter]
     fn last_timing<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let t = self.lock().tracker.last_timing();
+        let t = lock_attached(py, &self.state).tracker.last_timing();
         let d = PyDict::new(py);
         d.set_item("preprocess", t.preprocess.as_secs_f64())?;
         d.set_item("network", t.network.as_secs_f64())?;
@@ -658,14 +681,6 @@ struct PyVideoReader {
     len_hint: Option<usize>,
 }
 
-impl PyVideoReader {
-    fn lock(&self) -> MutexGuard<'_, VideoState> {
-        self.state
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-    }
-}
-
 #[pymethods]
 impl PyVideoReader {
     #[new]
@@ -697,7 +712,7 @@ impl PyVideoReader {
 
     fn __next__<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyTuple>>> {
         let bgr = self.bgr;
-        let mut state = self.lock();
+        let mut state = lock_attached(py, &self.state);
         let Some(source) = state.source.as_mut() else {
             return Ok(None);
         };
@@ -741,8 +756,8 @@ impl PyVideoReader {
     }
 
     /// Closes the source (later iteration ends at once).
-    fn close(&self) {
-        self.lock().source = None;
+    fn close(&self, py: Python<'_>) {
+        lock_attached(py, &self.state).source = None;
     }
 
     fn __enter__(slf: PyRef<'_, Self>) -> PyRef<'_, Self> {
@@ -750,8 +765,8 @@ impl PyVideoReader {
     }
 
     #[pyo3(signature = (*_args))]
-    fn __exit__(&self, _args: &Bound<'_, PyTuple>) -> bool {
-        self.close();
+    fn __exit__(&self, py: Python<'_>, _args: &Bound<'_, PyTuple>) -> bool {
+        self.close(py);
         false
     }
 

@@ -3,6 +3,9 @@ sequence, for both fixture checkpoints and the bundled model (exact float64
 equality: both run the same library code on the same pixels), and gives the
 same boxes whatever the frame's memory layout."""
 
+import json
+import subprocess
+import sys
 import threading
 
 import numpy as np
@@ -102,3 +105,55 @@ def test_two_threads_track_two_sequences_like_one(frames):
     for t in threads:
         t.join()
     assert got == alone
+
+
+SHARED_TRACKER = """
+import json, sys, threading
+import numpy as np
+from PIL import Image
+import ortrack
+files = sorted(__import__("pathlib").Path(sys.argv[1]).glob("*.png"))[:12]
+frames = [np.asarray(Image.open(f).convert("RGB")) for f in files]
+init = json.loads(sys.argv[2])
+tracker = ortrack.Tracker()
+boxes, reads, done = [], [0], threading.Event()
+
+def track():
+    tracker.initialize(frames[0], init)
+    boxes.extend(tracker.track(f)[0] for f in frames[1:])
+    done.set()
+
+def read():
+    while not done.is_set():
+        tracker.state
+        tracker.last_timing
+        reads[0] += 1
+
+threads = [threading.Thread(target=f) for f in (track, read)]
+for t in threads:
+    t.start()
+for t in threads:
+    t.join()
+print(json.dumps({"boxes": boxes, "reads": reads[0]}))
+"""
+
+
+def test_a_shared_tracker_is_read_from_another_thread_while_it_tracks(frames, seq_dir):
+    """One thread tracks while another reads the tracker's state and timing. The
+    step holds the tracker's lock while it re-takes the GIL, so a reader that waited
+    for that lock with the GIL held would deadlock with it (and hang the whole
+    interpreter): the threads run in a child process with a time limit. The boxes
+    are those of the tracker alone."""
+    n = 12
+    want = python_boxes(ortrack.Tracker(), frames[:n])[1:]
+    try:
+        r = subprocess.run(
+            [sys.executable, "-c", SHARED_TRACKER, str(seq_dir), json.dumps(list(INIT))],
+            capture_output=True, text=True, timeout=120,
+        )
+    except subprocess.TimeoutExpired:
+        pytest.fail("deadlock: the two threads did not finish in 120 s")
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout)
+    assert [tuple(b) for b in got["boxes"]] == want
+    assert got["reads"] > 0

@@ -5,6 +5,8 @@ the end, and on a file of ortrack's own writer; bad files raise errors naming
 them."""
 
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -94,3 +96,46 @@ def test_bad_videos_raise_errors_naming_them(tmp_path):
     assert 0 < len(frames) < 24
     assert ("frame %d" % len(frames)) in str(e.value)
     assert next(reader, None) is None  # a failed reader is closed
+
+
+CLOSE_WHILE_READING = """
+import sys, threading
+import ortrack
+reader = ortrack.VideoReader(sys.argv[1])
+seen, started = [0], threading.Event()
+
+def iterate():
+    for _ in reader:
+        seen[0] += 1
+        started.set()
+
+def close():
+    started.wait()
+    for _ in range(50):
+        reader.close()
+
+threads = [threading.Thread(target=f) for f in (iterate, close)]
+for t in threads:
+    t.start()
+for t in threads:
+    t.join()
+assert seen[0] >= 1 and next(reader, None) is None
+print(seen[0])
+"""
+
+
+def test_a_reader_closed_from_another_thread_ends_its_iteration():
+    """``close`` from a second thread while the first decodes (with the GIL
+    released and the reader's lock held) ends the iteration instead of
+    deadlocking; the threads run in a child process with a time limit (a deadlock
+    would hang the whole interpreter)."""
+    video = VIDEOS / "baseline_faststart.mp4"
+    try:
+        r = subprocess.run(
+            [sys.executable, "-c", CLOSE_WHILE_READING, str(video)],
+            capture_output=True, text=True, timeout=120,
+        )
+    except subprocess.TimeoutExpired:
+        pytest.fail("deadlock: the two threads did not finish in 120 s")
+    assert r.returncode == 0, r.stderr
+    assert int(r.stdout) >= 1
