@@ -62,7 +62,7 @@ impl PackedB {
         let panels = n.div_ceil(nr);
         // The kernels read whole `k x nr` panels from `data` (`panel_ptr`): its length
         // must be exactly this product, overflow-checked.
-        let len = panels.checked_mul(k).and_then(|x| x.checked_mul(nr));
+        let len = checked_product(&[panels, k, nr]);
         Self {
             isa,
             k,
@@ -272,6 +272,21 @@ impl std::fmt::Debug for Gemm {
     }
 }
 
+/// The product of `factors` (a buffer's size from its dimensions), or `None` if it
+/// overflows: the engine's raw accesses rely on sizes that did not wrap.
+pub(crate) fn checked_product(factors: &[usize]) -> Option<usize> {
+    factors.iter().try_fold(1usize, |a, &f| a.checked_mul(f))
+}
+
+/// The values `rows` rows of `w` values at stride `ld` span (`(rows - 1) ld + w`, 0
+/// for no rows): the length a buffer needs to hold them, or `None` if it overflows.
+pub(crate) fn rows_span(rows: usize, ld: usize, w: usize) -> Option<usize> {
+    match rows {
+        0 => Some(0),
+        r => (r - 1).checked_mul(ld)?.checked_add(w),
+    }
+}
+
 /// Panics unless a `k x n` operand read as `src[kk * rs + j * cs]` lies within `len`
 /// values (for `k, n > 0`; the index arithmetic is checked for overflow).
 pub(crate) fn assert_strided_fits(len: usize, k: usize, n: usize, rs: usize, cs: usize) {
@@ -368,13 +383,12 @@ impl Gemm {
         if mm.m == 0 {
             return;
         }
-        let need = |ld: usize, w: usize| (mm.m - 1).checked_mul(ld).and_then(|r| r.checked_add(w));
         assert!(
-            need(mm.lda, mm.b.k).is_some_and(|n| mm.a.len() >= n),
+            rows_span(mm.m, mm.lda, mm.b.k).is_some_and(|n| mm.a.len() >= n),
             "A too short"
         );
         assert!(
-            need(mm.ldc, mm.b.n).is_some_and(|n| c_len >= n),
+            rows_span(mm.m, mm.ldc, mm.b.n).is_some_and(|n| c_len >= n),
             "C too short"
         );
     }
@@ -925,6 +939,17 @@ mod tests {
     /// Per-frame packing (K^T: transposing, row stride 1; V: contiguous rows) puts
     /// every value where the microkernel reads it and zeros in the padding, on every
     /// instruction set, with whole 16 x 16 blocks and remainders in both directions.
+    #[test]
+    fn buffer_sizes_are_exact_or_none_on_overflow() {
+        assert_eq!(checked_product(&[3, 4, 5]), Some(60));
+        assert_eq!(checked_product(&[]), Some(1));
+        assert_eq!(checked_product(&[1 << 40, 1 << 30, 16]), None);
+        assert_eq!(rows_span(0, 7, 3), Some(0));
+        assert_eq!(rows_span(4, 7, 3), Some(24));
+        assert_eq!(rows_span(usize::MAX, 2, 1), None);
+        assert_eq!(rows_span(2, usize::MAX, 1), None);
+    }
+
     /// The GEMM reads whole `k x NR` panels of a `PackedB`, so `zeros` must allocate
     /// exactly that many values: a shape whose size overflows (2^40 x 2^30 wrapped to
     /// 0: an empty operand claiming 2^70 values) is refused with a panic.

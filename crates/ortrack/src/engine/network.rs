@@ -35,7 +35,7 @@
 
 use std::time::Instant;
 
-use super::gemm::{split, Activation, Gemm, MatMul, PackedB, SendPtr};
+use super::gemm::{checked_product, split, Activation, Gemm, MatMul, PackedB, SendPtr};
 use super::kernels;
 use super::params::ParamSource;
 use super::pool::Workers;
@@ -373,11 +373,12 @@ impl Conv3x3 {
 /// Channels-last 3x3 / pad 1 im2col: `src` is `[fs*fs, c]` at row stride `ld`,
 /// `dst` is `[fs*fs, 9c]` with column `(ky*3 + kx)*c + ch`.
 fn im2col3x3(pool: &Workers, src: &[f32], ld: usize, c: usize, fs: usize, dst: &mut [f32]) {
-    // The bound the raw slices below rely on: `fs` rows of pixels, `row_len` values
-    // each, fit in `dst` (overflow-checked: a wrapped product would pass any length).
-    let row_len = fs.checked_mul(9).and_then(|n| n.checked_mul(c));
-    let row_len = row_len.filter(|&r| r.checked_mul(fs).is_some_and(|n| dst.len() >= n));
-    let row_len = row_len.expect("im2col output too short for fs x fs x 9c");
+    // The bound the raw slices below rely on: `fs` rows of pixels, `row_len = 9 fs c`
+    // values each, fit in `dst` (overflow-checked: a wrapped product would pass any
+    // length; the whole product not overflowing, neither does `row_len`).
+    let fits = checked_product(&[fs, fs, 9, c]).is_some_and(|n| dst.len() >= n);
+    assert!(fits, "im2col output too short for fs x fs x 9c");
+    let row_len = fs * 9 * c;
     let dp = SendPtr(dst.as_mut_ptr());
     pool.run(fs, |y, _| {
         // SAFETY: task y alone takes values y*row_len..(y+1)*row_len (pixel row y of
@@ -1057,13 +1058,12 @@ pub(super) fn attention(
     // The bounds the raw writes below rely on: every task's output block (rows of
     // its query block, columns hh hd..(hh + 1) hd) lies inside `attn` and no other
     // task's block, and each product with V is at most hd wide.
-    let len = |a: usize, b: usize, c: usize| a.checked_mul(b).and_then(|x| x.checked_mul(c));
     assert!(
-        len(t, 3, d).is_some_and(|n| qkv.len() >= n),
+        checked_product(&[t, 3, d]).is_some_and(|n| qkv.len() >= n),
         "qkv too short"
     );
     assert!(
-        len(t, 1, d).is_some_and(|n| attn.len() >= n),
+        checked_product(&[t, d]).is_some_and(|n| attn.len() >= n),
         "attn too short"
     );
     assert!(r0 <= t, "first row {r0} past {t} tokens");
@@ -1071,7 +1071,7 @@ pub(super) fn attention(
         heads.checked_mul(hd).is_some_and(|w| w <= d),
         "{heads} heads of {hd} > {d}"
     );
-    let blocks = len(nt.threads(), QUERY_BLOCK_MAX, t);
+    let blocks = checked_product(&[nt.threads(), QUERY_BLOCK_MAX, t]);
     assert!(
         blocks.is_some_and(|n| scores.len() >= n),
         "score blocks too short"
@@ -1309,16 +1309,16 @@ fn validate(cfg: &ModelConfig) -> Result<(), EngineError> {
         let (gz, gs) = (cfg.template_size / p, cfg.search_size / p);
         let t = gz.checked_mul(gz)?.checked_add(gs.checked_mul(gs)?)?;
         // The widest token row: qkv, a patch, or fc1 (at most 2 x ratio x D).
-        let patch = p.checked_mul(p)?.checked_mul(3)?;
-        let fc1 = cfg.mlp_ratio.checked_mul(d)?.checked_mul(2)?;
+        let patch = checked_product(&[p, p, 3])?;
+        let fc1 = checked_product(&[cfg.mlp_ratio, d, 2])?;
         t.checked_mul(d.checked_mul(3)?.max(patch).max(fc1))?;
-        t.checked_mul(super::MAX_THREADS * QUERY_BLOCK_MAX)?;
+        checked_product(&[t, super::MAX_THREADS, QUERY_BLOCK_MAX])?;
         // The head's maps and im2col windows (S = gs^2 pixels, widths <= head_channels).
         let head = d.max(cfg.head_channels.checked_mul(3)?).checked_mul(9)?;
-        gs.checked_mul(gs)?.checked_mul(head)?;
+        checked_product(&[gs, gs, head])?;
         // The inputs (3 x size^2 values each).
         let side = cfg.template_size.max(cfg.search_size);
-        side.checked_mul(side)?.checked_mul(3)?;
+        checked_product(&[side, side, 3])?;
         Some(())
     };
     if sizes().is_none() {

@@ -60,7 +60,7 @@
 //! broadcast quad of `A`. Depth is padded to a multiple of 4: zero weights, and
 //! activations `u = 128` (zero).
 
-use super::gemm::{assert_strided_fits, split, tile_table, Activation, SendPtr};
+use super::gemm::{assert_strided_fits, rows_span, split, tile_table, Activation, SendPtr};
 use super::kernels;
 use super::pool::Workers;
 use crate::isa::{Isa, IsaLevel};
@@ -746,17 +746,11 @@ impl QGemm {
         }
         assert!(mm.a.scale.len() >= mm.m, "A has too few rows");
         assert!(
-            (mm.m - 1)
-                .checked_mul(mm.a.kp)
-                .and_then(|r| r.checked_add(mm.a.kp))
-                .is_some_and(|n| mm.a.data.len() >= n),
+            rows_span(mm.m, mm.a.kp, mm.a.kp).is_some_and(|n| mm.a.data.len() >= n),
             "A too short"
         );
         assert!(
-            (mm.m - 1)
-                .checked_mul(mm.ldc)
-                .and_then(|r| r.checked_add(mm.b.n))
-                .is_some_and(|n| c_len >= n),
+            rows_span(mm.m, mm.ldc, mm.b.n).is_some_and(|n| c_len >= n),
             "C too short"
         );
     }

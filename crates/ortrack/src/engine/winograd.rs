@@ -23,7 +23,7 @@
 //! load and each row of `U` (one tile's transformed input for one element) per row
 //! on the fly; the transforms stay in fp32.
 
-use super::gemm::{Activation, Gemm, MatMul, PackedB, SendPtr};
+use super::gemm::{checked_product, rows_span, Activation, Gemm, MatMul, PackedB, SendPtr};
 use super::pool::Workers;
 use super::qgemm::{PackedQ, QGemm, QMatMul, QRows};
 use super::Precision;
@@ -215,13 +215,8 @@ pub(crate) fn run_batch(
     let pixels = fs.checked_mul(fs).expect(too_large);
     let tiles = side * side;
     tiles.checked_mul(16 * MAX_BATCH).expect(too_large);
-    let fits = |len: usize, ld: usize, w: usize| {
-        (pixels - 1)
-            .checked_mul(ld)
-            .and_then(|n| n.checked_add(w))
-            .is_some_and(|n| len >= n)
-    };
-    let planes = |c: usize| tiles.checked_mul(16).and_then(|n| n.checked_mul(c));
+    let fits = |len: usize, ld: usize, w: usize| rows_span(pixels, ld, w).is_some_and(|n| len >= n);
+    let planes = |c: usize| checked_product(&[tiles, 16, c]);
     // Offsets of each job's U and M planes in the scratch.
     let (mut u_off, mut m_off) = ([0usize; MAX_BATCH + 1], [0usize; MAX_BATCH + 1]);
     let mut dsts = [SendPtr(std::ptr::null_mut()); MAX_BATCH];
