@@ -165,8 +165,6 @@ fn pack_rgb(view: &ArrayView3<'_, u8>, bgr: bool, buf: &mut Vec<u8>) {
     }
 }
 
-/// The tracker and the buffer it packs frames into when they cannot be read in
-/// place.
 /// Locks `m` from a thread holding the GIL. A thread that holds one of these locks
 /// while the GIL is released (a tracking step, a video decode) re-takes the GIL
 /// before it unlocks, so a thread that waited for the lock with the GIL held would
@@ -185,6 +183,8 @@ fn lock_attached<'a, T: Send>(py: Python<'_>, m: &'a Mutex<T>) -> MutexGuard<'a,
     }
 }
 
+/// The tracker and the buffer it packs frames into when they cannot be read in
+/// place.
 struct State {
     tracker: Tracker<Box<dyn TrackingNetwork>>,
     packed: Vec<u8>,
@@ -251,6 +251,7 @@ impl PyTracker {
             packed_row_stride(&view)
         };
         let mut st = lock_attached(py, &self.state);
+        let State { tracker, packed } = &mut *st;
         match in_place {
             Some(stride) => {
                 {
@@ -263,24 +264,19 @@ impl PyTracker {
                     // writes to the array meanwhile.
                     let data = unsafe { std::slice::from_raw_parts(view.as_ptr(), len) };
                     let f = Frame::new(data, w, h, stride).map_err(value_err)?;
-                    read(&mut st.tracker, &f).map_err(tracker_err)?;
+                    read(tracker, &f).map_err(tracker_err)?;
                 }
-                let st: &mut State = &mut st;
-                py.detach(|| rest(&mut st.tracker)).map_err(tracker_err)
+                py.detach(|| rest(tracker)).map_err(tracker_err)
             }
             None => {
-                let st: &mut State = &mut st;
-                let mut buf = std::mem::take(&mut st.packed);
-                pack_rgb(&view, self.bgr, &mut buf);
-                let r = py.detach(|| {
-                    let r = Frame::packed(&buf, w, h)
-                        .map_err(TrackerError::from)
-                        .and_then(|f| read(&mut st.tracker, &f))
-                        .and_then(|()| rest(&mut st.tracker));
-                    st.packed = buf;
-                    r
-                });
-                r.map_err(tracker_err)
+                pack_rgb(&view, self.bgr, packed);
+                let packed: &[u8] = packed;
+                py.detach(|| {
+                    let f = Frame::packed(packed, w, h)?;
+                    read(tracker, &f)?;
+                    rest(tracker)
+                })
+                .map_err(tracker_err)
             }
         }
     }
