@@ -8,6 +8,7 @@ A missing one fails the tests that need it rather than skipping them.
 
 import os
 import subprocess
+import sys
 from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")  # got10k's report plots, no display
@@ -68,6 +69,21 @@ def checkpoints(fixtures):
 def run_cli(cli, *args):
     """Runs the CLI, failing with its stderr if it fails."""
     r = subprocess.run([str(cli), *map(str, args)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return r.stdout
+
+
+def run_threads_in_child(script, *args, timeout=120):
+    """Runs a threaded ``script`` in a child interpreter and returns its stdout,
+    failing if it fails or does not finish in ``timeout`` seconds: a deadlock that
+    holds the GIL would hang the test's own interpreter, timeouts included."""
+    try:
+        r = subprocess.run(
+            [sys.executable, "-c", script, *map(str, args)],
+            capture_output=True, text=True, timeout=timeout,
+        )
+    except subprocess.TimeoutExpired:
+        pytest.fail("deadlock: the threads did not finish in %d s" % timeout)
     assert r.returncode == 0, r.stderr
     return r.stdout
 

@@ -4,15 +4,13 @@ equality: both run the same library code on the same pixels), and gives the
 same boxes whatever the frame's memory layout."""
 
 import json
-import subprocess
-import sys
 import threading
 
 import numpy as np
 import pytest
 
 import ortrack
-from conftest import INIT, read_boxes, run_cli
+from conftest import INIT, read_boxes, run_cli, run_threads_in_child
 
 
 def python_boxes(tracker, frames, convert=lambda f: f):
@@ -146,14 +144,6 @@ def test_a_shared_tracker_is_read_from_another_thread_while_it_tracks(frames, se
     are those of the tracker alone."""
     n = 12
     want = python_boxes(ortrack.Tracker(), frames[:n])[1:]
-    try:
-        r = subprocess.run(
-            [sys.executable, "-c", SHARED_TRACKER, str(seq_dir), json.dumps(list(INIT))],
-            capture_output=True, text=True, timeout=120,
-        )
-    except subprocess.TimeoutExpired:
-        pytest.fail("deadlock: the two threads did not finish in 120 s")
-    assert r.returncode == 0, r.stderr
-    got = json.loads(r.stdout)
+    got = json.loads(run_threads_in_child(SHARED_TRACKER, seq_dir, json.dumps(list(INIT))))
     assert [tuple(b) for b in got["boxes"]] == want
     assert got["reads"] > 0

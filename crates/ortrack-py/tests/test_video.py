@@ -5,15 +5,13 @@ the end, and on a file of ortrack's own writer; bad files raise errors naming
 them."""
 
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import ortrack
-from conftest import REPO, read_boxes, run_cli
+from conftest import REPO, read_boxes, run_cli, run_threads_in_child
 
 VIDEOS = REPO / "crates" / "ortrack" / "tests" / "data" / "video"
 INIT = [156.0, 89.0, 9.0, 14.0]  # the target in frame 0 (tests/data/video/README.md)
@@ -130,12 +128,4 @@ def test_a_reader_closed_from_another_thread_ends_its_iteration():
     deadlocking; the threads run in a child process with a time limit (a deadlock
     would hang the whole interpreter)."""
     video = VIDEOS / "baseline_faststart.mp4"
-    try:
-        r = subprocess.run(
-            [sys.executable, "-c", CLOSE_WHILE_READING, str(video)],
-            capture_output=True, text=True, timeout=120,
-        )
-    except subprocess.TimeoutExpired:
-        pytest.fail("deadlock: the two threads did not finish in 120 s")
-    assert r.returncode == 0, r.stderr
-    assert int(r.stdout) >= 1
+    assert int(run_threads_in_child(CLOSE_WHILE_READING, video)) >= 1
