@@ -435,7 +435,8 @@ mod avx512 {
     #[inline]
     #[target_feature(enable = "avx512f")]
     fn exp(x: __m512) -> __m512 {
-        let x = _mm512_min_ps(_mm512_max_ps(x, splat(-87.0)), splat(88.0));
+        // NaN passes the clamp (as in the AVX2 exp).
+        let x = _mm512_min_ps(splat(88.0), _mm512_max_ps(splat(-87.0), x));
         let n = _mm512_roundscale_ps::<NEAREST>(_mm512_mul_ps(x, splat(std::f32::consts::LOG2_E)));
         let r = _mm512_fnmadd_ps(n, splat(super::LN2_HI), x);
         let r = _mm512_fnmadd_ps(n, splat(super::LN2_LO), r);
@@ -576,7 +577,9 @@ mod avx2 {
     #[target_feature(enable = "avx2,fma")]
     pub(super) fn exp(x: __m256) -> __m256 {
         const MAGIC: f32 = 12_582_912.0 + 127.0;
-        let x = _mm256_min_ps(_mm256_max_ps(x, splat(-87.0)), splat(88.0));
+        // NaN passes the clamp: `max` / `min` return their second operand when either
+        // is NaN.
+        let x = _mm256_min_ps(splat(88.0), _mm256_max_ps(splat(-87.0), x));
         let y = _mm256_fmadd_ps(x, splat(std::f32::consts::LOG2_E), splat(MAGIC));
         let n = _mm256_sub_ps(y, splat(MAGIC));
         let r = _mm256_fnmadd_ps(n, splat(super::LN2_HI), x);
@@ -994,6 +997,29 @@ mod tests {
                     assert!(q[..37].iter().all(|&b| b == 0), "{isa}: zero bytes");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn softmax_numerator_is_nan_for_a_nan_score_anywhere_in_the_row_on_every_isa() {
+        // 37 values: whole vectors of every width and a tail; NaN at each kind of
+        // position, and a row of NaN (its max is NaN too).
+        let row: Vec<f32> = (0..37).map(|i| (i as f32 * 0.37).sin() * 3.0).collect();
+        for isa in Isa::all_supported() {
+            let mut x = row.clone();
+            assert!(
+                softmax_numerator(isa, &mut x).is_finite(),
+                "{isa}: finite row"
+            );
+            for at in [0, 5, 13, 31, 36] {
+                let mut x = row.clone();
+                x[at] = f32::NAN;
+                let sum = softmax_numerator(isa, &mut x);
+                assert!(sum.is_nan(), "{isa}: NaN at {at} gave the sum {sum}");
+            }
+            let mut x = vec![f32::NAN; 37];
+            let sum = softmax_numerator(isa, &mut x);
+            assert!(sum.is_nan(), "{isa}: a NaN row gave the sum {sum}");
         }
     }
 

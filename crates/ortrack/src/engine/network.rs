@@ -1441,35 +1441,8 @@ mod tests {
             }
             for isa in Isa::all_supported() {
                 for (threads, int8) in [(1, false), (2, false), (1, true), (2, true)] {
-                    let nt = Workers::new(threads).unwrap();
-                    let mut att = QuantAttention {
-                        v: (0..heads).map(|_| PackedQ::zeros(t, hd, 0)).collect(),
-                        p: (0..threads)
-                            .map(|_| QRows::zeros(QUERY_BLOCK_MAX, t))
-                            .collect(),
-                    };
-                    let mut v: Vec<PackedB> =
-                        (0..heads).map(|_| PackedB::zeros(isa, t, hd)).collect();
-                    let (values, bound) = match int8 {
-                        true => (Values::Int8(&mut att), &bound),
-                        false => (Values::Fp32(&mut v), &fp32_bound),
-                    };
-                    let mut kt: Vec<PackedB> =
-                        (0..heads).map(|_| PackedB::zeros(isa, hd, t)).collect();
-                    let mut scores = vec![0f32; threads * QUERY_BLOCK_MAX * t];
-                    let mut attn = vec![f32::NAN; t * d];
-                    attention(
-                        isa,
-                        (&Gemm::new(isa), &QGemm::new(isa)),
-                        &nt,
-                        &mut kt,
-                        values,
-                        &qkv,
-                        &mut attn,
-                        &mut scores,
-                        (t, d, heads, hd),
-                        r0,
-                    );
+                    let bound = if int8 { &bound } else { &fp32_bound };
+                    let attn = run_attention(isa, threads, int8, &qkv, (t, d, heads), r0);
                     for i in 0..t * d {
                         if i / d < r0 {
                             assert!(attn[i].is_nan(), "{isa} t{threads}: row {} written", i / d);
@@ -1484,6 +1457,73 @@ mod tests {
                             bound[i]
                         );
                     }
+                }
+            }
+        }
+    }
+
+    /// `attention` on fresh operands (fp32 or int8 V, `threads` workers): the `[T, D]`
+    /// output, NaN in the rows before `r0` (which it must not write).
+    fn run_attention(
+        isa: Isa,
+        threads: usize,
+        int8: bool,
+        qkv: &[f32],
+        (t, d, heads): (usize, usize, usize),
+        r0: usize,
+    ) -> Vec<f32> {
+        let hd = d / heads;
+        let nt = Workers::new(threads).unwrap();
+        let mut att = QuantAttention {
+            v: (0..heads).map(|_| PackedQ::zeros(t, hd, 0)).collect(),
+            p: (0..threads)
+                .map(|_| QRows::zeros(QUERY_BLOCK_MAX, t))
+                .collect(),
+        };
+        let mut v: Vec<PackedB> = (0..heads).map(|_| PackedB::zeros(isa, t, hd)).collect();
+        let values = match int8 {
+            true => Values::Int8(&mut att),
+            false => Values::Fp32(&mut v),
+        };
+        let mut kt: Vec<PackedB> = (0..heads).map(|_| PackedB::zeros(isa, hd, t)).collect();
+        let mut scores = vec![0f32; threads * QUERY_BLOCK_MAX * t];
+        let mut attn = vec![f32::NAN; t * d];
+        attention(
+            isa,
+            (&Gemm::new(isa), &QGemm::new(isa)),
+            &nt,
+            &mut kt,
+            values,
+            qkv,
+            &mut attn,
+            &mut scores,
+            (t, d, heads, hd),
+            r0,
+        );
+        attn
+    }
+
+    /// A NaN key makes every score of its head NaN: that head's outputs are NaN (so the
+    /// tracker's finiteness check sees a corrupt checkpoint), the other head's finite,
+    /// on every ISA, fp32 and int8. AVX2's exp once clamped NaN to -87, which turned
+    /// such rows into finite, uniform weights.
+    #[test]
+    fn attention_propagates_a_nan_key_to_its_head_only() {
+        let (t, d, heads, r0) = (29usize, 24usize, 2usize, 3usize);
+        let hd = d / heads;
+        let mut qkv = image(t * 3 * d, 5);
+        // Key of token 7, head 0, channel 3.
+        qkv[7 * 3 * d + d + 3] = f32::NAN;
+        for isa in Isa::all_supported() {
+            for (threads, int8) in [(1, false), (2, false), (1, true), (2, true)] {
+                let attn = run_attention(isa, threads, int8, &qkv, (t, d, heads), r0);
+                for (i, a) in attn.iter().enumerate().skip(r0 * d) {
+                    let head = (i % d) / hd;
+                    assert_eq!(
+                        a.is_nan(),
+                        head == 0,
+                        "{isa} t{threads} int8 {int8}: out[{i}] = {a} (head {head})"
+                    );
                 }
             }
         }
