@@ -43,7 +43,8 @@ macro_rules! multiversion {
 }
 
 /// Cephes `expf`'s polynomial for `exp(r) - 1 - r = r^2 p(r)` on `|r| <= ln 2 / 2`,
-/// highest degree first (Horner), shared by every ISA's exp.
+/// highest degree first (Horner): the portable and AVX-512 exps' (AVX2 uses the
+/// shorter [`EXP_Q`]).
 const EXP_P: [f32; 6] = [
     1.987_569_1e-4,
     1.398_2e-3,
@@ -52,6 +53,11 @@ const EXP_P: [f32; 6] = [
     1.666_666_5e-1,
     5e-1,
 ];
+/// The AVX2 exps' polynomial: `exp(r) - 1 - r = r^2 q(r)` on `|r| <= ln 2 / 2` with `q`
+/// cubic, lowest degree first; a minimax fit for relative error (1.05e-7 in exact
+/// arithmetic, about 2e-7 evaluated in f32). Cephes' degree-7 [`EXP_P`] is a few times
+/// more exact than f32 arithmetic lets the result be, at two more FMAs.
+const EXP_Q: [f32; 4] = [0.499_992_3, 0.166_671_14, 0.041_890_096, 0.008_312_506];
 /// `ln 2` split in two for an exact range reduction `r = x - n ln2_hi - n ln2_lo`.
 const LN2_HI: f32 = 0.693_359_4;
 const LN2_LO: f32 = -2.121_944_4e-4;
@@ -553,10 +559,11 @@ mod avx512 {
 }
 
 /// GELU, softmax and the quantising softmax with AVX2 + FMA intrinsics: the
-/// polynomials of [`erf_approx`] / [`exp_approx`] with fused multiply-adds (plain
-/// Rust never fuses) evaluated by Estrin's scheme, `rcp` + one Newton step for the
-/// rational erf's division, and exp's `2^n` from the bits of the rounding FMA. Tails
-/// (fewer than 8 values) go through the scalar approximations.
+/// polynomials of [`erf_approx`] and of exp (the cubic [`EXP_Q`], not
+/// [`exp_approx`]'s) with fused multiply-adds (plain Rust never fuses) evaluated by
+/// Estrin's scheme, `rcp` + one Newton step for the rational erf's division, and exp's
+/// `2^n` from the bits of the rounding FMA. Tails (fewer than 8 values) go through the
+/// scalar approximations.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use std::arch::x86_64::*;
@@ -567,34 +574,56 @@ mod avx2 {
         _mm256_set1_ps(v)
     }
 
-    /// `exp(x)` lane-wise (Cephes range reduction and polynomial, as `exp_approx`).
-    /// `n = round(x log2 e)` comes from one FMA with 1.5 x 2^23 + 127 (the integer
-    /// lands in the low mantissa bits, already biased, so the shift by 23 is `2^n`),
-    /// and the polynomial is evaluated by Estrin's scheme: a shorter dependency chain
-    /// than Horner's, and two instructions fewer (softmax in L1 on the Zen 3 host: 4.42
-    /// -> 4.15 ns per 8 values).
+    /// `2^n p(r)` from `y` (the rounding FMA's result, `n + 127` in its low mantissa
+    /// bits: shifted by 23 it is `2^n`) and `r = x - n ln 2`, with
+    /// `p(r) = 1 + r + r^2 q(r)`, `q` the cubic [`super::EXP_Q`] by Estrin's scheme.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn exp_from_reduced(y: __m256, r: __m256) -> __m256 {
+        let c = &super::EXP_Q;
+        let r2 = _mm256_mul_ps(r, r);
+        let lo = _mm256_fmadd_ps(splat(c[1]), r, splat(c[0]));
+        let hi = _mm256_fmadd_ps(splat(c[3]), r, splat(c[2]));
+        let q = _mm256_fmadd_ps(hi, r2, lo);
+        let p = _mm256_fmadd_ps(q, r2, _mm256_add_ps(r, splat(1.0)));
+        let e = _mm256_slli_epi32::<23>(_mm256_castps_si256(y));
+        _mm256_mul_ps(p, _mm256_castsi256_ps(e))
+    }
+
+    /// 1.5 x 2^23 + 127: `fma(x, log2 e, EXP_MAGIC)` rounds `x log2 e` to an integer
+    /// `n` and leaves `n + 127` (2^n's biased exponent) in the low mantissa bits.
+    const EXP_MAGIC: f32 = 12_582_912.0 + 127.0;
+
+    /// `exp(x)` lane-wise for any `x` (clamped to [-87, 88]; NaN stays NaN): Cody-Waite
+    /// reduction by `ln 2` in two parts, then [`exp_from_reduced`]. Relative error
+    /// below 2.1e-7 (the vector-exp test). SwiGLU's exp.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     pub(super) fn exp(x: __m256) -> __m256 {
-        const MAGIC: f32 = 12_582_912.0 + 127.0;
         // NaN passes the clamp: `max` / `min` return their second operand when either
         // is NaN.
         let x = _mm256_min_ps(splat(88.0), _mm256_max_ps(splat(-87.0), x));
-        let y = _mm256_fmadd_ps(x, splat(std::f32::consts::LOG2_E), splat(MAGIC));
-        let n = _mm256_sub_ps(y, splat(MAGIC));
+        let y = _mm256_fmadd_ps(x, splat(std::f32::consts::LOG2_E), splat(EXP_MAGIC));
+        let n = _mm256_sub_ps(y, splat(EXP_MAGIC));
         let r = _mm256_fnmadd_ps(n, splat(super::LN2_HI), x);
         let r = _mm256_fnmadd_ps(n, splat(super::LN2_LO), r);
-        let c = &super::EXP_P;
-        let r2 = _mm256_mul_ps(r, r);
-        let a = _mm256_fmadd_ps(splat(c[0]), r, splat(c[1]));
-        let b = _mm256_fmadd_ps(splat(c[2]), r, splat(c[3]));
-        let d = _mm256_fmadd_ps(splat(c[4]), r, splat(c[5]));
-        let r4 = _mm256_mul_ps(r2, r2);
-        let p = _mm256_fmadd_ps(a, r4, _mm256_fmadd_ps(b, r2, d));
-        let p = _mm256_fmadd_ps(p, r2, _mm256_add_ps(r, splat(1.0)));
-        // 2^n for n in [-126, 127] (x is clamped): y's low mantissa bits hold n + 127.
-        let e = _mm256_slli_epi32::<23>(_mm256_castps_si256(y));
-        _mm256_mul_ps(p, _mm256_castsi256_ps(e))
+        exp_from_reduced(y, r)
+    }
+
+    /// `exp(x)` lane-wise for `x <= 0` or NaN (the softmax's `x - max`): only the
+    /// lower clamp, and `r = x - n ln 2` in one FMA with `ln 2` rounded to f32, whose
+    /// error (1.9e-9) times `|n| <= 126` adds at most 2.4e-7 relative, and that only
+    /// where the result is below 2^-100; below 3.9e-7 in all (the vector-exp test).
+    /// Five fewer operations than the exp of the previous build (Cephes' degree-7
+    /// polynomial, both clamps, two-part reduction): the softmax numerator in L1 on
+    /// the Zen 3 host went from 3.5 to 2.1 ns per 8 values.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn exp_nonpositive(x: __m256) -> __m256 {
+        let x = _mm256_max_ps(splat(-87.0), x);
+        let y = _mm256_fmadd_ps(x, splat(std::f32::consts::LOG2_E), splat(EXP_MAGIC));
+        let n = _mm256_sub_ps(y, splat(EXP_MAGIC));
+        exp_from_reduced(y, _mm256_fnmadd_ps(n, splat(std::f32::consts::LN_2), x))
     }
 
     /// `0.5 x (1 + erf(x / sqrt 2))` lane-wise (the rational erf of `erf_approx`, its
@@ -824,7 +853,7 @@ mod avx2 {
         for c in &mut chunks {
             // SAFETY: `c` is 8 values.
             unsafe {
-                let e = exp(_mm256_sub_ps(_mm256_loadu_ps(c.as_ptr()), m));
+                let e = exp_nonpositive(_mm256_sub_ps(_mm256_loadu_ps(c.as_ptr()), m));
                 _mm256_storeu_ps(c.as_mut_ptr(), e);
                 sv = _mm256_add_ps(sv, e);
             }
@@ -1023,29 +1052,44 @@ mod tests {
         }
     }
 
+    /// The AVX2 exps against f64 on a grid of step 1e-3: `exp` on its clamp range
+    /// [-87, 88), `exp_nonpositive` on [-87, 0] (the range the softmax hands it).
     #[test]
-    fn vector_exp_is_as_accurate_as_the_portable_one() {
+    fn vector_exps_are_within_a_few_ulp() {
         #[cfg(target_arch = "x86_64")]
         if Isa::all_supported()
             .iter()
             .any(|i| i.level() == IsaLevel::Avx2)
         {
             use std::arch::x86_64::*;
-            let mut max_rel = 0f64;
-            for i in (-87_000..88_000).step_by(8) {
-                let x: [f32; 8] = std::array::from_fn(|l| (i + l as i32) as f32 / 1_000.0);
-                let mut y = [0f32; 8];
-                // SAFETY: an Avx2 token exists, so the CPU has AVX2 and FMA; both
-                // arrays are 8 values.
-                unsafe { _mm256_storeu_ps(y.as_mut_ptr(), avx2::exp(_mm256_loadu_ps(x.as_ptr()))) };
-                for (a, b) in x.iter().zip(&y) {
-                    let want = (*a as f64).exp();
-                    max_rel = max_rel.max(((*b as f64 - want) / want).abs());
+            type VecExp = unsafe fn(__m256) -> __m256;
+            let cases: [(&str, VecExp, i32, f64); 2] = [
+                // Measured 2.05e-7 and 3.84e-7: the cubic's 1.05e-7, f32 evaluation,
+                // and for `exp_nonpositive` the one-part reduction (|n| x 1.9e-9).
+                ("exp", avx2::exp, 87_999, 3e-7),
+                ("exp_nonpositive", avx2::exp_nonpositive, 0, 5e-7),
+            ];
+            for (name, f, hi, tol) in cases {
+                let mut max_rel = 0f64;
+                for i in (-87_000..=hi).step_by(8) {
+                    let x: [f32; 8] =
+                        std::array::from_fn(|l| (i + l as i32).min(hi) as f32 / 1_000.0);
+                    let mut y = [0f32; 8];
+                    // SAFETY: an Avx2 token exists, so the CPU has AVX2 and FMA; both
+                    // arrays are 8 values.
+                    unsafe { _mm256_storeu_ps(y.as_mut_ptr(), f(_mm256_loadu_ps(x.as_ptr()))) };
+                    for (a, b) in x.iter().zip(&y) {
+                        let want = (*a as f64).exp();
+                        max_rel = max_rel.max(((*b as f64 - want) / want).abs());
+                    }
                 }
+                assert!(max_rel < tol, "AVX2 {name} max rel error {max_rel}");
+                // NaN stays NaN.
+                let mut y = [0f32; 8];
+                // SAFETY: as above.
+                unsafe { _mm256_storeu_ps(y.as_mut_ptr(), f(_mm256_set1_ps(f32::NAN))) };
+                assert!(y.iter().all(|v| v.is_nan()), "AVX2 {name}(NaN) = {y:?}");
             }
-            // As the portable exp: a few ulp (the Estrin order and the fused rounding
-            // of n change the last bits only).
-            assert!(max_rel < 5e-7, "AVX2 exp max rel error {max_rel}");
         }
     }
 
