@@ -736,16 +736,17 @@ mod avx2 {
         }
     }
 
-    /// `g v / (1 + exp(-g))` lane-wise (`silu(g) v`); 1 / (1 + e) by a 12-bit
-    /// estimate and one Newton step. For `g` below about -88, `1 + e` is near
-    /// `f32::MAX` and the estimate flushes to 0: the result is 0, as silu's limit.
+    /// `g v / (1 + exp(-g))` lane-wise (`silu(g) v`), with a true division: on the
+    /// Zen 3 host 3.4 ns per 8 values in L1 against 4.1 for a 12-bit reciprocal
+    /// estimate and a Newton step (the divider runs beside the FMA pipes, which the
+    /// two extra multiplies occupied). For `g` below -88, `exp(-g)` is clamped at
+    /// `e^88`: the result is `g v / e^88` (below 1e-35 for the network's values),
+    /// where silu's limit is 0.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     fn swiglu1(g: __m256, v: __m256) -> __m256 {
         let d = _mm256_add_ps(exp(_mm256_sub_ps(_mm256_setzero_ps(), g)), splat(1.0));
-        let r = _mm256_rcp_ps(d);
-        let r = _mm256_mul_ps(r, _mm256_fnmadd_ps(d, r, splat(2.0)));
-        _mm256_mul_ps(_mm256_mul_ps(g, v), r)
+        _mm256_div_ps(_mm256_mul_ps(g, v), d)
     }
 
     /// See [`super::swiglu_rows`]: the tile's vectors as in `gelu_rows`, then the tails.
