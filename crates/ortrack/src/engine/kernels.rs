@@ -561,8 +561,8 @@ mod avx512 {
 /// GELU, softmax and the quantising softmax with AVX2 + FMA intrinsics: the
 /// polynomials of [`erf_approx`] and of exp (the cubic [`EXP_Q`], not
 /// [`exp_approx`]'s) with fused multiply-adds (plain Rust never fuses) evaluated by
-/// Estrin's scheme, `rcp` + one Newton step for the rational erf's division, and exp's
-/// `2^n` from the bits of the rounding FMA. Tails (fewer than 8 values) go through the
+/// Estrin's scheme, a true division for the rational erf and SwiGLU's sigmoid (the
+/// divider is not on the FMA pipes), and exp's `2^n` from the bits of the rounding FMA. Tails (fewer than 8 values) go through the
 /// scalar approximations.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
@@ -649,10 +649,8 @@ mod avx2 {
         let q01 = _mm256_fmadd_ps(splat(d[0]), y, splat(d[1]));
         let q23 = _mm256_fmadd_ps(splat(d[2]), y, splat(d[3]));
         let q = _mm256_fmadd_ps(_mm256_fmadd_ps(q01, y2, q23), y, splat(d[4]));
-        // 1/q: 12-bit estimate, one Newton step (r (2 - q r)) to ~2^-23 relative.
-        let r = _mm256_rcp_ps(q);
-        let r = _mm256_mul_ps(r, _mm256_fnmadd_ps(q, r, splat(2.0)));
-        let erf = _mm256_mul_ps(p, r);
+        // A true division, as in SwiGLU (the divider runs beside the FMA pipes).
+        let erf = _mm256_div_ps(p, q);
         let h = _mm256_mul_ps(t, splat(0.5));
         _mm256_fmadd_ps(h, erf, h)
     }
