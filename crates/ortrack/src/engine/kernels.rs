@@ -562,8 +562,8 @@ mod avx512 {
 /// polynomials of [`erf_approx`] and of exp (the cubic [`EXP_Q`], not
 /// [`exp_approx`]'s) with fused multiply-adds (plain Rust never fuses) evaluated by
 /// Estrin's scheme, a true division for the rational erf and SwiGLU's sigmoid (the
-/// divider is not on the FMA pipes), and exp's `2^n` from the bits of the rounding FMA. Tails (fewer than 8 values) go through the
-/// scalar approximations.
+/// divider is not on the FMA pipes), and exp's `2^n` from the bits of the rounding
+/// FMA. Tails (fewer than 8 values) go through the scalar approximations.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use std::arch::x86_64::*;
@@ -596,7 +596,7 @@ mod avx2 {
 
     /// `exp(x)` lane-wise for any `x` (clamped to [-87, 88]; NaN stays NaN): Cody-Waite
     /// reduction by `ln 2` in two parts, then [`exp_from_reduced`]. Relative error
-    /// below 2.1e-7 (the vector-exp test). SwiGLU's exp.
+    /// 2.08e-7 at most on the vector-exp test's grid. SwiGLU's exp.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     pub(super) fn exp(x: __m256) -> __m256 {
@@ -613,10 +613,10 @@ mod avx2 {
     /// `exp(x)` lane-wise for `x <= 0` or NaN (the softmax's `x - max`): only the
     /// lower clamp, and `r = x - n ln 2` in one FMA with `ln 2` rounded to f32, whose
     /// error (1.9e-9) times `|n| <= 126` adds at most 2.4e-7 relative, and that only
-    /// where the result is below 2^-100; below 3.9e-7 in all (the vector-exp test).
-    /// Five fewer operations than the exp of the previous build (Cephes' degree-7
-    /// polynomial, both clamps, two-part reduction): the softmax numerator in L1 on
-    /// the Zen 3 host went from 3.5 to 2.1 ns per 8 values.
+    /// where the result is below 2^-100; 3.84e-7 at most on the vector-exp test's grid.
+    /// Five operations fewer than Cephes' degree-7 polynomial with both clamps and the
+    /// two-part reduction: the softmax numerator in L1 on a Zen 3 takes 2.1 ns per 8
+    /// values instead of 3.5.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     pub(super) fn exp_nonpositive(x: __m256) -> __m256 {
@@ -1063,7 +1063,7 @@ mod tests {
             use std::arch::x86_64::*;
             type VecExp = unsafe fn(__m256) -> __m256;
             let cases: [(&str, VecExp, i32, f64); 2] = [
-                // Measured 2.05e-7 and 3.84e-7: the cubic's 1.05e-7, f32 evaluation,
+                // Measured 2.08e-7 and 3.84e-7: the cubic's 1.05e-7, f32 evaluation,
                 // and for `exp_nonpositive` the one-part reduction (|n| x 1.9e-9).
                 ("exp", avx2::exp, 87_999, 3e-7),
                 ("exp_nonpositive", avx2::exp_nonpositive, 0, 5e-7),
