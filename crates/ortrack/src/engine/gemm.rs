@@ -936,9 +936,8 @@ mod tests {
         }
     }
 
-    /// Per-frame packing (K^T: transposing, row stride 1; V: contiguous rows) puts
-    /// every value where the microkernel reads it and zeros in the padding, on every
-    /// instruction set, with whole 16 x 16 blocks and remainders in both directions.
+    /// The size helpers the bounds checks use: exact products and spans, `None` on
+    /// overflow (of the product or of `(rows - 1) ld + w`), 0 for no rows.
     #[test]
     fn buffer_sizes_are_exact_or_none_on_overflow() {
         assert_eq!(checked_product(&[3, 4, 5]), Some(60));
@@ -961,6 +960,9 @@ mod tests {
         }
     }
 
+    /// Per-frame packing (K^T: transposing, row stride 1; V: contiguous rows) puts
+    /// every value where the microkernel reads it and zeros in the padding, on every
+    /// instruction set, with whole 16 x 16 blocks and remainders in both directions.
     #[test]
     fn strided_packing_matches_the_logical_operand() {
         let mut seed = 3u64;

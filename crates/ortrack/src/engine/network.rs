@@ -1758,8 +1758,8 @@ mod tests {
     /// from the configuration: one whose sizes overflow is refused before any
     /// parameter is read or buffer allocated (a configuration is data: a checkpoint
     /// carries one). The first case made every buffer and input check wrap to a few
-    /// values on 1024 threads (T = 2^54 + 4 tokens of D = 2^10, 32-pixel patches of a 2^32-pixel
-    /// template), which an empty template then passed.
+    /// values on 1024 threads (T = 2^54 + 4 tokens of D = 2^10, 32-pixel patches of a
+    /// 2^32-pixel template), which an empty template then passed.
     #[test]
     fn a_configuration_whose_sizes_overflow_is_refused() {
         struct NoParams;
