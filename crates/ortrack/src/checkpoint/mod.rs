@@ -83,6 +83,16 @@ pub enum WeightsError {
         /// The shape the network expects.
         expected: Vec<usize>,
     },
+    /// A key the network needs holds integers or booleans, not floats.
+    #[error("{source_name}: weight `{key}` has dtype {dtype}, expected a floating-point tensor")]
+    Dtype {
+        /// Where the weights came from.
+        source_name: String,
+        /// The key.
+        key: String,
+        /// The dtype in the file.
+        dtype: String,
+    },
     /// A key has another shape than the network expects.
     #[error("{source_name}: weight `{key}` has shape {got:?}, expected {expected:?}")]
     Shape {
@@ -110,6 +120,10 @@ pub enum WeightsError {
 #[derive(Debug, Clone, Default)]
 pub struct Weights {
     tensors: BTreeMap<String, WeightTensor>,
+    /// The tensors of the file that are not floating-point (BatchNorm's
+    /// `num_batches_tracked`, ...), by name, with their dtype: not loaded, but
+    /// named as such when the network asks for one.
+    skipped: BTreeMap<String, String>,
     config: Option<ModelConfig>,
     source: String,
 }
@@ -123,6 +137,7 @@ impl Weights {
     ) -> Self {
         Self {
             tensors: tensors.into_iter().collect(),
+            skipped: BTreeMap::new(),
             config,
             source: source.into(),
         }
@@ -164,8 +179,36 @@ impl Weights {
                 "neither a PyTorch zip checkpoint nor a safetensors file",
             ));
         };
+        w.check_values(path)?;
         tracing::debug!("loaded {} tensors from {}", w.tensors.len(), path.display());
         Ok(w)
+    }
+
+    /// Refuses a NaN or infinite weight and a negative BatchNorm running variance,
+    /// naming the tensor and the value's index: the network would not fail on them
+    /// but track with garbage (a NaN backbone feature becomes a constant score
+    /// after the head's ReLUs, and a negative variance a NaN in the folded
+    /// convolution).
+    fn check_values(&self, path: &Path) -> Result<(), WeightsError> {
+        for (key, t) in &self.tensors {
+            let bad = |i: usize, reason: String| WeightsError::BadTensor {
+                path: path.to_path_buf(),
+                key: key.clone(),
+                reason: format!("value {i} of {} {reason}", t.data.len()),
+            };
+            if let Some(i) = t.data.iter().position(|v| !v.is_finite()) {
+                return Err(bad(i, format!("is {}: weights must be finite", t.data[i])));
+            }
+            if key.ends_with("running_var") {
+                if let Some(i) = t.data.iter().position(|&v| v < 0.0) {
+                    return Err(bad(
+                        i,
+                        format!("is {}: a running variance cannot be negative", t.data[i]),
+                    ));
+                }
+            }
+        }
+        Ok(())
     }
 
     /// The tensor named `name`, if present.
@@ -177,6 +220,11 @@ impl Weights {
     /// key and both shapes.
     pub fn require(&self, name: &str, shape: &[usize]) -> Result<&WeightTensor, WeightsError> {
         match self.tensors.get(name) {
+            None if self.skipped.contains_key(name) => Err(WeightsError::Dtype {
+                source_name: self.source.clone(),
+                key: name.to_string(),
+                dtype: self.skipped[name].clone(),
+            }),
             None => Err(WeightsError::MissingKey {
                 source_name: self.source.clone(),
                 key: name.to_string(),
@@ -245,10 +293,47 @@ impl Weights {
     /// checkpoints) or not (ImageNet backbones such as the DeiT or timm EVA-02 release,
     /// which have no `pos_embed_z/x` nor head: the family's paper crops and head width,
     /// 128 / 256 / 256 or 112 / 224 / 192, are assumed).
+    ///
+    /// Either way the config must pass [`ModelConfig::validate`], and the file must
+    /// hold no block past its depth (a stored config of depth 2 over three blocks'
+    /// weights would silently drop one).
     pub fn config(&self) -> Result<ModelConfig, WeightsError> {
-        if let Some(c) = &self.config {
-            return Ok(c.clone());
+        let err = |reason: String| WeightsError::Config {
+            source_name: self.source.clone(),
+            reason,
+        };
+        let cfg = match &self.config {
+            Some(c) => c.clone(),
+            None => self.infer_config()?,
+        };
+        cfg.validate().map_err(err)?;
+        for prefix in ["backbone.", ""] {
+            if let Some(&last) = self.block_indices(prefix).last() {
+                if last >= cfg.depth {
+                    return Err(err(format!(
+                        "the file holds `{prefix}blocks.{last}.*` but the model has {} blocks",
+                        cfg.depth
+                    )));
+                }
+            }
         }
+        Ok(cfg)
+    }
+
+    /// The indices `i` of the `{prefix}blocks.{i}.*` keys, sorted.
+    fn block_indices(&self, prefix: &str) -> std::collections::BTreeSet<usize> {
+        let block_prefix = format!("{prefix}blocks.");
+        self.tensors
+            .keys()
+            .filter_map(|name| {
+                let rest = name.strip_prefix(&block_prefix)?;
+                rest.split('.').next()?.parse::<usize>().ok()
+            })
+            .collect()
+    }
+
+    /// [`Weights::config`] for a file without a stored config.
+    fn infer_config(&self) -> Result<ModelConfig, WeightsError> {
         let err = |reason: String| WeightsError::Config {
             source_name: self.source.clone(),
             reason,
@@ -276,17 +361,19 @@ impl Weights {
             return Err(err(format!("non-square patch {p1}x{p2}")));
         }
         let patch_size = p1;
-        let block_prefix = format!("{prefix}blocks.");
-        let mut depth = 0;
-        for name in self.tensors.keys() {
-            if let Some(rest) = name.strip_prefix(&block_prefix) {
-                if let Some(i) = rest.split('.').next().and_then(|s| s.parse::<usize>().ok()) {
-                    depth = depth.max(i + 1);
-                }
-            }
-        }
+        // The blocks are 0, 1, ..., depth - 1, each with keys: a gap (or one stray
+        // key with a huge index) is an error, not a model of that many blocks.
+        let blocks = self.block_indices(prefix);
+        let depth = blocks.len();
         if depth == 0 {
-            return Err(err(format!("no `{block_prefix}{{i}}.*` keys")));
+            return Err(err(format!("no `{prefix}blocks.{{i}}.*` keys")));
+        }
+        if let Some(gap) = (0..depth).find(|i| !blocks.contains(i)) {
+            return Err(err(format!(
+                "`{prefix}blocks.{gap}.*` is missing but `{prefix}blocks.{}.*` is there: \
+                 the blocks must be numbered 0, 1, 2, ... without a gap",
+                blocks.last().unwrap_or(&0)
+            )));
         }
         if embed_dim % 64 != 0 {
             return Err(err(format!(
@@ -496,7 +583,7 @@ fn load_safetensors(path: &Path, bytes: &[u8]) -> Result<Weights, WeightsError> 
             )
         })?),
     };
-    let mut tensors = BTreeMap::new();
+    let (mut tensors, mut skipped) = (BTreeMap::new(), BTreeMap::new());
     for (name, view) in st.tensors() {
         let d = view.data();
         let data: Vec<f32> = match view.dtype() {
@@ -521,6 +608,7 @@ fn load_safetensors(path: &Path, bytes: &[u8]) -> Result<Weights, WeightsError> 
                     "{}: skipping non-float tensor `{name}` ({other:?})",
                     path.display()
                 );
+                skipped.insert(name.to_string(), format!("{other:?}"));
                 continue;
             }
         };
@@ -534,6 +622,7 @@ fn load_safetensors(path: &Path, bytes: &[u8]) -> Result<Weights, WeightsError> 
     }
     Ok(Weights {
         tensors,
+        skipped,
         config,
         source: path.display().to_string(),
     })
@@ -600,7 +689,7 @@ fn load_torch_zip(path: &Path, bytes: &[u8]) -> Result<Weights, WeightsError> {
         )
     })?;
     let mut storages: HashMap<String, Vec<u8>> = HashMap::new();
-    let mut tensors = BTreeMap::new();
+    let (mut tensors, mut skipped) = (BTreeMap::new(), BTreeMap::new());
     for (k, v) in sd {
         let Value::Str(name) = k else { continue };
         let Value::Tensor(t) = v else {
@@ -613,6 +702,7 @@ fn load_torch_zip(path: &Path, bytes: &[u8]) -> Result<Weights, WeightsError> {
                 path.display(),
                 t.dtype
             );
+            skipped.insert(name.clone(), format!("{:?}", t.dtype));
             continue;
         }
         if !storages.contains_key(&t.key) {
@@ -639,6 +729,7 @@ fn load_torch_zip(path: &Path, bytes: &[u8]) -> Result<Weights, WeightsError> {
     }
     Ok(Weights {
         tensors,
+        skipped,
         config: None,
         source: path.display().to_string(),
     })
@@ -794,5 +885,135 @@ mod tests {
         );
         let e = w.require("b", &[1]).unwrap_err().to_string();
         assert!(e.contains("missing weight `b`"), "{e}");
+    }
+
+    /// The bundled demo model re-read from safetensors bytes after `edit`, with
+    /// its stored config or without one.
+    fn demo_reloaded(
+        edit: impl FnOnce(&mut Weights),
+        config: Option<&ModelConfig>,
+    ) -> Result<Weights, WeightsError> {
+        let mut w = crate::bundled::weights().unwrap();
+        edit(&mut w);
+        let bytes = w.to_safetensors_bytes(config).unwrap();
+        Weights::from_bytes("edited.safetensors", &bytes)
+    }
+
+    #[test]
+    fn non_finite_weights_and_negative_variances_are_refused_at_load() {
+        let key = "backbone.blocks.0.attn.qkv.weight";
+        for (v, want) in [(f32::NAN, "is NaN"), (f32::NEG_INFINITY, "is -inf")] {
+            let e = demo_reloaded(|w| w.tensors.get_mut(key).unwrap().data[5] = v, None)
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("edited.safetensors")
+                    && e.contains(key)
+                    && e.contains("value 5 of")
+                    && e.contains(want),
+                "{e}"
+            );
+        }
+        let var = "box_head.conv1_ctr.1.running_var";
+        let e = demo_reloaded(|w| w.tensors.get_mut(var).unwrap().data[0] = -1.0, None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(var) && e.contains("cannot be negative"), "{e}");
+        // Untouched, the model loads.
+        demo_reloaded(|_| {}, None).unwrap();
+    }
+
+    #[test]
+    fn a_weight_stored_as_integers_is_named_with_its_dtype() {
+        let mut w = crate::bundled::weights().unwrap();
+        let key = "backbone.blocks.0.attn.proj.bias";
+        let n = w.remove(key).unwrap().data.len();
+        let mut st = w.to_safetensors_bytes(None).unwrap();
+        // Re-serialise with the bias as I64 zeros beside the float tensors.
+        let ints = vec![0u8; 8 * n];
+        let view =
+            safetensors::tensor::TensorView::new(safetensors::Dtype::I64, vec![n], &ints).unwrap();
+        let floats = safetensors::SafeTensors::deserialize(&st).unwrap();
+        let mut views: Vec<(String, safetensors::tensor::TensorView<'_>)> = floats
+            .tensors()
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect();
+        views.push((key.to_string(), view));
+        st = safetensors::tensor::serialize(views, None).unwrap();
+        let w = Weights::from_bytes("ints.safetensors", &st).unwrap();
+        let e = w.require(key, &[n]).unwrap_err().to_string();
+        assert!(
+            e.contains(key) && e.contains("dtype I64") && e.contains("floating-point"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_depth_comes_from_the_blocks_present_and_is_checked() {
+        let demo = crate::bundled::weights().unwrap().config().unwrap();
+        let stray = |w: &mut Weights| {
+            w.insert(
+                "backbone.blocks.1000000000.foo",
+                WeightTensor {
+                    shape: vec![1],
+                    data: vec![0.0],
+                },
+            )
+        };
+        // Inferred: a stray key far past the blocks is a gap, not a deep model.
+        let e = demo_reloaded(stray, None)
+            .unwrap()
+            .config()
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("blocks.") && e.contains("is missing") && e.contains("blocks.1000000000.*"),
+            "{e}"
+        );
+        // Stored: the config must cover every block in the file, and be valid.
+        let e = demo_reloaded(stray, Some(&demo))
+            .unwrap()
+            .config()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("holds `backbone.blocks.1000000000.*`"), "{e}");
+        let shallow = ModelConfig {
+            depth: demo.depth - 1,
+            ..demo.clone()
+        };
+        let e = demo_reloaded(|_| {}, Some(&shallow))
+            .unwrap()
+            .config()
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(&format!("but the model has {} blocks", demo.depth - 1)),
+            "{e}"
+        );
+        for (bad, want) in [
+            (
+                ModelConfig {
+                    depth: 1_000_000_000,
+                    ..demo.clone()
+                },
+                "depth is 1000000000",
+            ),
+            (
+                ModelConfig {
+                    patch_size: 0,
+                    ..demo.clone()
+                },
+                "patch_size is 0",
+            ),
+        ] {
+            let e = demo_reloaded(|_| {}, Some(&bad))
+                .unwrap()
+                .config()
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("edited.safetensors") && e.contains(want), "{e}");
+        }
+        assert_eq!(demo_reloaded(|_| {}, None).unwrap().config().unwrap(), demo);
     }
 }

@@ -282,15 +282,39 @@ pub fn big_vision_to_timm(
             ));
         }
         let (mut qkv_w, mut qkv_b) = (Vec::new(), Vec::new());
-        let mut inner = 0;
+        let mut inner = None;
         for part in ["query", "key", "value"] {
-            let k = get(&format!("{b}/{mha}/{part}/kernel"), 3)?;
-            // [D, H, d] -> [D, H d] -> [H d, D].
+            let name = format!("{b}/{mha}/{part}/kernel");
+            let k = get(&name, 3)?;
+            // [D, H, d] -> [D, H d] -> [H d, D]; q, k and v stacked, so all three
+            // must have the query's shape.
             let hd = k.shape[1] * k.shape[2];
-            inner = hd;
+            let want = *inner.get_or_insert(hd);
+            if k.shape[0] != d || hd != want {
+                return Err((
+                    format!("{prefix}{name}"),
+                    format!(
+                        "has shape {:?}: expected [{d}, H, d] with H x d = {want} (the embed \
+                         dim and the query kernel's heads)",
+                        k.shape
+                    ),
+                ));
+            }
+            let bias_name = format!("{b}/{mha}/{part}/bias");
+            let bias = get(&bias_name, 2)?;
+            if bias.data.len() != hd {
+                return Err((
+                    format!("{prefix}{bias_name}"),
+                    format!(
+                        "has shape {:?}: expected [H, d] with H x d = {hd}",
+                        bias.shape
+                    ),
+                ));
+            }
             qkv_w.extend(transpose(&k.data, k.shape[0], hd));
-            qkv_b.extend_from_slice(&get(&format!("{b}/{mha}/{part}/bias"), 2)?.data);
+            qkv_b.extend_from_slice(&bias.data);
         }
+        let inner = inner.unwrap_or(0);
         out.push((format!("{o}.attn.qkv.weight"), t(vec![3 * inner, d], qkv_w)));
         out.push((format!("{o}.attn.qkv.bias"), t(vec![3 * inner], qkv_b)));
         let k = get(&format!("{b}/{mha}/out/kernel"), 3)?;
@@ -656,5 +680,36 @@ mod tests {
             e.contains("other.npz") && e.contains("embedding/kernel"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn attention_kernels_of_unequal_shapes_are_named() {
+        let (_, arrays) = tiny_npz();
+        let m = "Transformer/encoderblock_1/MultiHeadDotProductAttention_1";
+        let mut short = arrays.clone();
+        short.insert(
+            format!("{m}/value/kernel"),
+            WeightTensor {
+                shape: vec![8, 1, 4],
+                data: vec![0.0; 32],
+            },
+        );
+        let (name, why) = big_vision_to_timm(&short).unwrap_err();
+        assert_eq!(name, format!("{m}/value/kernel"));
+        assert!(
+            why.contains("[8, 1, 4]") && why.contains("H x d = 8"),
+            "{why}"
+        );
+        let mut bias = arrays;
+        bias.insert(
+            format!("{m}/key/bias"),
+            WeightTensor {
+                shape: vec![1, 4],
+                data: vec![0.0; 4],
+            },
+        );
+        let (name, why) = big_vision_to_timm(&bias).unwrap_err();
+        assert_eq!(name, format!("{m}/key/bias"));
+        assert!(why.contains("[1, 4]"), "{why}");
     }
 }

@@ -168,6 +168,36 @@ fn nodes(v: &Value) -> usize {
     }
 }
 
+/// The deepest nesting of containers a pickle may build: a state dict in a
+/// checkpoint is four or five levels deep, and every container is checked as it
+/// gets its children, so the recursive walks over a value (its size, its drop, the
+/// state-dict search) stay this shallow whatever the input.
+const MAX_NESTING: usize = 64;
+
+/// The most entries one dict may hold: keys are compared against the dict's
+/// entries as they arrive (a later value replaces an earlier one, as in Python),
+/// so this bounds that work; a checkpoint's state dict holds a few hundred.
+const MAX_DICT_ENTRIES: usize = 1 << 14;
+
+/// Whether `v` nests containers `limit` or more levels deep (a scalar is level 0,
+/// an empty container level 1). Looks no deeper than `limit`.
+fn nests_at_least(v: &Value, limit: usize) -> bool {
+    if limit == 0 {
+        return true;
+    }
+    match v {
+        Value::Tuple(items) | Value::List(items) => {
+            limit == 1 || items.iter().any(|x| nests_at_least(x, limit - 1))
+        }
+        Value::Dict(d) => {
+            limit == 1
+                || d.iter()
+                    .any(|(k, x)| nests_at_least(k, limit - 1) || nests_at_least(x, limit - 1))
+        }
+        _ => false,
+    }
+}
+
 /// Unpickles `data` with the restricted allow-list.
 pub(crate) fn unpickle(data: &[u8]) -> Result<Value, PickleError> {
     Unpickler {
@@ -281,6 +311,18 @@ impl Unpickler<'_> {
         Ok(self.stack.split_off(m))
     }
 
+    /// Refuses `items` as the children of a container if one of them nests
+    /// [`MAX_NESTING`] levels already (the container would be deeper than that).
+    fn check_children(&self, items: &[Value], at: usize) -> Result<(), PickleError> {
+        if items.iter().any(|v| nests_at_least(v, MAX_NESTING)) {
+            return Err(malformed(
+                at,
+                format!("containers nested more than {MAX_NESTING} levels deep"),
+            ));
+        }
+        Ok(())
+    }
+
     /// Charges the copy of `v` to the copy budget.
     fn charge(&mut self, v: &Value, at: usize) -> Result<(), PickleError> {
         let n = nodes(v);
@@ -335,6 +377,7 @@ impl Unpickler<'_> {
         if !items.len().is_multiple_of(2) {
             return Err(malformed(at, "odd number of SETITEMS values"));
         }
+        self.check_children(&items, at)?;
         let Value::Dict(d) = self.top_mut(at)? else {
             return Err(malformed(at, "SETITEM(S) on a non-dict"));
         };
@@ -342,6 +385,11 @@ impl Unpickler<'_> {
         while let (Some(k), Some(v)) = (it.next(), it.next()) {
             if let Some(slot) = d.iter_mut().find(|(dk, _)| *dk == k) {
                 slot.1 = v;
+            } else if d.len() >= MAX_DICT_ENTRIES {
+                return Err(malformed(
+                    at,
+                    format!("a dict with more than {MAX_DICT_ENTRIES} entries"),
+                ));
             } else {
                 d.push((k, v));
             }
@@ -350,6 +398,7 @@ impl Unpickler<'_> {
     }
 
     fn append(&mut self, items: Vec<Value>, at: usize) -> Result<(), PickleError> {
+        self.check_children(&items, at)?;
         match self.top_mut(at)? {
             Value::List(l) => {
                 l.extend(items);
@@ -552,25 +601,21 @@ impl Unpickler<'_> {
                 }
                 b't' => {
                     let items = self.pop_mark(at)?;
+                    self.check_children(&items, at)?;
                     self.stack.push(Value::Tuple(items))
                 }
-                0x85 => {
-                    let a = self.pop(at)?;
-                    self.stack.push(Value::Tuple(vec![a]))
-                }
-                0x86 => {
-                    let b = self.pop(at)?;
-                    let a = self.pop(at)?;
-                    self.stack.push(Value::Tuple(vec![a, b]))
-                }
-                0x87 => {
-                    let c = self.pop(at)?;
-                    let b = self.pop(at)?;
-                    let a = self.pop(at)?;
-                    self.stack.push(Value::Tuple(vec![a, b, c]))
+                0x85..=0x87 => {
+                    let n = usize::from(op - 0x84);
+                    if self.stack.len() < n {
+                        return Err(malformed(at, "stack underflow"));
+                    }
+                    let items = self.stack.split_off(self.stack.len() - n);
+                    self.check_children(&items, at)?;
+                    self.stack.push(Value::Tuple(items))
                 }
                 b'l' => {
                     let items = self.pop_mark(at)?;
+                    self.check_children(&items, at)?;
                     self.stack.push(Value::List(items))
                 }
                 b'd' => {
@@ -721,5 +766,63 @@ mod tests {
         p.push(b'.');
         let e = unpickle(&p).unwrap_err().to_string();
         assert!(e.contains("memo bomb"), "{e}");
+    }
+
+    #[test]
+    fn deep_nesting_is_refused_before_any_recursive_walk() {
+        // [[[...]]] 200 000 lists deep, by APPEND, by TUPLE1 and by SETITEM: each
+        // must fail at the 65th level, not overflow the stack (as dropping or
+        // walking such a value recursively would).
+        let n = 200_000;
+        let mut lists = vec![0x80, 2];
+        lists.extend(std::iter::repeat_n(b']', n));
+        lists.extend(std::iter::repeat_n(b'a', n - 1));
+        lists.push(b'.');
+        let mut tuples = vec![0x80, 2, b')'];
+        tuples.extend(std::iter::repeat_n(0x85, n));
+        tuples.push(b'.');
+        let mut dicts = vec![0x80, 2];
+        for _ in 0..n {
+            dicts.extend([b'}', b'K', 0]);
+        }
+        dicts.push(b'}');
+        dicts.extend(std::iter::repeat_n(b's', n));
+        dicts.push(b'.');
+        for p in [&lists, &tuples, &dicts] {
+            let e = unpickle(p).unwrap_err().to_string();
+            assert!(e.contains("nested more than 64 levels"), "{e}");
+        }
+        // 64 levels are fine (a checkpoint needs about five).
+        let mut ok = vec![0x80, 2, b')'];
+        ok.extend(std::iter::repeat_n(0x85, MAX_NESTING - 1));
+        ok.push(b'.');
+        assert!(nests_at_least(&unpickle(&ok).unwrap(), MAX_NESTING));
+    }
+
+    #[test]
+    fn a_dict_past_the_entry_bound_is_refused() {
+        // {0: 0, 1: 1, ...} with distinct int keys, one SETITEM each.
+        let mut p = vec![0x80, 2, b'}'];
+        for i in 0..=MAX_DICT_ENTRIES as u32 {
+            p.push(b'J');
+            p.extend(i.to_le_bytes());
+            p.extend([b'K', 0, b's']);
+        }
+        p.push(b'.');
+        let e = unpickle(&p).unwrap_err().to_string();
+        assert!(e.contains("more than 16384 entries"), "{e}");
+        // A repeated key replaces its value and does not count again.
+        let mut p = vec![0x80, 2, b'}'];
+        for i in 0..=MAX_DICT_ENTRIES {
+            p.extend([b'K', 7, b'K', (i % 200) as u8, b's']);
+        }
+        p.push(b'.');
+        assert_eq!(
+            unpickle(&p).unwrap(),
+            Value::Dict(vec![(
+                Value::Int(7),
+                Value::Int((MAX_DICT_ENTRIES % 200) as i64)
+            )])
+        );
     }
 }

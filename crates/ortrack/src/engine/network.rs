@@ -1278,29 +1278,7 @@ fn stage_name(i: usize, depth: usize) -> String {
 /// Checks that `cfg` has shapes the engine (and the network) can represent.
 fn validate(cfg: &ModelConfig) -> Result<(), EngineError> {
     let bad = |what: String| Err(EngineError::Config(what));
-    if cfg.embed_dim == 0 || cfg.num_heads == 0 || !cfg.embed_dim.is_multiple_of(cfg.num_heads) {
-        return bad(format!(
-            "embed_dim {} is not a positive multiple of num_heads {}",
-            cfg.embed_dim, cfg.num_heads
-        ));
-    }
-    if cfg.patch_size == 0
-        || !cfg.template_size.is_multiple_of(cfg.patch_size)
-        || !cfg.search_size.is_multiple_of(cfg.patch_size)
-    {
-        return bad(format!(
-            "crop sizes {} / {} are not multiples of patch_size {}",
-            cfg.template_size, cfg.search_size, cfg.patch_size
-        ));
-    }
-    // Depth 0 too: block 0's norm1 is fused into the patch embedding.
-    if cfg.depth == 0
-        || cfg.search_size == 0
-        || cfg.mlp_ratio == 0
-        || cfg.head_widths().contains(&0)
-    {
-        return bad(format!("degenerate sizes in {cfg:?}"));
-    }
+    cfg.validate().map_err(EngineError::Config)?;
     // Every buffer size the engine allocates, overflow-checked: the forward pass
     // writes the token rows (`T x D`, `T x 3 p^2`, ...) through raw pointers sized by
     // these products, and a wrapped one would allocate a buffer too short for them.

@@ -28,6 +28,17 @@ impl BackboneFamily {
     }
 }
 
+/// The most transformer blocks a configuration may have (ViT-g has 40; the paper's
+/// models 12 and 6). A depth read from a file decides how many tensors the network
+/// expects and allocates, so a forged one must not ask for millions.
+pub const MAX_DEPTH: usize = 64;
+
+/// The widest token (embed dim) and head a configuration may have (ViT-e: 1792).
+pub const MAX_WIDTH: usize = 8192;
+
+/// The largest crop side in pixels a configuration may have (the paper's: 256).
+pub const MAX_CROP: usize = 2048;
+
 /// Architecture of an ORTrack network (docs/spec.md, section 2).
 ///
 /// The same struct describes the teachers (ORTrack-DeiT / -ViT / -Eva, 12 blocks), the
@@ -102,6 +113,57 @@ impl ModelConfig {
             depth: 6,
             ..Self::ortrack_eva()
         }
+    }
+
+    /// Checks that the sizes describe a network that can be built: every width and
+    /// count positive and within [`MAX_DEPTH`], [`MAX_WIDTH`], [`MAX_CROP`], the
+    /// heads dividing the embed dim, the crops whole numbers of patches, and at least
+    /// one channel in the head's narrowest convolution. The error names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let range = |name: &str, v: usize, max: usize| {
+            if v == 0 || v > max {
+                Err(format!("{name} is {v}: expected 1 to {max}"))
+            } else {
+                Ok(())
+            }
+        };
+        range("depth", self.depth, MAX_DEPTH)?;
+        range("embed_dim", self.embed_dim, MAX_WIDTH)?;
+        range("num_heads", self.num_heads, self.embed_dim)?;
+        if !self.embed_dim.is_multiple_of(self.num_heads) {
+            return Err(format!(
+                "num_heads {} does not divide embed_dim {}",
+                self.num_heads, self.embed_dim
+            ));
+        }
+        range("mlp_ratio", self.mlp_ratio, 16)?;
+        if self.mlp_hidden() == 0 {
+            return Err(format!(
+                "mlp_ratio {} x embed_dim {} leaves no hidden units",
+                self.mlp_ratio, self.embed_dim
+            ));
+        }
+        range("patch_size", self.patch_size, 64)?;
+        for (name, side) in [
+            ("template_size", self.template_size),
+            ("search_size", self.search_size),
+        ] {
+            range(name, side, MAX_CROP)?;
+            if !side.is_multiple_of(self.patch_size) {
+                return Err(format!(
+                    "{name} {side} is not a multiple of patch_size {}",
+                    self.patch_size
+                ));
+            }
+        }
+        if self.head_channels < 8 || self.head_channels > MAX_WIDTH {
+            return Err(format!(
+                "head_channels is {}: expected 8 to {MAX_WIDTH} (the fourth convolution has \
+                 head_channels / 8)",
+                self.head_channels
+            ));
+        }
+        Ok(())
     }
 
     /// Hidden width of the MLP: `mlp_ratio x D` (ViT), or per SwiGLU half
@@ -193,5 +255,87 @@ mod tests {
         assert_eq!(c, ModelConfig::ortrack_deit());
         let e = serde_json::to_string(&ModelConfig::ortrack_eva()).unwrap();
         assert!(e.contains(r#""family":"eva""#), "{e}");
+    }
+
+    #[test]
+    fn validate_accepts_the_paper_models_and_names_a_bad_field() {
+        for c in [
+            ModelConfig::ortrack_deit(),
+            ModelConfig::ortrack_d_deit(),
+            ModelConfig::ortrack_eva(),
+            ModelConfig::ortrack_d_eva(),
+        ] {
+            c.validate().unwrap();
+        }
+        let base = ModelConfig::ortrack_deit();
+        let cases: [(ModelConfig, &str); 9] = [
+            (
+                ModelConfig {
+                    patch_size: 0,
+                    ..base.clone()
+                },
+                "patch_size is 0",
+            ),
+            (
+                ModelConfig {
+                    depth: 1_000_000_000,
+                    ..base.clone()
+                },
+                "depth is 1000000000",
+            ),
+            (
+                ModelConfig {
+                    depth: 0,
+                    ..base.clone()
+                },
+                "depth is 0",
+            ),
+            (
+                ModelConfig {
+                    num_heads: 0,
+                    ..base.clone()
+                },
+                "num_heads is 0",
+            ),
+            (
+                ModelConfig {
+                    num_heads: 5,
+                    ..base.clone()
+                },
+                "does not divide embed_dim",
+            ),
+            (
+                ModelConfig {
+                    template_size: 70,
+                    ..base.clone()
+                },
+                "template_size 70",
+            ),
+            (
+                ModelConfig {
+                    search_size: 1 << 20,
+                    ..base.clone()
+                },
+                "search_size is 1048576",
+            ),
+            (
+                ModelConfig {
+                    head_channels: 4,
+                    ..base.clone()
+                },
+                "head_channels is 4",
+            ),
+            (
+                ModelConfig {
+                    mlp_ratio: 0,
+                    ..base.clone()
+                },
+                "mlp_ratio is 0",
+            ),
+        ];
+        for (c, want) in cases {
+            let e = c.validate().unwrap_err();
+            assert!(e.contains(want), "{e} (wanted {want})");
+        }
     }
 }

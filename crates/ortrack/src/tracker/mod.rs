@@ -278,20 +278,9 @@ impl<N: TrackingNetwork> Tracker<N> {
     /// network's configuration.
     pub fn new(network: N, params: TrackerParams) -> Result<Self, TrackerError> {
         let cfg = network.config();
+        cfg.validate().map_err(TrackerError::Config)?;
         let (template_size, search_size) = (cfg.template_size, cfg.search_size);
-        if template_size == 0 || search_size == 0 || cfg.patch_size == 0 {
-            return Err(TrackerError::Config(format!(
-                "template {template_size} px, search {search_size} px, patch {} px",
-                cfg.patch_size
-            )));
-        }
         let feat_size = cfg.search_feat_size();
-        if feat_size == 0 {
-            return Err(TrackerError::Config(format!(
-                "search crop of {search_size} px is smaller than a {} px patch",
-                cfg.patch_size
-            )));
-        }
         for (name, v) in [
             ("template_factor", params.template_factor),
             ("search_factor", params.search_factor),
