@@ -12,7 +12,8 @@
 //! - New files get the usual permissions (`0666` less the umask); a replaced
 //!   file keeps its permissions.
 //! - A temporary left by a killed process (its PID no longer running) is
-//!   removed the next time ortrack writes into the same folder.
+//!   removed the next time ortrack writes the same output: only files named
+//!   exactly `.NAME.ortrack-tmp.PID-N` for that output's `NAME`, nothing else.
 
 use std::collections::HashSet;
 use std::ffi::OsString;
@@ -136,7 +137,7 @@ impl AtomicFile {
             }
         }
         let dir = parent_of(&target);
-        remove_stale_temps_once(dir);
+        remove_stale_temps_once(&target);
         let tmp = dir.join(temp_name(&target));
         let file = std::fs::OpenOptions::new()
             .write(true)
@@ -234,17 +235,19 @@ fn temp_name(target: &Path) -> OsString {
     format!(".{name}{TEMP_TAG}{}-{n}", std::process::id()).into()
 }
 
-/// The PID in the name of one of our temporaries (current or the older
-/// `.NAME.tmpPID` form), `None` for any other name.
-fn temp_pid(name: &str) -> Option<u32> {
-    if !name.starts_with('.') {
+/// The PID in `name` if it is exactly one of our temporaries,
+/// `.NAME.ortrack-tmp.PID-N` (`NAME` non-empty, `PID` and `N` decimal digits),
+/// and, given `target`, one for that file name; `None` for any other name (a
+/// user's `.notes.tmp4000000` included).
+fn temp_pid(name: &str, target: Option<&str>) -> Option<u32> {
+    let (stem, rest) = name.rsplit_once(TEMP_TAG)?;
+    let target_name = stem.strip_prefix('.').filter(|t| !t.is_empty())?;
+    if target.is_some_and(|t| t != target_name) {
         return None;
     }
-    if let Some((_, rest)) = name.rsplit_once(TEMP_TAG) {
-        return rest.split('-').next()?.parse().ok();
-    }
-    let (_, pid) = name.rsplit_once(".tmp")?;
-    (!pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()))
+    let (pid, n) = rest.split_once('-')?;
+    let digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
+    (digits(pid) && digits(n))
         .then(|| pid.parse().ok())
         .flatten()
 }
@@ -263,16 +266,23 @@ fn may_be_running(pid: u32) -> bool {
     }
 }
 
-/// Removes the temporaries that killed ortrack processes left in `dir`;
+/// Removes the temporaries that killed ortrack processes left in `dir`
+/// (files named exactly `.NAME.ortrack-tmp.PID-N`, `PID` not running);
 /// returns how many. Files of running processes and all other files stay.
 pub fn remove_stale_temps(dir: &Path) -> usize {
+    remove_stale_temps_of(dir, None)
+}
+
+/// [`remove_stale_temps`] for the temporaries of one output file name only
+/// (`target`), or of any name.
+fn remove_stale_temps_of(dir: &Path, target: Option<&str>) -> usize {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return 0;
     };
     let mut removed = 0;
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
-        let Some(pid) = temp_pid(&name) else {
+        let Some(pid) = temp_pid(&name, target) else {
             continue;
         };
         let is_file = e.file_type().is_ok_and(|t| t.is_file());
@@ -284,16 +294,24 @@ pub fn remove_stale_temps(dir: &Path) -> usize {
     removed
 }
 
-/// [`remove_stale_temps`], at most once per folder and process.
-fn remove_stale_temps_once(dir: &Path) {
+/// Removes the stale temporaries of `target` (see [`remove_stale_temps`]),
+/// at most once per output path and process.
+fn remove_stale_temps_once(target: &Path) {
     static DONE: Mutex<Option<HashSet<PathBuf>>> = Mutex::new(None);
-    let key = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf());
+    let dir = parent_of(target);
+    let Some(name) = target.file_name().map(|n| n.to_string_lossy().into_owned()) else {
+        return;
+    };
+    let key = dir
+        .canonicalize()
+        .unwrap_or_else(|_| dir.to_path_buf())
+        .join(&name);
     let first = DONE
         .lock()
         .map(|mut g| g.get_or_insert_with(HashSet::new).insert(key))
         .unwrap_or(false);
     if first {
-        remove_stale_temps(dir);
+        remove_stale_temps_of(dir, Some(&name));
     }
 }
 
@@ -329,6 +347,52 @@ pub fn check_distinct_outputs(outputs: &[(&str, &Path)]) -> io::Result<()> {
                     ),
                 ));
             }
+        }
+    }
+    Ok(())
+}
+
+/// Error when an output would be written over one of the inputs, which would
+/// destroy it (or, for a folder of frames, mix the outputs into the input).
+/// `outputs` and `inputs` are `(what, path)` pairs; an output is an input when
+/// both name the same existing file or folder (same device and inode, links
+/// followed), so a different spelling of the path is caught too. An output
+/// that does not exist yet is no input; `-` (standard input or output) is
+/// skipped.
+pub fn check_outputs_spare_inputs(
+    outputs: &[(&str, &Path)],
+    inputs: &[(&str, &Path)],
+) -> io::Result<()> {
+    use std::collections::HashMap;
+    use std::os::unix::fs::MetadataExt;
+    let id = |p: &Path| {
+        (p != Path::new("-"))
+            .then(|| std::fs::metadata(p).ok())
+            .flatten()
+            .map(|m| (m.dev(), m.ino()))
+    };
+    let outs: Vec<_> = outputs
+        .iter()
+        .filter_map(|(what, p)| id(p).map(|i| (i, *what, *p)))
+        .collect();
+    if outs.is_empty() {
+        return Ok(());
+    }
+    let ins: HashMap<_, _> = inputs
+        .iter()
+        .filter_map(|(what, p)| id(p).map(|i| (i, (*what, *p))))
+        .collect();
+    for (i, what, p) in outs {
+        if let Some((in_what, in_path)) = ins.get(&i) {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                format!(
+                    "{what} {} is the {in_what} {}: writing it would destroy the input; \
+                     give the output another path",
+                    p.display(),
+                    in_path.display()
+                ),
+            ));
         }
     }
     Ok(())
@@ -443,7 +507,7 @@ mod tests {
         // naming too; other hidden files stay.
         for n in [
             ".b.txt.ortrack-tmp.4294967295-0",
-            ".c.txt.tmp4294967294",
+            ".c.txt.ortrack-tmp.4294967295-3",
             ".keep",
         ] {
             std::fs::write(d.path().join(n), "x").unwrap();
@@ -455,6 +519,68 @@ mod tests {
             ortrack_testing::dir_names(d.path()),
             [live, ".keep".to_string()]
         );
+    }
+
+    #[test]
+    fn only_our_temporaries_of_the_output_being_written_are_removed() {
+        let d = tempfile::tempdir().unwrap();
+        // A user's files that merely look like temporaries, a temporary of
+        // another output, and one of the output about to be written.
+        let keep = [
+            ".notes.tmp4000000",
+            ".boxes.txt.tmp4294967295",
+            ".boxes.txt.ortrack-tmp.4294967295",
+            ".boxes.txt.ortrack-tmp.4294967295-x",
+            ".ortrack-tmp.4294967295-0",
+            "boxes.txt.ortrack-tmp.4294967295-0",
+            ".other.txt.ortrack-tmp.4294967295-0",
+        ];
+        for n in keep {
+            std::fs::write(d.path().join(n), "precious").unwrap();
+        }
+        std::fs::write(d.path().join(".boxes.txt.ortrack-tmp.4294967295-7"), "x").unwrap();
+        write_atomic(&d.path().join("boxes.txt"), b"1,2,3,4\n").unwrap();
+        let mut want: Vec<String> = keep.iter().map(|s| s.to_string()).collect();
+        want.push("boxes.txt".into());
+        want.sort();
+        assert_eq!(ortrack_testing::dir_names(d.path()), want);
+        for n in keep {
+            assert_eq!(
+                std::fs::read_to_string(d.path().join(n)).unwrap(),
+                "precious"
+            );
+        }
+    }
+
+    #[test]
+    fn an_output_that_is_an_input_is_refused() {
+        let d = tempfile::tempdir().unwrap();
+        let frames = d.path().join("frames");
+        std::fs::create_dir(&frames).unwrap();
+        let f1 = frames.join("000001.jpg");
+        std::fs::write(&f1, "jpeg").unwrap();
+        let link = d.path().join("l.jpg");
+        std::os::unix::fs::symlink(&f1, &link).unwrap();
+        let ins = [
+            ("--frames folder", frames.as_path()),
+            ("frame", f1.as_path()),
+        ];
+        let e = check_outputs_spare_inputs(&[("--output", &link)], &ins).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "--output {} is the frame {}: writing it would destroy the input; \
+                 give the output another path",
+                link.display(),
+                f1.display()
+            )
+        );
+        let dotted = frames.join(".");
+        let e = check_outputs_spare_inputs(&[("--visualize", &dotted)], &ins).unwrap_err();
+        assert!(e.to_string().contains("is the --frames folder"), "{e}");
+        let fresh = frames.join("boxes.txt");
+        let ok = [("--output", fresh.as_path()), ("--times", Path::new("-"))];
+        check_outputs_spare_inputs(&ok, &ins).unwrap();
     }
 
     #[test]
