@@ -164,16 +164,51 @@ struct Outputs {
     times: Option<LineFile>,
     scores: Option<LineFile>,
     vis: Option<FrameWriter>,
+    vis_path: PathBuf,
+    /// Why `--visualize` stopped (the other outputs go on, see [`Self::record`]).
+    vis_error: Option<(PathBuf, anyhow::Error)>,
     frames: usize,
+}
+
+/// Every output path of a run, with its option.
+fn output_paths(args: &Args) -> Vec<(&'static str, &Path)> {
+    let mut paths = vec![("--output", args.output.as_path())];
+    paths.extend(args.times.as_deref().map(|p| ("--times", p)));
+    paths.extend(args.scores.as_deref().map(|p| ("--scores", p)));
+    paths.extend(args.visualize.as_deref().map(|p| ("--visualize", p)));
+    paths
+}
+
+/// Refuses outputs that would overwrite an input frame, or (`--visualize` as
+/// a folder) write annotated PNGs into the frames folder, over its PNGs or
+/// beside its JPEGs with the same numbers (the next run would refuse them).
+fn check_inputs_survive(args: &Args, frames: &FrameDir) -> Result<()> {
+    let mut inputs = vec![("--frames folder", frames.dir())];
+    inputs.extend(frames.files().iter().map(|f| ("input frame", f.as_path())));
+    ortrack::files::check_outputs_spare_inputs(&output_paths(args), &inputs)?;
+    // An H.264 video of frames too small to encode: refused before any work.
+    let mp4 = args
+        .visualize
+        .as_deref()
+        .filter(|v| v.extension().is_some_and(|e| e.eq_ignore_ascii_case("mp4")));
+    if let (Some(v), Some(first)) = (mp4, frames.files().first()) {
+        let min = ortrack::data::video::MIN_VIDEO_SIDE;
+        if let Ok((w, h)) = image::image_dimensions(first) {
+            anyhow::ensure!(
+                w as usize >= min && h as usize >= min,
+                "--visualize {}: the frames are {w}x{h} ({}), H.264 video needs at least \
+                 {min}x{min} pixels; write a .gif or a folder of PNGs instead",
+                v.display(),
+                first.display()
+            );
+        }
+    }
+    Ok(())
 }
 
 impl Outputs {
     fn create(args: &Args, fps: f64) -> Result<Self> {
-        let mut paths = vec![("--output", args.output.as_path())];
-        paths.extend(args.times.as_deref().map(|p| ("--times", p)));
-        paths.extend(args.scores.as_deref().map(|p| ("--scores", p)));
-        paths.extend(args.visualize.as_deref().map(|p| ("--visualize", p)));
-        ortrack::files::check_distinct_outputs(&paths)?;
+        ortrack::files::check_distinct_outputs(&output_paths(args))?;
         if let Some(v) = &args.visualize {
             anyhow::ensure!(
                 v != Path::new("-"),
@@ -195,6 +230,8 @@ impl Outputs {
                     FrameWriter::create(p, opts)
                 })
                 .transpose()?,
+            vis_path: args.visualize.clone().unwrap_or_default(),
+            vis_error: None,
             frames: 0,
         })
     }
@@ -237,7 +274,15 @@ impl Outputs {
             let lx = (x.max(0.0) as i64).min(frame.width() as i64 - 1);
             let ly = (y as i64 - 8 * scale as i64).max(scale as i64);
             draw_label(&mut img, lx, ly, &label, colour, scale);
-            v.write(img, name)?;
+            // A visualization that cannot be written (a frame too small for
+            // H.264, a full disk) must not cost the boxes: it is dropped (its
+            // temporary removed) and reported when the run ends.
+            if let Err(e) = v.write(img, name) {
+                tracing::warn!("{e}; tracking goes on without --visualize");
+                let path = self.vis_path.clone();
+                self.vis = None;
+                self.vis_error = Some((path, e.into()));
+            }
         }
         self.frames += 1;
         Ok(())
@@ -260,6 +305,13 @@ impl Outputs {
         if let Some(v) = self.vis {
             keep(v.finish().map_err(anyhow::Error::from));
         }
+        if let Some((path, e)) = self.vis_error {
+            keep(Err(e.context(format!(
+                "--visualize {} was not written; the other outputs hold all {} frame(s)",
+                path.display(),
+                self.frames
+            ))));
+        }
         first_err.map_or(Ok(()), Err)
     }
 }
@@ -273,9 +325,21 @@ pub fn run(args: Args) -> Result<()> {
         .expect("clap requires --frames or --video");
     let mut source = match (&args.frames, &args.video) {
         (Some(dir), _) => {
-            FrameSource::Dir(ortrack::data::video::DirSource::new(FrameDir::open(dir)?))
+            let frames = FrameDir::open(dir)?;
+            check_inputs_survive(&args, &frames)?;
+            FrameSource::Dir(ortrack::data::video::DirSource::new(frames))
         }
-        (None, Some(v)) => FrameSource::open(v)?,
+        (None, Some(v)) => {
+            let source = FrameSource::open(v)?;
+            match &source {
+                FrameSource::Dir(d) => check_inputs_survive(&args, d.frames())?,
+                _ => ortrack::files::check_outputs_spare_inputs(
+                    &output_paths(&args),
+                    &[("--video input", v.as_path())],
+                )?,
+            }
+            source
+        }
         (None, None) => unreachable!("clap requires --frames or --video"),
     };
     let network = load_network(&args)?;

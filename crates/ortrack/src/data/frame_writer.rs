@@ -158,8 +158,11 @@ impl FrameWriter {
                     })
             }
             Kind::Pngs(dir) => {
-                let stem = name.file_stem().unwrap_or_default();
-                let out = dir.join(Path::new(stem).with_extension("png"));
+                // `seq.001.jpg` -> `seq.001.png` (not `seq.png`, which every
+                // frame of such a folder would overwrite).
+                let mut file = name.file_stem().unwrap_or_default().to_os_string();
+                file.push(".png");
+                let out = dir.join(file);
                 let fail = |e: &dyn std::fmt::Display| FrameWriterError {
                     path: out.clone(),
                     reason: e.to_string(),
@@ -285,5 +288,36 @@ mod tests {
             .filter(|n| n.contains("ortrack-tmp"))
             .collect();
         assert!(left.is_empty(), "{left:?}");
+    }
+
+    #[test]
+    fn dotted_frame_names_keep_their_number_in_png_folders() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("pngs");
+        let mut w = FrameWriter::create(&p, FrameWriterOptions::default()).unwrap();
+        for k in 1..=3u8 {
+            w.write(frame(k), Path::new(&format!("seq.00{k}.jpg")))
+                .unwrap();
+        }
+        w.finish().unwrap();
+        assert_eq!(
+            ortrack_testing::dir_names(&p),
+            ["seq.001.png", "seq.002.png", "seq.003.png"]
+        );
+    }
+
+    #[test]
+    fn an_mp4_of_frames_under_16_pixels_names_the_minimum() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("small.mp4");
+        let mut w = FrameWriter::create(&p, FrameWriterOptions::default()).unwrap();
+        let small = FrameBuf::from_raw(vec![0; 8 * 8 * 3], 8, 8).unwrap();
+        let e = w.write(small, Path::new("1.png")).unwrap_err().to_string();
+        assert!(
+            e.contains("cannot encode a 8x8 frame: H.264 video needs frames of at least 16x16"),
+            "{e}"
+        );
+        drop(w);
+        assert!(ortrack_testing::dir_names(d.path()).is_empty());
     }
 }

@@ -308,6 +308,10 @@ pub struct DirSource {
     image: Option<FrameBuf>,
 }
 
+/// The smallest width and height (after cropping to even) the H.264 encoder
+/// accepts.
+pub const MIN_VIDEO_SIDE: usize = 16;
+
 impl DirSource {
     /// Wraps an opened directory.
     pub fn new(dir: FrameDir) -> Self {
@@ -316,6 +320,11 @@ impl DirSource {
             next: 0,
             image: None,
         }
+    }
+
+    /// The frames directory read.
+    pub fn frames(&self) -> &FrameDir {
+        &self.dir
     }
 
     fn next_frame(&mut self) -> Result<Option<SourceFrame<'_>>, VideoError> {
@@ -738,7 +747,15 @@ impl<W: Write + Seek> Mp4VideoWriter<W> {
     pub fn write(&mut self, frame: &FrameBuf) -> Result<(), VideoError> {
         let enc = |e: String| VideoError::Encode(e);
         let (w, h) = (frame.width() & !1, frame.height() & !1);
-        if w == 0 || h == 0 || w > usize::from(u16::MAX) || h > usize::from(u16::MAX) {
+        if w < MIN_VIDEO_SIDE || h < MIN_VIDEO_SIDE {
+            return Err(enc(format!(
+                "cannot encode a {}x{} frame: H.264 video needs frames of at least \
+                 {MIN_VIDEO_SIDE}x{MIN_VIDEO_SIDE} pixels (write a .gif or a folder of PNGs instead)",
+                frame.width(),
+                frame.height()
+            )));
+        }
+        if w > usize::from(u16::MAX) || h > usize::from(u16::MAX) {
             return Err(enc(format!(
                 "cannot encode a {}x{} frame",
                 frame.width(),
