@@ -47,6 +47,7 @@ fn sequence(dir: &Path, name: &str, n: usize) -> Sequence {
         ground_truth: vec![[2.0, 3.0, 5.0, 4.0]; n],
         attributes: Vec::new(),
         target_visible: None,
+        annotation: None,
     }
 }
 

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::{anyhow, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use ortrack::backend::EngineKind;
-use ortrack::eval::datasets::{self, same_sequence, BenchmarkKind, LoadOptions};
+use ortrack::eval::datasets::{self, BenchmarkKind, LoadOptions};
 use ortrack::eval::runner::{run_benchmark, TrackError};
 use ortrack::network::{Perturbed, TrackingNetwork};
 use ortrack::tracker::Tracker;
@@ -64,26 +64,20 @@ pub fn run(args: Args) -> Result<()> {
         .benchmark
         .parse()
         .map_err(|e| anyhow!("--benchmark {}: {e}", args.benchmark))?;
-    let bench =
-        datasets::load(kind, &args.root, &LoadOptions::with_frames()).with_context(|| {
-            format!(
-                "reading benchmark {} at {}",
-                args.benchmark,
-                args.root.display()
-            )
-        })?;
-    let mut sequences = bench.sequences;
-    if !args.sequences.is_empty() {
-        for want in &args.sequences {
-            if !sequences.iter().any(|s| same_sequence(&s.name, want)) {
-                return Err(anyhow!(
-                    "--sequences: no sequence {want} in {}",
-                    args.root.display()
-                ));
-            }
-        }
-        sequences.retain(|s| args.sequences.iter().any(|w| same_sequence(&s.name, w)));
-    }
+    // Only the selected sequences are read and checked: a broken sequence
+    // elsewhere in the benchmark does not stop the run.
+    let opts = LoadOptions {
+        sequences: args.sequences.clone(),
+        ..LoadOptions::with_frames()
+    };
+    let bench = datasets::load(kind, &args.root, &opts).with_context(|| {
+        format!(
+            "reading benchmark {} at {}",
+            args.benchmark,
+            args.root.display()
+        )
+    })?;
+    let sequences = bench.sequences;
     if let Some(c) = &args.checkpoint {
         if !c.is_file() {
             return Err(anyhow!("--checkpoint {}: no such file", c.display()));

@@ -57,6 +57,35 @@ fn cmp_numbers(a: &str, b: &str) -> std::cmp::Ordering {
     a.len().cmp(&b.len()).then_with(|| a.cmp(b))
 }
 
+/// Orders frame files by the last number in each file name (`9.jpg` before
+/// `10.jpg`, whatever the zero padding): the one ordering rule of frames
+/// folders, used by [`FrameDir::open`] and the benchmark readers. A file whose
+/// name has no number, or two with the same number, is an error (the order
+/// would be a guess).
+pub fn order_by_number(files: Vec<PathBuf>) -> Result<Vec<PathBuf>, FrameDirError> {
+    let mut numbered = Vec::with_capacity(files.len());
+    for path in files {
+        let stem = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let number = frame_number(&stem)
+            .ok_or_else(|| FrameDirError::NoNumber(path.clone()))?
+            .to_string();
+        numbered.push((number, path));
+    }
+    numbered.sort_by(|a, b| cmp_numbers(&a.0, &b.0).then_with(|| a.1.cmp(&b.1)));
+    for w in numbered.windows(2) {
+        if w[0].0 == w[1].0 {
+            return Err(FrameDirError::DuplicateNumber(
+                w[0].1.clone(),
+                w[1].1.clone(),
+            ));
+        }
+    }
+    Ok(numbered.into_iter().map(|(_, p)| p).collect())
+}
+
 impl FrameDir {
     /// Lists the PNG/JPEG files of `dir`, ordered by the last number in each
     /// file name. Other files are ignored; an image file without a number, or
@@ -67,41 +96,22 @@ impl FrameDir {
             dir: dir.clone(),
             source,
         };
-        let mut numbered = Vec::new();
+        let mut images = Vec::new();
         for entry in std::fs::read_dir(&dir).map_err(io)? {
             let path = entry.map_err(io)?.path();
             let is_image = path
                 .extension()
                 .and_then(|e| e.to_str())
                 .is_some_and(|e| FRAME_EXTENSIONS.iter().any(|x| e.eq_ignore_ascii_case(x)));
-            if !is_image || path.is_dir() {
-                continue;
+            if is_image && !path.is_dir() {
+                images.push(path);
             }
-            let stem = path
-                .file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_default();
-            let number = frame_number(&stem)
-                .ok_or_else(|| FrameDirError::NoNumber(path.clone()))?
-                .to_string();
-            numbered.push((number, path));
         }
-        if numbered.is_empty() {
+        if images.is_empty() {
             return Err(FrameDirError::NoFrames(dir));
         }
-        numbered.sort_by(|a, b| cmp_numbers(&a.0, &b.0).then_with(|| a.1.cmp(&b.1)));
-        for w in numbered.windows(2) {
-            if w[0].0 == w[1].0 {
-                return Err(FrameDirError::DuplicateNumber(
-                    w[0].1.clone(),
-                    w[1].1.clone(),
-                ));
-            }
-        }
-        Ok(Self {
-            dir,
-            files: numbered.into_iter().map(|(_, p)| p).collect(),
-        })
+        let files = order_by_number(images)?;
+        Ok(Self { dir, files })
     }
 
     /// Frames listed elsewhere (a benchmark's sequence table), in the order

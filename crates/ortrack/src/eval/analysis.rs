@@ -88,6 +88,15 @@ pub enum AnalysisError {
         /// What went wrong.
         source: MetricsError,
     },
+    /// A sequence's ground truth has no valid box (every frame NaN, zero-size
+    /// or marked invisible): every score would be an artefact of the protocol.
+    #[error("{}: sequence '{sequence}' has no valid ground-truth box (every frame is NaN, zero-size or marked absent); nothing to score it on", path.as_ref().map_or_else(|| "ground truth".into(), |p| p.display().to_string()))]
+    NoValidGroundTruth {
+        /// The sequence.
+        sequence: String,
+        /// Its ground-truth file, when known.
+        path: Option<PathBuf>,
+    },
     /// Two trackers have the same name.
     #[error("two result folders are both named '{0}': name them with DIR=NAME")]
     DuplicateName(String),
@@ -167,16 +176,24 @@ pub fn analyze(
             "no sequence has results from every tracker".into(),
         ));
     }
+    let gts: Vec<_> = kept.iter().map(|s| masked_ground_truth(s)).collect();
+    for (s, gt) in kept.iter().zip(&gts) {
+        if !gt.iter().any(super::metrics::is_valid_gt) {
+            return Err(AnalysisError::NoValidGroundTruth {
+                sequence: s.name.clone(),
+                path: s.annotation.clone(),
+            });
+        }
+    }
     let mut out = Vec::new();
     for t in trackers {
         let mut curves = Vec::with_capacity(kept.len());
         let mut fps = Vec::with_capacity(kept.len());
-        for s in &kept {
+        for (s, gt) in kept.iter().zip(&gts) {
             let path = t.result_file(&s.name).expect("checked above");
             let pred = read_boxes(&path)?;
-            let gt = masked_ground_truth(s);
             let errors =
-                frame_errors(&gt, &pred, protocol).map_err(|source| AnalysisError::Metrics {
+                frame_errors(gt, &pred, protocol).map_err(|source| AnalysisError::Metrics {
                     path: path.clone(),
                     source,
                 })?;
@@ -373,6 +390,7 @@ mod tests {
             ground_truth: vec![[0.0, 0.0, 10.0, 10.0]; 2],
             attributes: vec![],
             target_visible: None,
+            annotation: None,
         };
         let seqs = [seq("s1"), seq("s2")];
         let ts = [

@@ -53,6 +53,16 @@ pub enum RunError {
         /// Why.
         why: String,
     },
+    /// The results folder holds (or is) benchmark files it would overwrite.
+    #[error("the results folder {output} is or contains the benchmark's {what} {path}: results written there could overwrite it; give --output a folder of its own")]
+    OutputInBenchmark {
+        /// The results folder.
+        output: PathBuf,
+        /// "ground truth" or "frames".
+        what: &'static str,
+        /// The benchmark file or folder inside it.
+        path: PathBuf,
+    },
     /// A tracker could not be built.
     #[error("building a tracker: {0}")]
     Build(TrackError),
@@ -102,6 +112,43 @@ pub fn is_complete(dir: &Path, seq: &Sequence) -> bool {
     let n = seq.ground_truth.len();
     matches!(read_boxes(&b), Ok(v) if v.len() == n)
         && matches!(read_numbers(&t), Ok(v) if v.len() == n)
+}
+
+/// Error when the results folder `output` is, or is above, a folder holding
+/// the sequences' ground-truth files or frames (a result file `<seq>.txt`
+/// could be an annotation file, and the folder fills with files the benchmark
+/// reader then trips on). A folder that does not exist yet holds nothing.
+fn check_output_apart(sequences: &[Sequence], output: &Path) -> Result<(), RunError> {
+    let Ok(out) = output.canonicalize() else {
+        return Ok(());
+    };
+    let mut checked = std::collections::HashSet::new();
+    for s in sequences {
+        let files = s
+            .annotation
+            .iter()
+            .map(|a| ("ground truth", a))
+            .chain(s.frames.first().map(|f| ("frames", f)));
+        for (what, file) in files {
+            let Some(dir) = file.parent() else { continue };
+            if !checked.insert(dir.to_path_buf()) {
+                continue;
+            }
+            let dir = if dir.as_os_str().is_empty() {
+                Path::new(".")
+            } else {
+                dir
+            };
+            if dir.canonicalize().is_ok_and(|d| d.starts_with(&out)) {
+                return Err(RunError::OutputInBenchmark {
+                    output: output.to_path_buf(),
+                    what,
+                    path: file.clone(),
+                });
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Tracks one sequence: frame 1 initialises with its GT box (written as the
@@ -173,6 +220,7 @@ where
     T: SequenceTracker + Send,
     F: Fn() -> Result<T, TrackError> + Sync,
 {
+    check_output_apart(sequences, output)?;
     crate::files::create_dir_all(output).map_err(|source| BoxFileError::Io {
         path: output.to_path_buf(),
         source,
@@ -280,6 +328,7 @@ mod tests {
             ground_truth: vec![[2.0, 3.0, 5.0, 4.0]; n],
             attributes: vec![],
             target_visible: None,
+            annotation: None,
         }
     }
 

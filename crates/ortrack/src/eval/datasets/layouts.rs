@@ -77,6 +77,7 @@ pub fn load(
         BenchmarkKind::Lasot => lasot(root, opts)?,
         BenchmarkKind::Got10kVal => got10k_val(root, opts)?,
     };
+    super::check_unique_names(&sequences)?;
     if opts.check_frames {
         for s in &sequences {
             check_frames(s)?;
@@ -154,9 +155,10 @@ fn numbered(
         .collect()
 }
 
-/// Sorted image files of a folder.
+/// The image files of a folder in frame order: by the number in their names,
+/// as a frames folder is read ([`crate::data::frame_dir::order_by_number`]).
 fn images_in(dir: &Path) -> Result<Vec<PathBuf>, DatasetError> {
-    Ok(list_dir(dir)?
+    let images = list_dir(dir)?
         .into_iter()
         .filter(|(n, p)| {
             p.is_file()
@@ -165,7 +167,35 @@ fn images_in(dir: &Path) -> Result<Vec<PathBuf>, DatasetError> {
                     .is_some_and(|e| IMAGE_EXTS.iter().any(|x| e.eq_ignore_ascii_case(x)))
         })
         .map(|(_, p)| p)
-        .collect())
+        .collect();
+    Ok(crate::data::frame_dir::order_by_number(images)?)
+}
+
+/// A list of sequence names (LaSOT `testing_set.txt`, GOT-10k `list.txt`);
+/// a name listed twice is an error naming both lines.
+fn read_sequence_list(path: &Path) -> Result<Vec<String>, DatasetError> {
+    let names = read_list(path)?;
+    let mut seen = std::collections::HashSet::new();
+    if names.iter().all(|n| seen.insert(n.as_str())) {
+        return Ok(names);
+    }
+    // Rare: find the lines for the message.
+    let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+    let mut first_line = std::collections::HashMap::new();
+    for (i, line) in text.lines().enumerate() {
+        let name = line.trim();
+        if name.is_empty() {
+            continue;
+        }
+        if let Some(first) = first_line.insert(name, i + 1) {
+            return Err(DatasetError::DuplicateSequence {
+                name: name.to_string(),
+                first: format!("{}:{first}", path.display()),
+                second: format!("{}:{}", path.display(), i + 1),
+            });
+        }
+    }
+    Ok(names)
 }
 
 fn require_file(path: PathBuf, what: &'static str) -> Result<PathBuf, DatasetError> {
@@ -215,7 +245,7 @@ fn read_numbers_in_line(path: &Path) -> Result<Vec<f64>, DatasetError> {
 fn sequence(
     name: String,
     frames: Vec<PathBuf>,
-    ground_truth: Vec<BBox>,
+    (ground_truth, annotation): (Vec<BBox>, PathBuf),
     attributes: Vec<String>,
 ) -> Sequence {
     Sequence {
@@ -224,6 +254,7 @@ fn sequence(
         ground_truth,
         attributes,
         target_visible: None,
+        annotation: Some(annotation),
     }
 }
 
@@ -263,7 +294,8 @@ fn uav123(
             Some(a) => root.join(a),
             None => anno_dir.join(format!("{bare}.txt")),
         };
-        let gt = read_ground_truth(&require_file(anno, "annotation")?)?;
+        let anno = require_file(anno, "annotation")?;
+        let gt = (read_ground_truth(&anno)?, anno);
         let frames = numbered(
             &root.join(&e.path),
             "",
@@ -309,7 +341,7 @@ fn uav123_layout(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, Datas
         if !wanted(opts, &name) {
             continue;
         }
-        let gt = read_ground_truth(&p)?;
+        let gt = (read_ground_truth(&p)?, p);
         let frames = if opts.check_frames {
             let dir = root.join("data_seq/UAV123").join(stem);
             if !dir.is_dir() {
@@ -373,10 +405,10 @@ fn otb_like(
         if !wanted(opts, &name) {
             continue;
         }
-        let gt = read_ground_truth(&gt_path)?;
+        let gt = (read_ground_truth(&gt_path)?, gt_path);
         let img = dir.join("img");
         let frames = match kind {
-            BenchmarkKind::Dtb70 => numbered(&img, "", 5, "jpg", 1..=gt.len()),
+            BenchmarkKind::Dtb70 => numbered(&img, "", 5, "jpg", 1..=gt.0.len()),
             _ if opts.check_frames => images_in(&img)?,
             _ => Vec::new(),
         };
@@ -435,8 +467,8 @@ fn uavdt(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetError>
         if !wanted(opts, &name) {
             continue;
         }
-        let gt = read_ground_truth(&anno)?;
-        let frames = numbered(&dir, "img", 6, "jpg", 1..=gt.len());
+        let gt = (read_ground_truth(&anno)?, anno);
+        let frames = numbered(&dir, "img", 6, "jpg", 1..=gt.0.len());
         out.push(sequence(name, frames, gt, Vec::new()));
     }
     Ok(out)
@@ -450,8 +482,8 @@ fn visdrone(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetErr
         if !wanted(opts, &name) {
             continue;
         }
-        let gt = read_ground_truth(&anno)?;
-        let frames = numbered(&dir, "img", 7, "jpg", 1..=gt.len());
+        let gt = (read_ground_truth(&anno)?, anno);
+        let frames = numbered(&dir, "img", 7, "jpg", 1..=gt.0.len());
         let att = root.join("attributes").join(format!("{name}_attr.txt"));
         let attributes = if att.is_file() {
             read_flags(&att, &VISDRONE_ATTRIBUTES)?
@@ -466,7 +498,7 @@ fn visdrone(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetErr
 fn lasot(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetError> {
     let list = root.join("testing_set.txt");
     let names: Vec<String> = if list.is_file() {
-        read_list(&list)?
+        read_sequence_list(&list)?
     } else {
         let mut v = Vec::new();
         for (class, cdir) in list_dir(root)? {
@@ -501,7 +533,8 @@ fn lasot(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetError>
         let frames = (0..anno.boxes.len())
             .map(|i| lasot::frame_path(&dir, i))
             .collect();
-        let mut s = sequence(name, frames, anno.boxes, Vec::new());
+        let gt = (anno.boxes, dir.join("groundtruth.txt"));
+        let mut s = sequence(name, frames, gt, Vec::new());
         s.target_visible = Some(visible);
         out.push(s);
     }
@@ -516,7 +549,7 @@ fn got10k_val(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetE
     };
     let list = base.join("list.txt");
     let names: Vec<String> = if list.is_file() {
-        read_list(&list)?
+        read_sequence_list(&list)?
     } else {
         list_dir(&base)?
             .into_iter()
@@ -544,7 +577,7 @@ fn got10k_val(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetE
         let frames = (0..anno.boxes.len())
             .map(|i| got10k::frame_path(&dir, i))
             .collect();
-        let mut s = sequence(name, frames, anno.boxes, Vec::new());
+        let mut s = sequence(name, frames, (anno.boxes, gt_path), Vec::new());
         s.target_visible = visible;
         out.push(s);
     }

@@ -27,6 +27,9 @@ pub struct Sequence {
     /// Per-frame visibility where the benchmark ships it (LaSOT, GOT-10k):
     /// frames with `false` are invalid for scoring.
     pub target_visible: Option<Vec<bool>>,
+    /// The ground-truth file the boxes were read from (`None` for a sequence
+    /// built in memory): named in errors, and kept safe from outputs.
+    pub annotation: Option<PathBuf>,
 }
 
 /// Failure to read a benchmark.
@@ -72,6 +75,19 @@ pub enum DatasetError {
     /// Unknown benchmark name.
     #[error("unknown benchmark '{0}': expected one of uav123, uav123_10fps, uav123-layout (alias synth), dtb70, uavdt, visdrone2018, otb, lasot, got10k-val")]
     UnknownBenchmark(String),
+    /// Two sequences have the same name (their results would share one file).
+    #[error("two sequences are named '{name}': {first} and {second} (rename or remove one)")]
+    DuplicateSequence {
+        /// The name.
+        name: String,
+        /// Where the first comes from (file, or list file and line).
+        first: String,
+        /// Where the second comes from.
+        second: String,
+    },
+    /// A frames folder cannot be ordered (names without numbers, two with one number).
+    #[error(transparent)]
+    Frames(#[from] crate::data::FrameDirError),
     /// A requested sequence is not in the benchmark.
     #[error("no sequence named '{name}' in {benchmark}")]
     UnknownSequence {
@@ -153,6 +169,7 @@ pub fn read_anno_dir(dir: &Path) -> Result<Vec<Sequence>, DatasetError> {
             ground_truth: read_ground_truth(&path)?,
             attributes: Vec::new(),
             target_visible: None,
+            annotation: Some(path),
         });
     }
     if out.is_empty() {
@@ -161,7 +178,32 @@ pub fn read_anno_dir(dir: &Path) -> Result<Vec<Sequence>, DatasetError> {
             path: dir.to_path_buf(),
         });
     }
+    check_unique_names(&out)?;
     Ok(out)
+}
+
+/// Error when two sequences carry the same name, or names that denote the
+/// same sequence (`uav_bike1` and `bike1`, see [`same_sequence`]): their result
+/// files would be one file, and one set of results would be scored against both.
+pub(crate) fn check_unique_names(sequences: &[Sequence]) -> Result<(), DatasetError> {
+    let mut seen: std::collections::HashMap<String, &Sequence> = Default::default();
+    let origin = |s: &Sequence| {
+        s.annotation.as_ref().map_or_else(
+            || format!("sequence {}", s.name),
+            |p| p.display().to_string(),
+        )
+    };
+    for s in sequences {
+        let bare = s.name.strip_prefix("uav_").unwrap_or(&s.name).to_string();
+        if let Some(first) = seen.insert(bare, s) {
+            return Err(DatasetError::DuplicateSequence {
+                name: s.name.clone(),
+                first: origin(first),
+                second: origin(s),
+            });
+        }
+    }
+    Ok(())
 }
 
 mod layouts;
