@@ -71,8 +71,29 @@ fn split_numbers(line: &str) -> impl Iterator<Item = &str> {
 ///
 /// A row file has one row per frame, so a blank line would shift every later
 /// row by one frame: blank lines are refused except at the end of the file.
-fn rows<'a>(text: &'a str, path: &Path) -> Result<Vec<(usize, &'a str)>, BoxFileError> {
-    let lines: Vec<&str> = text.lines().map(str::trim).collect();
+/// The lines of `text`, each of `\n`, `\r\n` and a lone `\r` (the old Mac
+/// convention, which some annotation tools still write) ending one: a file
+/// of CR-only line endings is as many rows as it has lines, not one.
+fn lines(text: &str) -> impl Iterator<Item = &str> {
+    let mut rest = Some(text);
+    std::iter::from_fn(move || {
+        let t = rest?;
+        match t.find(['\n', '\r']) {
+            Some(i) => {
+                let skip = if t[i..].starts_with("\r\n") { 2 } else { 1 };
+                rest = Some(&t[i + skip..]);
+                Some(&t[..i])
+            }
+            None => {
+                rest = None;
+                (!t.is_empty()).then_some(t)
+            }
+        }
+    })
+}
+
+fn rows<'a>(text: &'a str, path: &Path, hint: &str) -> Result<Vec<(usize, &'a str)>, BoxFileError> {
+    let lines: Vec<&str> = lines(text).map(str::trim).collect();
     let end = lines
         .iter()
         .rposition(|l| !l.is_empty())
@@ -83,9 +104,7 @@ fn rows<'a>(text: &'a str, path: &Path) -> Result<Vec<(usize, &'a str)>, BoxFile
             return Err(BoxFileError::Invalid {
                 path: path.to_path_buf(),
                 line: i + 1,
-                why: "blank line (every later row would shift one frame; \
-                      write NaN,NaN,NaN,NaN for a frame without a box)"
-                    .into(),
+                why: format!("blank line (every later row would shift one frame; {hint})"),
             });
         }
         out.push((i + 1, *line));
@@ -129,13 +148,20 @@ pub enum BoxColumns {
 /// line before the last row, a value that is infinite or above
 /// [`MAX_COORDINATE`], and (under [`BoxColumns::Exact`]) any row that does not
 /// hold exactly 4 numbers, or (under [`BoxColumns::AtLeast`]) a row with fewer
-/// than 4 or with a different count from the first row.
+/// than 4, with a multiple of 4 above 4 (boxes run together on one line), or
+/// with a different count from the first row, and a box partly NaN (a
+/// ground-truth row is a box or NaN,NaN,NaN,NaN; results are checked by the
+/// scorer). `\n`, `\r\n` and a lone `\r` each end a line.
 pub fn parse_boxes_with(
     text: &str,
     path: &Path,
     columns: BoxColumns,
 ) -> Result<Vec<BBox>, BoxFileError> {
-    let rows = rows(text, path)?;
+    let hint = match columns {
+        BoxColumns::AtLeast => "write NaN,NaN,NaN,NaN for a frame without the target",
+        BoxColumns::Exact => "a result needs an x,y,w,h box on every frame",
+    };
+    let rows = rows(text, path, hint)?;
     let mut out = Vec::with_capacity(rows.len());
     let mut first_count = None;
     for (line, row) in rows {
@@ -153,6 +179,20 @@ pub fn parse_boxes_with(
                 text: row.chars().take(200).collect(),
             });
         }
+        if first_count.is_none() && expected > 4 && expected % 4 == 0 {
+            // 8, 12, ... numbers a row are boxes run together (all on one
+            // line, or two per line), or polygons: not x,y,w,h plus flags.
+            return Err(BoxFileError::Invalid {
+                path: path.to_path_buf(),
+                line,
+                why: format!(
+                    "{expected} numbers on one row look like {} boxes on one line; \
+                     expected one x,y,w,h row per frame (extra flag columns, if any, \
+                     must not make the count a multiple of 4)",
+                    expected / 4
+                ),
+            });
+        }
         first_count.get_or_insert(expected);
         let mut b = [0.0f64; 4];
         for (v, s) in b.iter_mut().zip(&fields) {
@@ -160,6 +200,20 @@ pub fn parse_boxes_with(
         }
         for s in &fields[4..] {
             parse_value(s, path, line, "value")?;
+        }
+        if columns == BoxColumns::AtLeast
+            && b.iter().any(|v| v.is_nan())
+            && !b.iter().all(|v| v.is_nan())
+        {
+            return Err(BoxFileError::Invalid {
+                path: path.to_path_buf(),
+                line,
+                why: format!(
+                    "box '{}' is partly NaN; write NaN,NaN,NaN,NaN for a frame without \
+                     the target, or four numbers",
+                    fields[..4].join(",")
+                ),
+            });
         }
         out.push(b);
     }
@@ -191,7 +245,7 @@ pub fn read_ground_truth(path: &Path) -> Result<Vec<BBox>, BoxFileError> {
 /// Parses a file of one number per line (frame times in seconds, or flags):
 /// exactly one finite number per line, no blank line before the last.
 pub fn parse_numbers(text: &str, path: &Path) -> Result<Vec<f64>, BoxFileError> {
-    let rows = rows(text, path)?;
+    let rows = rows(text, path, "every frame needs its number")?;
     let mut out = Vec::with_capacity(rows.len());
     for (line, row) in rows {
         let fields: Vec<&str> = split_numbers(row).collect();
@@ -230,7 +284,7 @@ pub fn read_numbers(path: &Path) -> Result<Vec<f64>, BoxFileError> {
 pub fn read_flags(path: &Path) -> Result<Vec<i64>, BoxFileError> {
     let text = std::fs::read_to_string(path).map_err(io_err(path))?;
     let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate() {
+    for (i, line) in lines(&text).enumerate() {
         for v in split_numbers(line.trim()) {
             let n = v
                 .parse::<f64>()
