@@ -194,6 +194,16 @@ where
     }
 }
 
+/// A source failure, or the interruption it stands for: a source waiting for
+/// input (standard input) gives up when a signal arrives, and the run then
+/// stops as interrupted, not as failed.
+fn source_failed(e: VideoError) -> RunError {
+    match crate::cancel::requested() {
+        Some(i) => RunError::Interrupted(i),
+        None => RunError::Source(e),
+    }
+}
+
 /// Initialises or tracks on one frame; updates `summary`.
 fn step<T: SequenceTracker + ?Sized>(
     tracker: &mut T,
@@ -242,7 +252,9 @@ where
         // On SIGINT / SIGTERM: stop before the next frame.
         crate::cancel::check()?;
         let t = Instant::now();
-        let Some(f) = source.next_frame()? else { break };
+        let Some(f) = source.next_frame().map_err(source_failed)? else {
+            break;
+        };
         summary.decode += t.elapsed();
         seen = f.index + 1;
         if f.index < opts.init_frame {
@@ -377,7 +389,7 @@ where
                 let slot = loop {
                     match full_rx.recv_timeout(Duration::from_millis(100)) {
                         Ok(Ahead::Frame(slot)) => break slot,
-                        Ok(Ahead::Failed(e)) => return Err(e.into()),
+                        Ok(Ahead::Failed(e)) => return Err(source_failed(e)),
                         Err(RecvTimeoutError::Disconnected) => return Ok(()),
                         Err(RecvTimeoutError::Timeout) => crate::cancel::check()?,
                     }
@@ -521,7 +533,7 @@ where
                             break slot;
                         }
                         if let Some(done) = s.done.take() {
-                            done?;
+                            done.map_err(source_failed)?;
                             return Ok(());
                         }
                         s = ready

@@ -237,7 +237,7 @@ impl FrameSource {
     pub fn open(path: &Path) -> Result<Self, VideoError> {
         if path.as_os_str() == "-" {
             let input: Box<dyn BufRead + Send> =
-                Box::new(BufReader::with_capacity(1 << 20, std::io::stdin()));
+                Box::new(BufReader::with_capacity(1 << 20, StdinPump::start()));
             return Ok(Self::Y4m(Box::new(Y4mSource::new(
                 input,
                 "standard input",
@@ -306,6 +306,95 @@ pub struct DirSource {
     dir: FrameDir,
     next: usize,
     image: Option<FrameBuf>,
+}
+
+/// Standard input read on a thread of its own, so that waiting for a stream
+/// that has gone quiet never blocks signal handling: the reading side waits
+/// at most 100 ms at a time and, once [`crate::cancel`] has a signal, fails
+/// with the [`crate::cancel::Interrupted`] error (the tracking loop reports
+/// the interruption, with every frame tracked so far written). The pumping
+/// thread is not joined: it may stay blocked in `read` until the process
+/// exits. Chunks circulate between the two threads, so steady reading
+/// allocates nothing.
+struct StdinPump {
+    full: std::sync::mpsc::Receiver<std::io::Result<Vec<u8>>>,
+    empty: std::sync::mpsc::SyncSender<Vec<u8>>,
+    chunk: Vec<u8>,
+    pos: usize,
+    ended: bool,
+}
+
+impl StdinPump {
+    const CHUNK: usize = 1 << 16;
+
+    fn start() -> Self {
+        use std::io::Read;
+        use std::sync::mpsc::sync_channel;
+        let (full_tx, full) = sync_channel::<std::io::Result<Vec<u8>>>(8);
+        let (empty, empty_rx) = sync_channel::<Vec<u8>>(16);
+        std::thread::spawn(move || {
+            let mut stdin = std::io::stdin().lock();
+            loop {
+                let mut buf = empty_rx.try_recv().unwrap_or_default();
+                buf.resize(Self::CHUNK, 0);
+                let r = loop {
+                    match stdin.read(&mut buf) {
+                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                        r => break r,
+                    }
+                };
+                let last = !matches!(r, Ok(n) if n > 0);
+                let item = r.map(|n| {
+                    buf.truncate(n);
+                    buf
+                });
+                if full_tx.send(item).is_err() || last {
+                    return;
+                }
+            }
+        });
+        Self {
+            full,
+            empty,
+            chunk: Vec::new(),
+            pos: 0,
+            ended: false,
+        }
+    }
+}
+
+impl std::io::Read for StdinPump {
+    fn read(&mut self, out: &mut [u8]) -> std::io::Result<usize> {
+        use std::sync::mpsc::RecvTimeoutError;
+        loop {
+            if self.pos < self.chunk.len() {
+                let n = out.len().min(self.chunk.len() - self.pos);
+                out[..n].copy_from_slice(&self.chunk[self.pos..self.pos + n]);
+                self.pos += n;
+                return Ok(n);
+            }
+            if self.ended {
+                return Ok(0);
+            }
+            match self.full.recv_timeout(std::time::Duration::from_millis(100)) {
+                Ok(Ok(chunk)) if !chunk.is_empty() => {
+                    let old = std::mem::replace(&mut self.chunk, chunk);
+                    let _ = self.empty.try_send(old);
+                    self.pos = 0;
+                }
+                Ok(Ok(_)) | Err(RecvTimeoutError::Disconnected) => self.ended = true,
+                Ok(Err(e)) => {
+                    self.ended = true;
+                    return Err(e);
+                }
+                Err(RecvTimeoutError::Timeout) => {
+                    if let Some(i) = crate::cancel::requested() {
+                        return Err(std::io::Error::new(std::io::ErrorKind::Other, i));
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// The smallest width and height (after cropping to even) the H.264 encoder
