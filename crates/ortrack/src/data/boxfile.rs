@@ -328,4 +328,82 @@ mod tests {
             .to_string();
         assert!(e.contains("none.txt"), "{e}");
     }
+
+    #[test]
+    fn a_lone_cr_ends_a_line() {
+        let p = Path::new("g.txt");
+        let want = vec![
+            [10.0, 10.0, 20.0, 20.0],
+            [12.0, 12.0, 20.0, 20.0],
+            [14.0, 14.0, 20.0, 20.0],
+        ];
+        for text in [
+            "10,10,20,20\r12,12,20,20\r14,14,20,20\r",
+            "10,10,20,20\r\n12,12,20,20\n14,14,20,20",
+            "10,10,20,20\r12,12,20,20\r\n14,14,20,20\n\n",
+        ] {
+            assert_eq!(
+                parse_boxes_with(text, p, BoxColumns::AtLeast).unwrap(),
+                want,
+                "{text:?}"
+            );
+            assert_eq!(parse_boxes(text, p).unwrap(), want, "{text:?}");
+        }
+        // Line numbers count CR breaks too.
+        let e = parse_boxes("1,2,3,4\r1,2,x,4\r", p).unwrap_err();
+        assert!(e.to_string().starts_with("g.txt:2:"), "{e}");
+        assert_eq!(parse_numbers("0.1\r0.2\r", p).unwrap(), vec![0.1, 0.2]);
+    }
+
+    #[test]
+    fn boxes_run_together_on_one_line_are_refused() {
+        let p = Path::new("g.txt");
+        let at = BoxColumns::AtLeast;
+        for text in [
+            "10,10,20,20,12,12,20,20,14,14,20,20\n",
+            "1,2,3,4,5,6,7,8\n1,2,3,4,5,6,7,8\n",
+        ] {
+            let e = parse_boxes_with(text, p, at).unwrap_err().to_string();
+            assert!(
+                e.starts_with("g.txt:1: ") && e.contains("boxes on one line"),
+                "{e}"
+            );
+        }
+        // Flag columns that are no multiple of 4 are still read.
+        assert_eq!(
+            parse_boxes_with("1,2,3,4,0,1\n5,6,7,8,1,1\n", p, at)
+                .unwrap()
+                .len(),
+            2
+        );
+    }
+
+    #[test]
+    fn partly_nan_ground_truth_is_refused() {
+        let p = Path::new("g.txt");
+        let at = BoxColumns::AtLeast;
+        let e = parse_boxes_with("10,10,20,20\nNaN,12,20,20\n", p, at).unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("g.txt:2: box 'NaN,12,20,20' is partly NaN"),
+            "{e}"
+        );
+        let b = parse_boxes_with("10,10,20,20\nNaN,NaN,NaN,NaN\nnan nan nan nan\n", p, at).unwrap();
+        assert!(b[1].iter().chain(&b[2]).all(|v| v.is_nan()));
+    }
+
+    #[test]
+    fn the_blank_line_advice_suits_the_file() {
+        let p = Path::new("f.txt");
+        let gt = parse_boxes_with("1,2,3,4\n\n1,2,3,4\n", p, BoxColumns::AtLeast).unwrap_err();
+        assert!(gt.to_string().contains("NaN,NaN,NaN,NaN"), "{gt}");
+        // Results: analyze refuses NaN predictions, so NaN is not the advice.
+        let res = parse_boxes("1,2,3,4\n\n1,2,3,4\n", p).unwrap_err();
+        assert!(!res.to_string().contains("NaN"), "{res}");
+        assert!(
+            res.to_string()
+                .contains("needs an x,y,w,h box on every frame"),
+            "{res}"
+        );
+    }
 }

@@ -376,7 +376,10 @@ impl std::io::Read for StdinPump {
             if self.ended {
                 return Ok(0);
             }
-            match self.full.recv_timeout(std::time::Duration::from_millis(100)) {
+            match self
+                .full
+                .recv_timeout(std::time::Duration::from_millis(100))
+            {
                 Ok(Ok(chunk)) if !chunk.is_empty() => {
                     let old = std::mem::replace(&mut self.chunk, chunk);
                     let _ = self.empty.try_send(old);
@@ -389,7 +392,7 @@ impl std::io::Read for StdinPump {
                 }
                 Err(RecvTimeoutError::Timeout) => {
                     if let Some(i) = crate::cancel::requested() {
-                        return Err(std::io::Error::new(std::io::ErrorKind::Other, i));
+                        return Err(std::io::Error::other(i));
                     }
                 }
             }
