@@ -110,3 +110,97 @@ fn bad_arguments_are_reported() {
     }
     assert!(!std::path::Path::new("y.png").exists());
 }
+
+#[test]
+fn a_rendering_past_its_memory_bound_is_refused_naming_the_options() {
+    // Each option within its range, the product 50 GB: it used to abort in the
+    // allocator (rc 134).
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("big.png");
+    let out = ortrack()
+        .args(["mask", "--template-size", "4096", "--examples", "1000"])
+        .arg("--out")
+        .arg(&png)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{e}");
+    assert!(
+        e.contains("--examples 1000 with --template-size 4096") && e.contains("256 MiB"),
+        "{e}"
+    );
+    assert!(ortrack_testing::dir_names(dir.path()).is_empty());
+    // Statistics of a day's work (10^5 masks of 16.7 million blocks) are refused
+    // up front, with the count that fits.
+    let out = ortrack()
+        .args(["mask", "--template-size", "4096", "--block", "1", "--json"])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{e}");
+    assert!(
+        e.contains("--samples 100000 masks of 4096x4096 blocks")
+            && e.contains("give --samples 596 or fewer"),
+        "{e}"
+    );
+}
+
+/// Sends `signal` (`-INT`, `-TERM`) to `child` once it has run `ms` milliseconds
+/// (past the handlers' installation, the first thing `main` does).
+fn kill_after(child: &std::process::Child, signal: &str, ms: u64) {
+    std::thread::sleep(std::time::Duration::from_millis(ms));
+    let ok = Command::new("kill")
+        .args([signal, &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok);
+}
+
+/// The child's output once it exits, at most 60 s after the signal; past that it
+/// is killed and the test fails (it ignored the signal).
+fn output_within_60s(mut child: std::process::Child) -> std::process::Output {
+    let start = std::time::Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if start.elapsed().as_secs() >= 60 {
+            child.kill().unwrap();
+            child.wait().unwrap();
+            panic!("still running 60 s after the signal");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    child.wait_with_output().unwrap()
+}
+
+#[test]
+fn a_signal_stops_the_statistics_and_the_rendering_leaving_no_file() {
+    // Statistics: 500 masks of 16.7 million blocks, minutes of work.
+    let child = ortrack()
+        .args(["mask", "--template-size", "4096", "--block", "1"])
+        .args(["--samples", "500", "--json"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    kill_after(&child, "-INT", 1500);
+    let o = output_within_60s(child);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(130), "{e}");
+    assert!(e.contains("interrupted by SIGINT"), "{e}");
+    assert!(o.stdout.is_empty(), "no statistics of an interrupted run");
+    // A grid of 3 such masks (seconds of drawing): no grid, no temporary.
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("grid.png");
+    let child = ortrack()
+        .args(["mask", "--template-size", "4096", "--block", "1"])
+        .args(["--examples", "3", "--out"])
+        .arg(&png)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    kill_after(&child, "-TERM", 1500);
+    let o = output_within_60s(child);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(143), "{e}");
+    assert!(ortrack_testing::dir_names(dir.path()).is_empty(), "{e}");
+}

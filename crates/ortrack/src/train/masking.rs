@@ -54,6 +54,25 @@ pub enum MaskingError {
     /// An unknown operator name.
     #[error("unknown masking operator {0:?}: expected \"cox\", \"uniform\" or \"none\"")]
     UnknownOperator(String),
+    /// A grid rendering would be larger than [`MAX_GRID_BYTES`].
+    #[error(
+        "a grid of {tiles} tiles of {size}x{size} pixels is {width}x{height} pixels ({mib} MiB \
+         of RGB), more than the {max_mib} MiB a rendering may take"
+    )]
+    GridTooLarge {
+        /// Tiles: the clean template and one per mask.
+        tiles: usize,
+        /// Tile side in pixels.
+        size: usize,
+        /// Grid width in pixels.
+        width: usize,
+        /// Grid height in pixels.
+        height: usize,
+        /// Its size in MiB (rounded up).
+        mib: usize,
+        /// [`MAX_GRID_BYTES`] in MiB.
+        max_mib: usize,
+    },
     /// A template buffer does not have the size the mask expects.
     #[error(
         "template buffer holds {got} values, expected {expected} ({channels}x{height}x{width})"
@@ -597,18 +616,25 @@ pub struct MaskStats {
 }
 
 impl MaskStats {
-    /// Draws `samples` masks from `masking` and summarises them.
+    /// Draws `samples` masks from `masking` and summarises them. Polls
+    /// [`crate::cancel`] between draws: `Err(Interrupted)` once a signal came.
     pub fn collect<R: Rng + ?Sized>(
         masking: &Masking,
         ratio: f64,
         samples: usize,
         rng: &mut R,
-    ) -> Self {
+    ) -> Result<Self, crate::cancel::Interrupted> {
         let (rows, cols) = masking.grid();
         let mut counts = vec![0u64; rows * cols];
         let mut hist = vec![0u64; rows * cols + 1];
         let (mut sum, mut sum_sq) = (0f64, 0f64);
-        for _ in 0..samples {
+        // A check per 1024 blocks drawn: at most ~0.1 ms between checks on the
+        // default 8x8 grid, one check per draw on large grids.
+        let every = (1024 / (rows * cols).max(1)).max(1);
+        for i in 0..samples {
+            if i % every == 0 {
+                crate::cancel::check()?;
+            }
             let m = masking.sample(rng);
             let mut k = 0usize;
             for (c, &b) in counts.iter_mut().zip(m.blocks()) {
@@ -631,7 +657,7 @@ impl MaskStats {
         let p_block_masked = (0..rows)
             .map(|r| (0..cols).map(|c| counts[r * cols + c] as f64 / n).collect())
             .collect();
-        Self {
+        Ok(Self {
             operator: masking.kind().as_str().to_string(),
             ratio,
             samples,
@@ -639,7 +665,7 @@ impl MaskStats {
             std_masked_blocks: var.sqrt(),
             p_block_masked,
             hist_masked_blocks: hist,
-        }
+        })
     }
 
     /// Mean masked probability of the 4 (2x2) centre blocks (even grids) or the centre
@@ -674,6 +700,43 @@ impl MaskStats {
     }
 }
 
+/// The most bytes (RGB, 8 bits per channel) a [`render_masked_templates`] grid may
+/// take: 256 MiB, e.g. 1000 examples of 128 px (50 MiB) or 3 of 4096 px (192 MiB).
+pub const MAX_GRID_BYTES: usize = 256 << 20;
+
+/// The `(width, height)` in pixels of a [`render_masked_templates`] grid of
+/// `tiles` tiles of `size` pixels, `columns` per row (saturating: a size past
+/// any machine stays past [`MAX_GRID_BYTES`]).
+pub fn grid_dimensions(size: usize, tiles: usize, columns: usize) -> (usize, usize) {
+    const GAP: usize = 4;
+    let columns = columns.max(1);
+    let rows = tiles.div_ceil(columns);
+    let side = |n: usize| {
+        n.saturating_mul(size)
+            .saturating_add(n.saturating_add(1).saturating_mul(GAP))
+    };
+    (side(columns), side(rows))
+}
+
+/// `Err(GridTooLarge)` when a grid of `tiles` tiles of `size` pixels, `columns` per
+/// row, would take more than [`MAX_GRID_BYTES`]: the check to make before drawing
+/// its masks.
+pub fn check_grid_size(size: usize, tiles: usize, columns: usize) -> Result<(), MaskingError> {
+    let (width, height) = grid_dimensions(size, tiles, columns);
+    let bytes = width.saturating_mul(height).saturating_mul(3);
+    if bytes > MAX_GRID_BYTES || width > u32::MAX as usize || height > u32::MAX as usize {
+        return Err(MaskingError::GridTooLarge {
+            tiles,
+            size,
+            width,
+            height,
+            mib: bytes.div_ceil(1 << 20),
+            max_mib: MAX_GRID_BYTES >> 20,
+        });
+    }
+    Ok(())
+}
+
 /// Renders masked copies of a normalised CHW template (`3 x size x size`) as a PNG-ready
 /// grid: the clean template first, then one tile per mask, `columns` tiles per row,
 /// 4-pixel white gutters. Values are denormalised with `mean`/`std`; a masked block
@@ -699,12 +762,9 @@ pub fn render_masked_templates(
     }
     let columns = columns.max(1);
     let tiles = masks.len() + 1;
-    let rows = tiles.div_ceil(columns);
+    check_grid_size(size, tiles, columns)?;
     let gap = 4usize;
-    let (w, h) = (
-        columns * size + (columns + 1) * gap,
-        rows * size + (rows + 1) * gap,
-    );
+    let (w, h) = grid_dimensions(size, tiles, columns);
     let mut img = image::RgbImage::from_pixel(w as u32, h as u32, image::Rgb([255, 255, 255]));
     for t in 0..tiles {
         let mut z = template.to_vec();
@@ -807,6 +867,24 @@ mod tests {
     }
 
     #[test]
+    fn a_grid_past_the_byte_bound_is_refused_before_anything_is_drawn() {
+        // The documented extremes: 1000 examples of 128 px, 3 of 4096 px.
+        assert!(check_grid_size(128, 1001, 4).is_ok());
+        assert!(check_grid_size(MAX_TEMPLATE_SIDE, 4, 4).is_ok());
+        // The audit's case: 1001 tiles of 4096 px would be 50 GB.
+        let e = check_grid_size(MAX_TEMPLATE_SIDE, 1001, 4).unwrap_err();
+        assert!(matches!(e, MaskingError::GridTooLarge { .. }), "{e}");
+        assert!(e.to_string().contains("16404x1029104 pixels"), "{e}");
+        // Sizes past usize stay refused instead of wrapping.
+        assert!(check_grid_size(usize::MAX, usize::MAX, 4).is_err());
+        // 20,000 examples of 128 px: 1 GB, refused by the renderer itself.
+        let t = vec![0f32; 3 * 128 * 128];
+        let masks = vec![BlockMask::clear(8, 8); 20_000];
+        let e = render_masked_templates(&t, 128, &masks, 4, [0.0; 3], [1.0; 3]).unwrap_err();
+        assert!(matches!(e, MaskingError::GridTooLarge { .. }), "{e}");
+    }
+
+    #[test]
     fn opencv_linear_taps_upscale_and_clamp() {
         // 2 -> 4 upscaling: fx = (d + 0.5) / 2 - 0.5 = -0.25, 0.25, 0.75, 1.25 -> clamped.
         let out = resize_linear_f64(&[0.0, 4.0], 1, 2, 1, 4);
@@ -819,7 +897,7 @@ mod tests {
         let cox_fx = &fx["operators"]["cox"];
         let m = Masking::new(MaskingKind::Cox, 128, 128, 16, 0.3).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(7);
-        let s = MaskStats::collect(&m, 0.3, 100_000, &mut rng);
+        let s = MaskStats::collect(&m, 0.3, 100_000, &mut rng).unwrap();
         let want_mean = cox_fx["mean_masked_blocks"].as_f64().unwrap();
         // Issue tolerance; the standard error of the mean is 4.7/sqrt(1e5) = 0.015.
         assert!(
@@ -857,7 +935,7 @@ mod tests {
     fn uniform_masks_exactly_19_of_64() {
         let m = Masking::new(MaskingKind::Uniform, 128, 128, 16, 0.3).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let s = MaskStats::collect(&m, 0.3, 100_000, &mut rng);
+        let s = MaskStats::collect(&m, 0.3, 100_000, &mut rng).unwrap();
         assert_eq!(s.hist_masked_blocks[19], 100_000);
         assert_eq!(s.std_masked_blocks, 0.0);
         // Uniform: every block at 19/64 = 0.297; standard error 0.0014, 0.01 is 7 of them.
