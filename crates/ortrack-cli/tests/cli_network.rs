@@ -113,3 +113,81 @@ fn a_broken_checkpoint_is_a_clear_error() {
     );
     assert!(!err.contains("panicked"), "{err}");
 }
+
+#[test]
+fn convert_and_forward_refuse_to_write_over_their_input() {
+    let Some(fx) = ortrack_testing::full_fixtures(
+        "cli_network::convert_and_forward_refuse_to_write_over_their_input",
+    ) else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let pth = dir.path().join("d.pth.tar");
+    std::fs::copy(fx.join("checkpoints/ortrack_d_deit.pth.tar"), &pth).unwrap();
+    let st = dir.path().join("d.safetensors");
+    let o = ortrack()
+        .arg("convert")
+        .arg(&pth)
+        .arg(&st)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // The same path, another spelling of it, a symlink and a hard link to it.
+    std::os::unix::fs::symlink("d.safetensors", dir.path().join("link.safetensors")).unwrap();
+    std::fs::hard_link(&st, dir.path().join("hard.safetensors")).unwrap();
+    let before = |p: &std::path::Path| std::fs::read(p).unwrap();
+    let (pth_bytes, st_bytes) = (before(&pth), before(&st));
+    for (input, output) in [
+        (pth.clone(), pth.clone()),
+        (st.clone(), st.clone()),
+        (st.clone(), dir.path().join("./d.safetensors")),
+        (st.clone(), dir.path().join("link.safetensors")),
+        (st.clone(), dir.path().join("hard.safetensors")),
+    ] {
+        let o = ortrack()
+            .arg("convert")
+            .arg(&input)
+            .arg(&output)
+            .output()
+            .unwrap();
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{output:?}: {e}");
+        assert!(
+            e.contains("is the input INPUT") && e.contains("give the output another path"),
+            "{e}"
+        );
+    }
+    assert_eq!(before(&pth), pth_bytes, "the .pth.tar is untouched");
+    assert_eq!(before(&st), st_bytes, "the safetensors keep their metadata");
+    // forward: --output equal to --inputs (or to --checkpoint).
+    let inputs = dir.path().join("in.safetensors");
+    std::fs::copy(fx.join("forward/forward.safetensors"), &inputs).unwrap();
+    let in_bytes = before(&inputs);
+    for (output, name) in [(&inputs, "--inputs"), (&st, "--checkpoint")] {
+        let o = ortrack()
+            .args(["forward", "--checkpoint"])
+            .arg(&st)
+            .arg("--inputs")
+            .arg(&inputs)
+            .arg("--output")
+            .arg(output)
+            .output()
+            .unwrap();
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{e}");
+        assert!(e.contains(&format!("is the input {name}")), "{e}");
+    }
+    assert_eq!(before(&inputs), in_bytes);
+    assert_eq!(before(&st), st_bytes);
+    // Nothing left behind.
+    assert_eq!(
+        ortrack_testing::dir_names(dir.path()),
+        [
+            "d.pth.tar",
+            "d.safetensors",
+            "hard.safetensors",
+            "in.safetensors",
+            "link.safetensors"
+        ]
+    );
+}

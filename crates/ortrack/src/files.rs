@@ -334,10 +334,72 @@ pub fn check_distinct_outputs(outputs: &[(&str, &Path)]) -> io::Result<()> {
     Ok(())
 }
 
+/// Error when the output `output` (named `output_name` in the message, e.g.
+/// `--output`) is the input `input` (`input_name`): the same file after following
+/// links, by device and inode where both exist (hard links included), else by
+/// path; writing it would replace the input it is made from. An output that is
+/// not a regular file (a device, a pipe, `-`) is never the input.
+pub fn check_output_is_not_input(
+    output_name: &str,
+    output: &Path,
+    input_name: &str,
+    input: &Path,
+) -> io::Result<()> {
+    if output == Path::new("-") {
+        return Ok(());
+    }
+    let same = match (std::fs::metadata(output), std::fs::metadata(input)) {
+        (Ok(o), Ok(i)) => {
+            use std::os::unix::fs::MetadataExt;
+            o.is_file() && (o.dev(), o.ino()) == (i.dev(), i.ino())
+        }
+        (Err(_), _) => identity(output) == identity(input),
+        (Ok(_), Err(_)) => false,
+    };
+    if same {
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!(
+                "{output_name} {} is the input {input_name} ({}): writing it would replace \
+                 the input; give the output another path",
+                output.display(),
+                input.display()
+            ),
+        ));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use std::os::unix::fs::PermissionsExt;
+
+    #[test]
+    fn an_output_that_is_its_input_is_refused() {
+        let d = tempfile::tempdir().unwrap();
+        let a = d.path().join("a.bin");
+        std::fs::write(&a, "x").unwrap();
+        let check = |o: &Path| check_output_is_not_input("OUTPUT", o, "INPUT", &a);
+        // The same path, spelt another way, a symlink to it, a hard link to it.
+        let link = d.path().join("link.bin");
+        std::os::unix::fs::symlink("a.bin", &link).unwrap();
+        let hard = d.path().join("hard.bin");
+        std::fs::hard_link(&a, &hard).unwrap();
+        for o in [a.clone(), d.path().join("./a.bin"), link, hard] {
+            let e = check(&o).unwrap_err();
+            assert_eq!(e.kind(), io::ErrorKind::InvalidInput);
+            assert!(e.to_string().contains("is the input INPUT"), "{e}");
+        }
+        // Another file, a file still to be made, a device.
+        let b = d.path().join("b.bin");
+        check(&b).unwrap();
+        std::fs::write(&b, "x").unwrap();
+        check(&b).unwrap();
+        check(Path::new("/dev/null")).unwrap();
+        check(Path::new("-")).unwrap();
+        assert_eq!(std::fs::read_to_string(&a).unwrap(), "x");
+    }
 
     #[test]
     fn create_dir_all_names_the_file_in_the_way() {

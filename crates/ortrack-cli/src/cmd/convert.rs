@@ -15,6 +15,9 @@ pub struct Args {
 
 /// Runs `ortrack convert`.
 pub fn run(args: Args) -> Result<()> {
+    // Before reading: a .pth.tar would become safetensors under its own name,
+    // a .safetensors lose its training metadata.
+    ortrack::files::check_output_is_not_input("OUTPUT", &args.output, "INPUT", &args.input)?;
     let w = Weights::load(&args.input)?;
     let cfg = w
         .config()

@@ -95,6 +95,12 @@ fn read_inputs(path: &std::path::Path, cfg: &ModelConfig) -> Result<[WeightTenso
 
 /// Runs `ortrack forward`.
 pub fn run(args: Args) -> Result<()> {
+    for (name, input) in [
+        ("--inputs", &args.inputs),
+        ("--checkpoint", &args.checkpoint),
+    ] {
+        ortrack::files::check_output_is_not_input("--output", &args.output, name, input)?;
+    }
     let weights = Weights::load(&args.checkpoint)
         .with_context(|| format!("loading checkpoint {}", args.checkpoint.display()))?;
     let cfg = weights.config()?;
