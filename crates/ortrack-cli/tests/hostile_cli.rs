@@ -694,3 +694,75 @@ fn track_refuses_absurd_thread_and_frame_counts_with_one_clear_line() {
     }
     assert!(ortrack_testing::dir_names(out.path()).is_empty());
 }
+
+#[test]
+fn train_and_distill_refuse_a_folder_holding_a_run_unless_resumed() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    let o = ortrack(&[
+        "synth".as_ref(),
+        "--preset".as_ref(),
+        "tiny".as_ref(),
+        "--layout".as_ref(),
+        "got10k".as_ref(),
+        "--out".as_ref(),
+        data.as_os_str(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let configs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+    let run = d.path().join("run");
+    let go = |cmd: &str, config: &str, extra: &[&str]| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_ortrack"));
+        c.arg(cmd)
+            .arg("--config")
+            .arg(configs.join(config))
+            .arg("--data")
+            .arg(format!("GOT10K={}", data.display()))
+            .arg("--output")
+            .arg(&run)
+            .args(["--no-progress", "--set", "TRAIN.NUM_WORKER=1"])
+            .args(extra);
+        c.output().unwrap()
+    };
+    let o = go("train", "smoke.yaml", &["--max-steps", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let before: Vec<(String, Vec<u8>)> = tree(&run)
+        .into_iter()
+        .map(|n| (n.clone(), std::fs::read(run.join(&n)).unwrap()))
+        .collect();
+    let teacher = run.join("checkpoints/step00000002.safetensors");
+    assert!(teacher.exists(), "{:?}", tree(&run));
+    // A second run (another architecture even) into the same folder, and a
+    // student distilled into it: refused before anything is written.
+    let teacher_arg = teacher.display().to_string();
+    for o in [
+        go(
+            "train",
+            "smoke.yaml",
+            &["--max-steps", "2", "--set", "MODEL.BACKBONE.EMBED_DIM=128"],
+        ),
+        go(
+            "distill",
+            "smoke_distill.yaml",
+            &["--teacher", &teacher_arg],
+        ),
+    ] {
+        let e = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{e}");
+        assert!(
+            e.contains(&format!("run folder {} already holds a run", run.display()))
+                && e.contains("metrics.jsonl")
+                && e.contains("give --resume to continue it, or another --output"),
+            "{e}"
+        );
+        let after: Vec<(String, Vec<u8>)> = tree(&run)
+            .into_iter()
+            .map(|n| (n.clone(), std::fs::read(run.join(&n)).unwrap()))
+            .collect();
+        assert!(after == before, "the earlier run is untouched");
+    }
+    // --resume continues it.
+    let o = go("train", "smoke.yaml", &["--resume", "--max-steps", "3"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("step 2)"), "{}", stderr(&o));
+}

@@ -274,6 +274,10 @@ fn validation_source(
 
 /// `ortrack train`: a teacher with ORR.
 pub fn train(cfg: &RunConfig, opts: &SessionOptions) -> Result<RunSummary, TrainError> {
+    // Before the data and the network are loaded (the trainer checks it again).
+    if !opts.run.resume {
+        trainer::check_fresh_run_folder(&opts.run.output)?;
+    }
     let model = model_config(cfg)?;
     let (varmap, net) = build_network(cfg, &model, &opts.device)?;
     let mut data = batch_source(cfg, &opts.data, false, &opts.device)?;
@@ -308,6 +312,9 @@ pub fn distill(
     teacher_path: &Path,
     student_init: StudentInit,
 ) -> Result<RunSummary, TrainError> {
+    if !opts.run.resume {
+        trainer::check_fresh_run_folder(&opts.run.output)?;
+    }
     let model = model_config(cfg)?;
     let tw =
         Weights::load(teacher_path).map_err(|e| TrainError::Setup(format!("--teacher: {e}")))?;

@@ -400,7 +400,67 @@ fn check_resumable(saved: &serde_json::Value, cfg: &RunConfig) -> Result<(), Tra
     Ok(())
 }
 
-/// Runs training (teacher when `distill` is `None`, student otherwise).
+/// The files of an earlier run in the run folder `output`, as the trainer writes
+/// them: `metrics.jsonl`, checkpoints (`checkpoints/*.safetensors`) and
+/// TensorBoard event files (`tensorboard/events.out.tfevents.*`). Relative to
+/// `output`, sorted.
+pub fn earlier_run_files(output: &Path) -> Vec<PathBuf> {
+    let mut found = Vec::new();
+    if output.join("metrics.jsonl").exists() {
+        found.push(PathBuf::from("metrics.jsonl"));
+    }
+    for (dir, wanted) in [
+        (
+            "checkpoints",
+            (|n: &str| n.ends_with(".safetensors")) as fn(&str) -> bool,
+        ),
+        ("tensorboard", |n: &str| {
+            n.starts_with("events.out.tfevents.")
+        }),
+    ] {
+        let Ok(entries) = std::fs::read_dir(output.join(dir)) else {
+            continue;
+        };
+        let mut names: Vec<String> = entries
+            .filter_map(|e| e.ok())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| wanted(n) && !n.contains(".ortrack-tmp."))
+            .collect();
+        names.sort();
+        found.extend(names.into_iter().map(|n| Path::new(dir).join(n)));
+    }
+    found
+}
+
+/// Refuses to start a new run (no `--resume`) in a folder that holds an earlier
+/// one: its metrics would be cut and its step checkpoints stay beside the new
+/// run's, where a later `--resume` would pick the newest of either run.
+pub fn check_fresh_run_folder(output: &Path) -> Result<(), TrainError> {
+    let found = earlier_run_files(output);
+    if found.is_empty() {
+        return Ok(());
+    }
+    let shown: Vec<String> = found
+        .iter()
+        .take(3)
+        .map(|p| p.display().to_string())
+        .collect();
+    Err(TrainError::Setup(format!(
+        "run folder {} already holds a run ({}{}): give --resume to continue it, or \
+         another --output to start a new run (or delete those files first)",
+        output.display(),
+        shown.join(", "),
+        if found.len() > 3 {
+            format!(" and {} more files", found.len() - 3)
+        } else {
+            String::new()
+        }
+    )))
+}
+
+/// Runs training (teacher when `distill` is `None`, student otherwise). Without
+/// `opts.resume`, the run folder must not hold an earlier run
+/// ([`check_fresh_run_folder`]).
 #[allow(clippy::too_many_arguments)]
 pub fn run(
     cfg: &RunConfig,
@@ -413,6 +473,9 @@ pub fn run(
     opts: &RunOptions,
 ) -> Result<RunSummary, TrainError> {
     let t = &cfg.train;
+    if !opts.resume {
+        check_fresh_run_folder(&opts.output)?;
+    }
     let ckpt_dir = opts.output.join("checkpoints");
     crate::files::create_dir_all(&ckpt_dir).map_err(|source| TrainError::Log {
         path: ckpt_dir.display().to_string(),
