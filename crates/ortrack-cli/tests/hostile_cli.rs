@@ -766,3 +766,45 @@ fn train_and_distill_refuse_a_folder_holding_a_run_unless_resumed() {
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("step 2)"), "{}", stderr(&o));
 }
+
+#[test]
+fn a_config_value_of_the_wrong_type_names_its_key_and_line() {
+    let d = tempfile::tempdir().unwrap();
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/smoke.yaml");
+    let text = std::fs::read_to_string(&config).unwrap();
+    let line = 1 + text
+        .lines()
+        .position(|l| l.contains("BATCH_SIZE:"))
+        .unwrap();
+    let bad = d.path().join("bad.yaml");
+    std::fs::write(&bad, text.replace("BATCH_SIZE: 8", "BATCH_SIZE: abc")).unwrap();
+    let train = |config: &Path, extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_ortrack"))
+            .arg("train")
+            .arg("--config")
+            .arg(config)
+            .args(["--data", "GOT10K=/nonexistent", "--output"])
+            .arg(d.path().join("run"))
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let o = train(&bad, &[]);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(
+        e.contains(&format!(
+            "config {}:{line}: TRAIN.BATCH_SIZE: invalid type: string \"abc\", expected usize",
+            bad.display()
+        )),
+        "{e}"
+    );
+    let o = train(&config, &["--set", "TRAIN.BATCH_SIZE=abc"]);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(
+        e.contains("TRAIN.BATCH_SIZE (from --set TRAIN.BATCH_SIZE=abc): invalid type"),
+        "{e}"
+    );
+    assert!(!d.path().join("run").exists());
+}

@@ -370,20 +370,70 @@ impl RunConfig {
         for o in overrides {
             apply_override(&mut tree, o)?;
         }
-        Self::from_tree(tree, origin)
+        let (key, message) = match Self::deserialize_tree(tree) {
+            Ok(cfg) => return cfg.validated(origin),
+            Err(e) => e,
+        };
+        // The override that set `key` (or a section above it), if one did.
+        let set_by = |key: &str| {
+            overrides.iter().rev().find(|o| {
+                o.split_once('=').is_some_and(|(k, _)| {
+                    let k = k.trim();
+                    key == k
+                        || key.starts_with(&format!("{k}."))
+                        || key.starts_with(&format!("{k}["))
+                })
+            })
+        };
+        // The file's own first error (in its order, with its line), unless an
+        // override replaced that value; else the merged tree's, naming the
+        // override that gave the value.
+        if let Some((k, m, line)) = yaml_error(text) {
+            if set_by(&k).is_none() {
+                return Err(ConfigError::Schema {
+                    path: line.map_or_else(|| origin.to_string(), |l| format!("{origin}:{l}")),
+                    message: if k.is_empty() { m } else { format!("{k}: {m}") },
+                });
+            }
+        }
+        let message = match set_by(&key) {
+            Some(o) => format!("{key} (from --set {o}): {message}"),
+            None if key.is_empty() => message,
+            None => format!("{key}: {message}"),
+        };
+        Err(ConfigError::Schema {
+            path: origin.to_string(),
+            message,
+        })
     }
 
     /// The configuration from a JSON tree of YAML keys (e.g. stored in a checkpoint).
     pub fn from_tree(tree: Value, origin: &str) -> Result<Self, ConfigError> {
-        let cfg: RunConfig = serde_json::from_value(tree).map_err(|e| ConfigError::Schema {
-            path: origin.to_string(),
-            message: e.to_string(),
-        })?;
-        cfg.validate().map_err(|message| ConfigError::Schema {
+        Self::deserialize_tree(tree)
+            .map_err(|(key, message)| ConfigError::Schema {
+                path: origin.to_string(),
+                message: if key.is_empty() {
+                    message
+                } else {
+                    format!("{key}: {message}")
+                },
+            })?
+            .validated(origin)
+    }
+
+    /// The tree deserialised; on error, the key path of the value that failed
+    /// (`TRAIN.BATCH_SIZE`, empty at the top) and serde's message.
+    fn deserialize_tree(tree: Value) -> Result<Self, (String, String)> {
+        serde_path_to_error::deserialize(tree)
+            .map_err(|e| (key_path(e.path()), e.inner().to_string()))
+    }
+
+    fn validated(self, origin: &str) -> Result<Self, ConfigError> {
+        self.validate().map_err(|message| ConfigError::Schema {
             path: origin.to_string(),
             message,
         })?;
-        Ok(cfg)
+        Ok(self)
     }
 
     /// The configuration as a JSON tree of YAML keys.
@@ -685,6 +735,47 @@ impl Range {
     }
 }
 
+/// A serde path as a config key path: `TRAIN.BATCH_SIZE`, `A.B[0]`; empty for
+/// the top level.
+fn key_path(path: &serde_path_to_error::Path) -> String {
+    let p = path.to_string();
+    if p == "." {
+        String::new()
+    } else {
+        p
+    }
+}
+
+/// Where deserialising `text` straight from YAML fails, if it does: the key path,
+/// serde's message and the line.
+fn yaml_error(text: &str) -> Option<(String, String, Option<usize>)> {
+    let de = serde_norway::Deserializer::from_str(text);
+    let e = serde_path_to_error::deserialize::<_, RunConfig>(de).err()?;
+    let key = key_path(e.path());
+    let location = e.inner().location();
+    // serde_norway's message carries the key path before it and the location
+    // after it; both are given apart here.
+    let text = e.inner().to_string();
+    let mut m = text.as_str();
+    if let Some(l) = &location {
+        m = m
+            .strip_suffix(&format!(" at line {} column {}", l.line(), l.column()))
+            .unwrap_or(m);
+    }
+    // The path serde_norway gives is the key's, or its section's (unknown keys).
+    let mut section = key.as_str();
+    let m = loop {
+        if let Some(rest) = m.strip_prefix(&format!("{section}: ")) {
+            break rest;
+        }
+        match section.rsplit_once('.') {
+            Some((up, _)) => section = up,
+            None => break m,
+        }
+    };
+    Some((key, m.to_string(), location.map(|l| l.line())))
+}
+
 /// YAML text as a JSON tree. YAML has `.nan` and `.inf`, JSON has neither (they would
 /// become `null` and fail later without a key), so a non-finite number is refused here,
 /// naming its key path.
@@ -778,6 +869,48 @@ mod tests {
         assert_eq!(r.train.lr, 1e-4);
         assert_eq!(r.train.lr_drop_epoch, 400);
         assert_eq!(r.data.train.datasets_name, vec!["LASOT", "GOT10K_vottrain"]);
+    }
+
+    #[test]
+    fn a_value_of_the_wrong_type_is_named_by_its_key_and_line_or_override() {
+        let text = "TRAIN:\n  LR: 0.001\n  BATCH_SIZE: abc\nDATA:\n  SEARCH:\n    SIZE: [1]\n";
+        let e = RunConfig::from_yaml(text, "x.yaml", &[]).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "config x.yaml:3: TRAIN.BATCH_SIZE: invalid type: string \"abc\", expected usize"
+        );
+        // Fixed by an override, the next bad key is named (without a line: the
+        // file alone fails before it).
+        let fix = ["TRAIN.BATCH_SIZE=8".to_string()];
+        let e = RunConfig::from_yaml(text, "x.yaml", &fix).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "config x.yaml: DATA.SEARCH.SIZE: invalid type: sequence, expected usize"
+        );
+        // A bad value from --set names the override, not a line of the file.
+        let set = ["TRAIN.BATCH_SIZE=abc".to_string()];
+        let e = RunConfig::from_yaml("TRAIN:\n  LR: 0.001\n", "x.yaml", &set).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "config x.yaml: TRAIN.BATCH_SIZE (from --set TRAIN.BATCH_SIZE=abc): invalid type: \
+             string \"abc\", expected usize"
+        );
+        // A whole section replaced by a scalar.
+        let set = ["TRAIN=5".to_string()];
+        let e = RunConfig::from_yaml("", "x.yaml", &set).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("TRAIN (from --set TRAIN=5): invalid type"),
+            "{e}"
+        );
+        // An unknown key is named with its section and line.
+        let e = RunConfig::from_yaml("TRAIN:\n  LR: 0.001\n  BATCHSIZE: 8\n", "x.yaml", &[])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("config x.yaml:3: TRAIN.BATCHSIZE: unknown field `BATCHSIZE`"),
+            "{e}"
+        );
     }
 
     #[test]
