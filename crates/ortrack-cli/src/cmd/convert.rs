@@ -15,6 +15,12 @@ pub struct Args {
 
 /// Runs `ortrack convert`.
 pub fn run(args: Args) -> Result<()> {
+    // Before reading: a .pth.tar would become safetensors under its own name,
+    // a .safetensors lose its training metadata.
+    ortrack::files::check_outputs_spare_inputs(
+        &[("OUTPUT", &args.output)],
+        &[("INPUT", &args.input)],
+    )?;
     let w = Weights::load(&args.input)?;
     let cfg = w
         .config()

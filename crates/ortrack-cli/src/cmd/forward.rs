@@ -95,6 +95,13 @@ fn read_inputs(path: &std::path::Path, cfg: &ModelConfig) -> Result<[WeightTenso
 
 /// Runs `ortrack forward`.
 pub fn run(args: Args) -> Result<()> {
+    ortrack::files::check_outputs_spare_inputs(
+        &[("--output", &args.output)],
+        &[
+            ("--inputs", &args.inputs),
+            ("--checkpoint", &args.checkpoint),
+        ],
+    )?;
     let weights = Weights::load(&args.checkpoint)
         .with_context(|| format!("loading checkpoint {}", args.checkpoint.display()))?;
     let cfg = weights.config()?;
