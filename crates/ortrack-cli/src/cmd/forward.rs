@@ -51,7 +51,7 @@ fn to_weight(t: &Tensor) -> Result<WeightTensor> {
 /// The inputs of `path`, checked against the architecture: `(template, search)`
 /// as `(shape, values)`.
 fn read_inputs(path: &std::path::Path, cfg: &ModelConfig) -> Result<[WeightTensor; 2]> {
-    let inputs = Weights::load(path)?;
+    let inputs = Weights::load_tensors(path)?;
     let read = |name: &str, side: usize| -> Result<WeightTensor> {
         let t = input(&inputs, name)?;
         match t.shape[..] {

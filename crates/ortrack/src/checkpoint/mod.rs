@@ -146,7 +146,9 @@ impl Weights {
     /// Loads a checkpoint: a PyTorch zip pickle (`.pth.tar` / `.pth`: `{'net': sd}`,
     /// `{'model': sd}` or a bare state dict), a safetensors file, or a ViT `.npz` in
     /// the AugReg / big_vision layout (read under timm's names, see [`npz`]). The format is
-    /// recognised from the content, not the file name.
+    /// recognised from the content, not the file name. A NaN or infinite weight and a
+    /// negative BatchNorm running variance are refused ([`Weights::load_tensors`] reads
+    /// data tensors without that check).
     pub fn load(path: impl AsRef<Path>) -> Result<Weights, WeightsError> {
         let path = path.as_ref();
         let bytes = std::fs::read(path).map_err(|source| WeightsError::Io {
@@ -160,6 +162,26 @@ impl Weights {
     /// model embedded with `include_bytes!`); `path` names it in error messages.
     pub fn from_bytes(path: impl AsRef<Path>, bytes: &[u8]) -> Result<Weights, WeightsError> {
         let path = path.as_ref();
+        let w = Self::tensors_from_bytes(path, bytes)?;
+        w.check_values(path)?;
+        tracing::debug!("loaded {} tensors from {}", w.tensors.len(), path.display());
+        Ok(w)
+    }
+
+    /// Reads a file of named float tensors in the formats of [`Weights::load`]
+    /// without the checks only network weights need (finite values, variances):
+    /// for data such as `ortrack forward`'s inputs, which make their own.
+    pub fn load_tensors(path: impl AsRef<Path>) -> Result<Weights, WeightsError> {
+        let path = path.as_ref();
+        let bytes = std::fs::read(path).map_err(|source| WeightsError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::tensors_from_bytes(path, &bytes)
+    }
+
+    /// The tensors of `bytes` in any supported format, unchecked.
+    fn tensors_from_bytes(path: &Path, bytes: &[u8]) -> Result<Weights, WeightsError> {
         let w = if bytes.starts_with(b"PK\x03\x04") {
             if zip_is_npz(bytes) {
                 npz::load_npz(path, bytes)?
@@ -179,8 +201,6 @@ impl Weights {
                 "neither a PyTorch zip checkpoint nor a safetensors file",
             ));
         };
-        w.check_values(path)?;
-        tracing::debug!("loaded {} tensors from {}", w.tensors.len(), path.display());
         Ok(w)
     }
 
