@@ -62,15 +62,29 @@ pub(crate) fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> BoxFileError
     }
 }
 
-fn split_numbers(line: &str) -> impl Iterator<Item = &str> {
-    line.split(|c: char| c == ',' || c == '\t' || c == ';' || c.is_whitespace())
-        .filter(|s| !s.is_empty())
+/// The fields of one row: separated by commas, semicolons, tabs or spaces,
+/// each run of blanks counting as one separator. An empty field between two
+/// commas or semicolons (`10,,10,20,20`) is an error naming `path:line`:
+/// dropping it would shift every later column by one. One comma or semicolon
+/// at the end of the row is allowed.
+fn split_numbers<'a>(row: &'a str, path: &Path, line: usize) -> Result<Vec<&'a str>, BoxFileError> {
+    let row = row.trim();
+    let row = row.strip_suffix([',', ';']).unwrap_or(row);
+    let mut fields = Vec::new();
+    for piece in row.split([',', ';']) {
+        let before = fields.len();
+        fields.extend(piece.split_whitespace());
+        if fields.len() == before && !row.is_empty() {
+            return Err(BoxFileError::Invalid {
+                path: path.to_path_buf(),
+                line,
+                why: "an empty field (two separators in a row)".to_string(),
+            });
+        }
+    }
+    Ok(fields)
 }
 
-/// The non-blank lines of a row file with their 1-based line numbers.
-///
-/// A row file has one row per frame, so a blank line would shift every later
-/// row by one frame: blank lines are refused except at the end of the file.
 /// The lines of `text`, each of `\n`, `\r\n` and a lone `\r` (the old Mac
 /// convention, which some annotation tools still write) ending one: a file
 /// of CR-only line endings is as many rows as it has lines, not one.
@@ -92,6 +106,10 @@ fn lines(text: &str) -> impl Iterator<Item = &str> {
     })
 }
 
+/// The non-blank lines of a row file with their 1-based line numbers.
+///
+/// A row file has one row per frame, so a blank line would shift every later
+/// row by one frame: blank lines are refused except at the end of the file.
 fn rows<'a>(text: &'a str, path: &Path, hint: &str) -> Result<Vec<(usize, &'a str)>, BoxFileError> {
     let lines: Vec<&str> = lines(text).map(str::trim).collect();
     let end = lines
@@ -117,7 +135,7 @@ fn parse_value(s: &str, path: &Path, line: usize, what: &str) -> Result<f64, Box
     let v: f64 = s.parse().map_err(|_| BoxFileError::Invalid {
         path: path.to_path_buf(),
         line,
-        why: format!("'{s}' is not a number"),
+        why: format!("'{}' is not a number", s.escape_debug()),
     })?;
     if v.is_infinite() || v.abs() > MAX_COORDINATE {
         return Err(BoxFileError::Invalid {
@@ -165,7 +183,7 @@ pub fn parse_boxes_with(
     let mut out = Vec::with_capacity(rows.len());
     let mut first_count = None;
     for (line, row) in rows {
-        let fields: Vec<&str> = split_numbers(row).collect();
+        let fields = split_numbers(row, path, line)?;
         let expected = match (columns, first_count) {
             (BoxColumns::Exact, _) => 4,
             (BoxColumns::AtLeast, Some(n)) => n,
@@ -248,7 +266,7 @@ pub fn parse_numbers(text: &str, path: &Path) -> Result<Vec<f64>, BoxFileError> 
     let rows = rows(text, path, "every frame needs its number")?;
     let mut out = Vec::with_capacity(rows.len());
     for (line, row) in rows {
-        let fields: Vec<&str> = split_numbers(row).collect();
+        let fields = split_numbers(row, path, line)?;
         if fields.len() != 1 {
             return Err(BoxFileError::Parse {
                 path: path.to_path_buf(),
@@ -285,7 +303,7 @@ pub fn read_flags(path: &Path) -> Result<Vec<i64>, BoxFileError> {
     let text = std::fs::read_to_string(path).map_err(io_err(path))?;
     let mut out = Vec::new();
     for (i, line) in lines(&text).enumerate() {
-        for v in split_numbers(line.trim()) {
+        for v in split_numbers(line, path, i + 1)? {
             let n = v
                 .parse::<f64>()
                 .ok()
@@ -405,5 +423,28 @@ mod tests {
                 .contains("needs an x,y,w,h box on every frame"),
             "{res}"
         );
+    }
+
+    #[test]
+    fn an_empty_field_is_refused_not_collapsed() {
+        let p = Path::new("gt.txt");
+        let e = parse_boxes("1,2,3,4\n10,,10,20,20\n", p)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("gt.txt:2") && e.contains("empty field"), "{e}");
+        let e = parse_numbers("0.5\n;\n", p).unwrap_err().to_string();
+        assert!(e.contains("gt.txt:2"), "{e}");
+        // Spaces around commas, one trailing separator, tabs and spaces alone: fine.
+        for text in [
+            "1, 2, 3, 4\n",
+            "1,2,3,4,\n",
+            "1\t2\t3\t4\n",
+            " 1  2 3\t4\n",
+            "1;2;3;4\n",
+        ] {
+            let b = parse_boxes(text, p).unwrap();
+            assert_eq!(b.len(), 1, "{text:?}");
+            assert_eq!(b[0], [1.0, 2.0, 3.0, 4.0], "{text:?}");
+        }
     }
 }
