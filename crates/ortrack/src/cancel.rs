@@ -71,3 +71,59 @@ pub fn check() -> Result<(), Interrupted> {
 pub fn request(signal: i32) {
     SIGNAL.store(signal as usize, Ordering::SeqCst);
 }
+
+/// A stop request for one call, beside the process-wide signal flag: an
+/// embedding front end (the Python package) that catches `SIGINT` itself asks
+/// one piece of work to stop without setting the sticky process-wide flag,
+/// which would stop every later call too. A loop polls [`StopFlag::check`]
+/// where it would poll [`check`].
+#[derive(Debug, Default)]
+pub struct StopFlag {
+    stop: AtomicBool,
+}
+
+impl StopFlag {
+    /// A flag with no stop requested.
+    pub fn new() -> StopFlag {
+        StopFlag::default()
+    }
+
+    /// Asks the work polling this flag to stop, as `SIGINT` would.
+    pub fn request(&self) {
+        self.stop.store(true, Ordering::SeqCst);
+    }
+
+    /// Whether [`StopFlag::request`] was called.
+    pub fn is_requested(&self) -> bool {
+        self.stop.load(Ordering::SeqCst)
+    }
+
+    /// `Err(Interrupted)` once a signal was received (the process-wide flag)
+    /// or a stop was requested on this flag (reported as `SIGINT`, the signal
+    /// an interactive stop stands for).
+    pub fn check(&self) -> Result<(), Interrupted> {
+        check()?;
+        if self.is_requested() {
+            return Err(Interrupted { signal: 2 });
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stop_flag_stops_its_own_work_only() {
+        let (a, b) = (StopFlag::new(), StopFlag::new());
+        assert_eq!(a.check(), Ok(()));
+        a.request();
+        assert!(a.is_requested());
+        assert_eq!(a.check(), Err(Interrupted { signal: 2 }));
+        assert_eq!(a.check().unwrap_err().exit_code(), 130);
+        // Neither the other flag nor the process-wide one is touched.
+        assert_eq!(b.check(), Ok(()));
+        assert_eq!(requested(), None);
+    }
+}

@@ -93,7 +93,7 @@ pub fn run(a: Args) -> Result<()> {
     }
     cfg.validate()?;
     if a.force {
-        synth::clear_output_dir(&a.out)?;
+        synth::clear_output_dir(&cfg, &a.out)?;
     }
     let total = (cfg.sequences * cfg.frames) as u64;
     let bar = indicatif::ProgressBar::new(total).with_style(
@@ -104,7 +104,9 @@ pub fn run(a: Args) -> Result<()> {
         .progress_chars("=> "),
     );
     let start = std::time::Instant::now();
-    let summary = synth::generate_with_progress(&cfg, &a.out, &|n| bar.inc(n))
+    // The process-wide flag the signal handlers set is all that stops the CLI.
+    let stop = ortrack::cancel::StopFlag::new();
+    let summary = synth::generate_with_progress(&cfg, &a.out, &|n| bar.inc(n), &stop)
         .with_context(|| format!("generating into {}", a.out.display()))?;
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();

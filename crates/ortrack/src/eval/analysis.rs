@@ -26,17 +26,22 @@ pub struct TrackerResults {
 impl TrackerResults {
     /// Parses `DIR` or `DIR=NAME` (the CLI's `--results` syntax).
     pub fn parse(spec: &str) -> TrackerResults {
-        let (dir, name) = match spec.rsplit_once('=') {
-            Some((d, n)) if !n.is_empty() && !d.is_empty() => (PathBuf::from(d), n.to_string()),
-            _ => (PathBuf::from(spec), String::new()),
-        };
-        let name = if name.is_empty() {
-            dir.file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_else(|| dir.display().to_string())
-        } else {
-            name
-        };
+        match spec.rsplit_once('=') {
+            Some((d, n)) if !n.is_empty() && !d.is_empty() => TrackerResults {
+                name: n.to_string(),
+                dir: PathBuf::from(d),
+            },
+            _ => TrackerResults::from_dir(PathBuf::from(spec)),
+        }
+    }
+
+    /// The results in folder `dir`, named after the folder (its whole path
+    /// where it has no final name), never split at a `=`.
+    pub fn from_dir(dir: PathBuf) -> TrackerResults {
+        let name = dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| dir.display().to_string());
         TrackerResults { name, dir }
     }
 
@@ -339,6 +344,12 @@ mod tests {
         assert_eq!(
             (t.name.as_str(), t.dir.as_path()),
             ("ORTrack-DeiT", Path::new("/a/b/x"))
+        );
+        // A folder given as such is never split at its `=`.
+        let t = TrackerResults::from_dir(PathBuf::from("/a/b/run=1"));
+        assert_eq!(
+            (t.name.as_str(), t.dir.as_path()),
+            ("run=1", Path::new("/a/b/run=1"))
         );
     }
 

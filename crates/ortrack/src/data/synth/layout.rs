@@ -12,6 +12,7 @@ use super::{
     AttributeTracker, Attributes, Layout, OcclusionLevel, SequenceRenderer, SynthAssets,
     SynthConfig, SynthError,
 };
+use crate::cancel::StopFlag;
 
 /// What was generated for one sequence.
 #[derive(Clone, Debug, Serialize)]
@@ -117,21 +118,68 @@ fn occlusion_line(v: &Visibility) -> String {
     )
 }
 
-/// Refuses an `out` folder that exists and holds anything: frames of an earlier
-/// run left beside the new ones would corrupt the benchmark.
+/// Refuses an empty `out` path (the current directory, which `read_dir`
+/// cannot open under that name), and an `out` folder that exists and holds
+/// anything: frames of an earlier run left beside the new ones would corrupt the
+/// benchmark.
 fn require_empty(out: &Path) -> Result<(), SynthError> {
+    require_out_path(out)?;
     match std::fs::read_dir(out) {
         Ok(mut entries) => match entries.next() {
             Some(_) => Err(SynthError::NotEmpty(out.into())),
             None => Ok(()),
         },
-        Err(_) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(source) => Err(SynthError::Io {
+            action: "cannot read directory",
+            path: out.into(),
+            source,
+        }),
     }
 }
 
+/// Refuses an empty output path.
+fn require_out_path(out: &Path) -> Result<(), SynthError> {
+    if out.as_os_str().is_empty() {
+        return Err(SynthError::EmptyOutPath);
+    }
+    Ok(())
+}
+
+/// Refuses to clear `out` when `config`'s backgrounds or targets folder lies
+/// inside it (clearing would delete the images the run is about to read).
+/// Paths are compared canonicalized; a folder that does not exist holds nothing
+/// to lose.
+fn require_inputs_outside(config: &SynthConfig, out: &Path) -> Result<(), SynthError> {
+    let Ok(out_canon) = std::fs::canonicalize(out) else {
+        return Ok(());
+    };
+    for (what, dir) in [
+        ("backgrounds", &config.backgrounds),
+        ("targets", &config.targets),
+    ] {
+        let Some(dir) = dir else { continue };
+        let Ok(canon) = std::fs::canonicalize(dir) else {
+            continue;
+        };
+        if canon.starts_with(&out_canon) {
+            return Err(SynthError::InputInsideOutput {
+                what,
+                input: dir.clone(),
+                out: out.into(),
+            });
+        }
+    }
+    Ok(())
+}
+
 /// Removes everything inside `out` (the folder itself stays), for
-/// `ortrack synth --force`. A missing folder is fine.
-pub fn clear_output_dir(out: &Path) -> Result<(), SynthError> {
+/// `ortrack synth --force`. A missing folder is fine; an empty path, and an
+/// `out` holding `config`'s backgrounds or targets folder, are refused before
+/// anything is removed.
+pub fn clear_output_dir(config: &SynthConfig, out: &Path) -> Result<(), SynthError> {
+    require_out_path(out)?;
+    require_inputs_outside(config, out)?;
     let Ok(entries) = std::fs::read_dir(out) else {
         return Ok(());
     };
@@ -160,16 +208,19 @@ pub fn clear_output_dir(out: &Path) -> Result<(), SynthError> {
 /// Generates `config` under `out` (see [`Layout`]) and returns what was written.
 /// `out` must be empty or absent ([`clear_output_dir`] empties it).
 pub fn generate(config: &SynthConfig, out: &Path) -> Result<SynthSummary, SynthError> {
-    generate_with_progress(config, out, &|_| {})
+    generate_with_progress(config, out, &|_| {}, &StopFlag::new())
 }
 
 /// [`generate`], calling `progress(1)` after each frame is written (from worker
 /// threads; sequences are generated in parallel, each from its own stream, so
-/// the files do not depend on the thread count).
+/// the files do not depend on the thread count). Before each frame it polls
+/// `stop` ([`StopFlag::check`]: a signal, or [`StopFlag::request`]) and returns
+/// [`SynthError::Interrupted`] once it is set; the frames written stay whole.
 pub fn generate_with_progress(
     config: &SynthConfig,
     out: &Path,
     progress: &(dyn Fn(u64) + Sync),
+    stop: &StopFlag,
 ) -> Result<SynthSummary, SynthError> {
     config.validate()?;
     require_empty(out)?;
@@ -177,7 +228,7 @@ pub fn generate_with_progress(
     mkdir(out)?;
     let sequences: Vec<SequenceSummary> = (0..config.sequences)
         .into_par_iter()
-        .map(|i| write_sequence(config, &assets, i, out, progress))
+        .map(|i| write_sequence(config, &assets, i, out, progress, stop))
         .collect::<Result<_, _>>()?;
     match config.layout {
         Layout::Uav123 => {
@@ -219,6 +270,7 @@ fn write_sequence(
     index: usize,
     out: &Path,
     progress: &(dyn Fn(u64) + Sync),
+    stop: &StopFlag,
 ) -> Result<SequenceSummary, SynthError> {
     let r = SequenceRenderer::new(config, assets, index)?;
     let name = r.name().to_string();
@@ -237,9 +289,10 @@ fn write_sequence(
         (String::new(), String::new(), String::new(), String::new());
     let (mut absent, mut partial, mut frames) = (0, 0, 0);
     for f in r {
-        // On SIGINT / SIGTERM: stop before the next frame (the frames written
-        // stay whole; the folder is then partial, and a rerun needs --force).
-        crate::cancel::check()?;
+        // On SIGINT / SIGTERM or a stop request: stop before the next frame
+        // (the frames written stay whole; the folder is then partial, and a
+        // rerun needs --force).
+        stop.check()?;
         att.observe(&f);
         let jpg =
             encode_jpeg(&f.image, config.jpeg_quality).map_err(|source| SynthError::Encode {
@@ -348,5 +401,93 @@ mod tests {
     fn occlusion_line_splits_hidden_and_outside() {
         assert_eq!(occlusion_line(&vis(200, 100, 50)), "0.2500,0.5000");
         assert_eq!(occlusion_line(&vis(0, 0, 0)), "0.0000,1.0000");
+    }
+
+    fn tiny(frames: usize) -> SynthConfig {
+        SynthConfig {
+            sequences: 1,
+            frames,
+            ..SynthConfig::preset(super::super::Preset::Tiny)
+        }
+    }
+
+    #[test]
+    fn an_empty_output_path_is_refused() {
+        let cfg = tiny(2);
+        assert!(matches!(
+            generate(&cfg, Path::new("")),
+            Err(SynthError::EmptyOutPath)
+        ));
+        assert!(matches!(
+            clear_output_dir(&cfg, Path::new("")),
+            Err(SynthError::EmptyOutPath)
+        ));
+        let msg = SynthError::EmptyOutPath.to_string();
+        assert!(msg.contains("output folder path is empty"), "{msg}");
+    }
+
+    #[test]
+    fn clearing_refuses_input_folders_inside_the_output() {
+        let d = tempfile::tempdir().unwrap();
+        let out = d.path().join("out");
+        let bg = out.join("bg");
+        std::fs::create_dir_all(&bg).unwrap();
+        image::RgbImage::new(8, 8).save(bg.join("a.png")).unwrap();
+        for (backgrounds, targets, what) in [
+            (Some(bg.clone()), None, "backgrounds"),
+            (None, Some(bg.clone()), "targets"),
+            // Spelled another way: still the same folder.
+            (Some(out.join(".").join("bg")), None, "backgrounds"),
+        ] {
+            let cfg = SynthConfig {
+                backgrounds,
+                targets,
+                ..tiny(2)
+            };
+            match clear_output_dir(&cfg, &out) {
+                Err(e @ SynthError::InputInsideOutput { .. }) => {
+                    let msg = e.to_string();
+                    assert!(msg.contains(what) && msg.contains("inside"), "{msg}");
+                }
+                other => panic!("expected InputInsideOutput, got {other:?}"),
+            }
+            assert!(bg.join("a.png").is_file(), "nothing removed");
+        }
+        // A folder outside the output is fine, and the output is cleared.
+        let cfg = SynthConfig {
+            backgrounds: Some(d.path().into()),
+            ..tiny(2)
+        };
+        clear_output_dir(&cfg, &out).unwrap();
+        assert_eq!(std::fs::read_dir(&out).unwrap().count(), 0);
+    }
+
+    #[test]
+    fn a_stop_request_ends_the_generation_with_whole_frames() {
+        let d = tempfile::tempdir().unwrap();
+        let stop = StopFlag::new();
+        let written = std::sync::atomic::AtomicU64::new(0);
+        let progress = |n: u64| {
+            if written.fetch_add(n, std::sync::atomic::Ordering::SeqCst) + n == 3 {
+                stop.request();
+            }
+        };
+        let e = generate_with_progress(&tiny(50), d.path(), &progress, &stop).unwrap_err();
+        assert!(
+            matches!(e, SynthError::Interrupted(i) if i.signal == 2),
+            "{e:?}"
+        );
+        let frames = d.path().join("data_seq").join("UAV123").join("synth_0001");
+        let jpgs: Vec<_> = std::fs::read_dir(&frames)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        assert_eq!(jpgs.len(), 3, "{jpgs:?}");
+        for p in jpgs {
+            assert!(image::open(&p).is_ok(), "{} is whole", p.display());
+        }
+        // The process-wide flag is untouched: the next call runs.
+        let d2 = tempfile::tempdir().unwrap();
+        generate(&tiny(2), d2.path()).unwrap();
     }
 }

@@ -78,6 +78,22 @@ pub enum SynthError {
     /// The output folder already holds files (stale frames would mix with the new ones).
     #[error("{0} is not empty: choose an empty folder, or pass --force to clear it first")]
     NotEmpty(PathBuf),
+    /// The output folder path is empty.
+    #[error("the output folder path is empty: give the folder to write the benchmark into")]
+    EmptyOutPath,
+    /// Clearing the output folder would delete an input folder inside it.
+    #[error(
+        "the {what} folder {input} lies inside the output folder {out}, which clearing \
+         would delete: move it out of the output folder first"
+    )]
+    InputInsideOutput {
+        /// `"backgrounds"` or `"targets"`.
+        what: &'static str,
+        /// The input folder, as given.
+        input: PathBuf,
+        /// The output folder.
+        out: PathBuf,
+    },
     /// A signal stopped the generation.
     #[error(transparent)]
     Interrupted(#[from] crate::cancel::Interrupted),
@@ -253,6 +269,11 @@ impl Default for SynthConfig {
 }
 
 impl SynthConfig {
+    /// The most sequences [`SynthConfig::validate`] accepts.
+    pub const MAX_SEQUENCES: usize = 100_000;
+    /// The most frames per sequence [`SynthConfig::validate`] accepts.
+    pub const MAX_FRAMES: usize = 100_000;
+
     /// The configuration of a preset.
     pub fn preset(p: Preset) -> SynthConfig {
         match p {
@@ -279,14 +300,19 @@ impl SynthConfig {
     /// Checks every value's range.
     pub fn validate(&self) -> Result<(), SynthError> {
         let bad = |m: String| Err(SynthError::Config(m));
-        if self.sequences == 0 || self.sequences > 100_000 {
+        if self.sequences == 0 || self.sequences > Self::MAX_SEQUENCES {
             return bad(format!(
-                "sequences must be 1..=100000, got {}",
+                "sequences must be 1..={}, got {}",
+                Self::MAX_SEQUENCES,
                 self.sequences
             ));
         }
-        if self.frames == 0 || self.frames > 100_000 {
-            return bad(format!("frames must be 1..=100000, got {}", self.frames));
+        if self.frames == 0 || self.frames > Self::MAX_FRAMES {
+            return bad(format!(
+                "frames must be 1..={}, got {}",
+                Self::MAX_FRAMES,
+                self.frames
+            ));
         }
         if !(64..=4096).contains(&self.width) || !(64..=4096).contains(&self.height) {
             return bad(format!(
