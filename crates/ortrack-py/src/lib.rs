@@ -19,9 +19,12 @@ use std::sync::{Mutex, MutexGuard, TryLockError};
 
 use numpy::ndarray::{ArrayView3, Axis};
 use numpy::{PyArray3, PyArrayDescrMethods, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
-use pyo3::exceptions::{PyFileNotFoundError, PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::exceptions::{
+    PyFileNotFoundError, PyKeyboardInterrupt, PyMemoryError, PyOverflowError, PyRuntimeError,
+    PyTypeError, PyValueError,
+};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList, PyString, PyTuple};
+use pyo3::types::{PyBool, PyByteArray, PyBytes, PyDict, PyList, PyString, PyTuple};
 
 use ortrack::backend::EngineKind;
 use ortrack::data::Frame;
@@ -47,25 +50,63 @@ fn tracker_err(e: TrackerError) -> PyErr {
 }
 
 /// A `[x, y, w, h]` box from any sequence of four real numbers, refusing
-/// non-finite values and empty sizes with a message naming `what`.
+/// text and byte strings (whose items are characters or byte values, not
+/// coordinates), bools, non-numbers, non-finite values and empty sizes with a
+/// message naming `what` (and the element at fault).
 fn extract_box(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<[f64; 4]> {
-    if obj.is_instance_of::<PyString>() {
+    let py = obj.py();
+    if obj.is_instance_of::<PyString>()
+        || obj.is_instance_of::<PyBytes>()
+        || obj.is_instance_of::<PyByteArray>()
+    {
         return Err(PyTypeError::new_err(format!(
-            "{what} must be 4 numbers [x, y, w, h], got a str"
+            "{what} must be 4 numbers [x, y, w, h], got a {}",
+            type_name(obj)
         )));
     }
-    let v: Vec<f64> = obj.extract().map_err(|_| {
-        PyTypeError::new_err(format!(
+    // SAFETY: `obj` is a live object (the GIL is held); PySequence_Check only
+    // reads its type. It is the check PyO3's own `Vec` extraction makes: lists,
+    // tuples and numpy arrays pass, dicts and sets do not.
+    let is_sequence = unsafe { pyo3::ffi::PySequence_Check(obj.as_ptr()) } != 0;
+    if !is_sequence {
+        return Err(PyTypeError::new_err(format!(
             "{what} must be a sequence of 4 numbers [x, y, w, h], got {}",
             type_name(obj)
-        ))
-    })?;
-    let b: [f64; 4] = v.try_into().map_err(|v: Vec<f64>| {
-        value_err(format!(
-            "{what} must have 4 values [x, y, w, h], got {}",
-            v.len()
-        ))
-    })?;
+        )));
+    }
+    let n = obj.len()?;
+    if n != 4 {
+        return Err(value_err(format!(
+            "{what} must have 4 values [x, y, w, h], got {n}"
+        )));
+    }
+    let numpy_bool = py.import("numpy")?.getattr("bool_")?;
+    let mut b = [0.0f64; 4];
+    for (i, v) in b.iter_mut().enumerate() {
+        let e = obj.get_item(i)?;
+        if e.is_instance_of::<PyBool>() || e.is_instance(&numpy_bool)? {
+            return Err(PyTypeError::new_err(format!(
+                "{what}[{i}] is a bool ({e}), not a number; {what} must be 4 numbers \
+                 [x, y, w, h]"
+            )));
+        }
+        *v = e.extract::<f64>().map_err(|err| {
+            if err.is_instance_of::<PyOverflowError>(py) {
+                value_err(format!(
+                    "{what}[{i}] ({}) is too large for a float: {}",
+                    type_name(&e),
+                    err.value(py)
+                ))
+            } else {
+                PyTypeError::new_err(format!(
+                    "{what}[{i}] must be a number, got {} {}; {what} must be 4 numbers \
+                     [x, y, w, h]",
+                    type_name(&e),
+                    e.repr().map_or_else(|_| "?".into(), |r| r.to_string())
+                ))
+            }
+        })?;
+    }
     if !b.iter().all(|x| x.is_finite()) {
         return Err(value_err(format!(
             "{what} {b:?} has a NaN or infinite value"
@@ -87,6 +128,27 @@ fn type_name(obj: &Bound<'_, PyAny>) -> String {
         .unwrap_or_else(|_| "?".into())
 }
 
+/// How to convert a frame of numpy dtype kind `kind` (`b'f'`, `b'u'`, ...) and
+/// `itemsize` bytes to `uint8`, for the dtype error.
+fn dtype_hint(kind: u8, itemsize: usize) -> String {
+    match kind {
+        b'f' => {
+            "for values in [0, 1], convert with (frame * 255).round().astype(numpy.uint8)".into()
+        }
+        b'u' if itemsize > 1 => format!(
+            "for the full {}-bit range, keep the high byte: (frame >> {}).astype(numpy.uint8)",
+            8 * itemsize,
+            8 * itemsize - 8
+        ),
+        b'i' | b'u' => {
+            "for values in 0..=255, convert with numpy.clip(frame, 0, 255).astype(numpy.uint8)"
+                .into()
+        }
+        b'b' => "for a mask, convert with (frame * 255).astype(numpy.uint8)".into(),
+        _ => "convert it to uint8 RGB first".into(),
+    }
+}
+
 /// Checks that `obj` is a `uint8` array of shape `(H, W, 3)` and returns it as
 /// such; every other input gets a `TypeError` (not an array, another dtype) or a
 /// `ValueError` (another shape) that says what was expected.
@@ -99,11 +161,11 @@ fn frame_array<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray3<u8>
         ))
     })?;
     let py = obj.py();
-    if !arr.dtype().is_equiv_to(&numpy::dtype::<u8>(py)) {
+    let dtype = arr.dtype();
+    if !dtype.is_equiv_to(&numpy::dtype::<u8>(py)) {
         return Err(PyTypeError::new_err(format!(
-            "frame must have dtype uint8, got {} (scale and convert, e.g. \
-             (frame * 255).astype(numpy.uint8))",
-            arr.dtype()
+            "frame must have dtype uint8, got {dtype} ({})",
+            dtype_hint(dtype.kind(), dtype.itemsize())
         )));
     }
     let shape = arr.shape();
@@ -140,11 +202,27 @@ fn packed_row_stride(view: &ArrayView3<'_, u8>) -> Option<usize> {
 }
 
 /// Packs `view` into `buf` as RGB rows (`bgr`: swapping the first and third
-/// channel).
-fn pack_rgb(view: &ArrayView3<'_, u8>, bgr: bool, buf: &mut Vec<u8>) {
+/// channel). A buffer that cannot be allocated (a huge frame, e.g. a broadcast
+/// view that takes no memory itself) is a `MemoryError` naming the frame's size
+/// and the bytes needed; `buf` is then left empty.
+fn pack_rgb(view: &ArrayView3<'_, u8>, bgr: bool, buf: &mut Vec<u8>) -> PyResult<()> {
     let (h, w) = (view.shape()[0], view.shape()[1]);
+    let too_big = |bytes: String| {
+        PyMemoryError::new_err(format!(
+            "frame of {w}x{h} pixels cannot be read in place, and packing it into an RGB \
+             buffer needs {bytes} bytes, which cannot be allocated"
+        ))
+    };
+    let len = w
+        .checked_mul(h)
+        .and_then(|n| n.checked_mul(3))
+        .ok_or_else(|| too_big(format!("3 * {w} * {h} = {}", 3 * w as u128 * h as u128)))?;
     buf.clear();
-    buf.resize(3 * w * h, 0);
+    buf.try_reserve_exact(len).map_err(|_| {
+        *buf = Vec::new();
+        too_big(len.to_string())
+    })?;
+    buf.resize(len, 0);
     for (row, dst) in view.axis_iter(Axis(0)).zip(buf.chunks_exact_mut(3 * w)) {
         match row.as_slice() {
             Some(src) if bgr => {
@@ -163,6 +241,7 @@ fn pack_rgb(view: &ArrayView3<'_, u8>, bgr: bool, buf: &mut Vec<u8>) {
             }
         }
     }
+    Ok(())
 }
 
 /// Locks `m` from a thread holding the GIL. A thread that holds one of these locks
@@ -269,7 +348,7 @@ impl PyTracker {
                 py.detach(|| rest(tracker)).map_err(tracker_err)
             }
             None => {
-                pack_rgb(&view, self.bgr, packed);
+                pack_rgb(&view, self.bgr, packed)?;
                 let packed: &[u8] = packed;
                 py.detach(|| {
                     let f = Frame::packed(packed, w, h)?;
@@ -482,17 +561,27 @@ fn json_to_py<'py>(py: Python<'py>, v: &serde_json::Value) -> PyResult<Bound<'py
     py.import("json")?.call_method1("loads", (s,))
 }
 
-/// The results folders of `results`: a path (``DIR`` or ``DIR=NAME``), a list
-/// of them, or a dict ``{name: dir}``.
+/// The results folders of `results`: a path, a list of them, or a dict
+/// ``{name: dir}``. A str is ``DIR`` or ``DIR=NAME``, unless the whole str is an
+/// existing folder (whose name may hold a `=`); an `os.PathLike` (a
+/// `pathlib.Path`) is always a folder, never split.
 fn tracker_results(results: &Bound<'_, PyAny>) -> PyResult<Vec<TrackerResults>> {
     let spec = |o: &Bound<'_, PyAny>| -> PyResult<TrackerResults> {
+        if o.is_instance_of::<PyString>() {
+            let s: String = o.extract()?;
+            return Ok(if std::path::Path::new(&s).is_dir() {
+                TrackerResults::from_dir(PathBuf::from(s))
+            } else {
+                TrackerResults::parse(&s)
+            });
+        }
         let p: PathBuf = o.extract().map_err(|_| {
             PyTypeError::new_err(format!(
-                "results entries must be paths (DIR or DIR=NAME), got {}",
+                "results entries must be paths (a folder, or a str \"DIR=NAME\"), got {}",
                 type_name(o)
             ))
         })?;
-        Ok(TrackerResults::parse(&p.to_string_lossy()))
+        Ok(TrackerResults::from_dir(p))
     };
     if let Ok(d) = results.cast::<PyDict>() {
         return d
@@ -541,6 +630,17 @@ fn analyze<'py>(
     use ortrack::eval::datasets::{self, BenchmarkKind, LoadOptions};
     let protocol: ortrack::eval::metrics::Protocol = protocol.parse().map_err(value_err)?;
     let trackers = tracker_results(results)?;
+    if trackers.is_empty() {
+        return Err(value_err(
+            "results is empty: give a results folder, a list of them or a dict {name: folder}",
+        ));
+    }
+    if anno.is_some() && root.is_some() {
+        return Err(value_err(
+            "root= is the folder of benchmark=; with anno= (the ground truth's folder) \
+             give no root=",
+        ));
+    }
     let attributes: Vec<String> = match attributes {
         None => Vec::new(),
         Some(a) if a.is_instance_of::<PyString>() => a
@@ -576,9 +676,24 @@ fn analyze<'py>(
             let analysis =
                 ortrack::eval::analysis::analyze(&sequences, &trackers, protocol, skip_missing)
                     .map_err(|e| e.to_string())?;
+            let known = analysis.attribute_names();
             let attributes = if attributes.iter().any(|a| a == "all") {
-                analysis.attribute_names()
+                known
             } else {
+                if let Some(a) = attributes.iter().find(|a| !known.contains(a)) {
+                    return Err(if known.is_empty() {
+                        format!(
+                            "attributes: no sequence carries attribute {a:?}; these sequences \
+                             carry no attributes"
+                        )
+                    } else {
+                        format!(
+                            "attributes: no sequence carries attribute {a:?}; known: {} \
+                             (or \"all\")",
+                            known.join(", ")
+                        )
+                    });
+                }
                 attributes
             };
             Ok(analysis.to_json(&attributes))
@@ -587,30 +702,144 @@ fn analyze<'py>(
     json_to_py(py, &doc)
 }
 
+/// The int argument `name` of a Python call, in `lo..=hi`: a `TypeError` for
+/// a non-int, a `ValueError` naming the argument and its range for an int out
+/// of it (however large).
+fn int_arg(obj: &Bound<'_, PyAny>, name: &str, lo: u64, hi: u64) -> PyResult<u64> {
+    let range = || {
+        value_err(format!(
+            "{name} must be in {lo}..={hi}, got {}",
+            obj.str().map_or_else(|_| "?".into(), |s| s.to_string())
+        ))
+    };
+    if obj.is_instance_of::<PyBool>() {
+        return Err(PyTypeError::new_err(format!(
+            "{name} must be an int in {lo}..={hi}, got a bool"
+        )));
+    }
+    let v = obj.extract::<i128>().map_err(|e| {
+        if e.is_instance_of::<PyOverflowError>(obj.py()) {
+            range()
+        } else {
+            PyTypeError::new_err(format!(
+                "{name} must be an int in {lo}..={hi}, got {}",
+                type_name(obj)
+            ))
+        }
+    })?;
+    u64::try_from(v)
+        .ok()
+        .filter(|v| (lo..=hi).contains(v))
+        .ok_or_else(range)
+}
+
+/// The Python exception for a generator error, in the Python API's terms:
+/// the not-empty refusal names ``force=True``.
+fn synth_err(e: ortrack::data::synth::SynthError, out: &std::path::Path) -> PyErr {
+    use ortrack::data::synth::SynthError;
+    match e {
+        SynthError::NotEmpty(p) => value_err(format!(
+            "{} is not empty: choose an empty folder, or pass force=True to clear it first",
+            p.display()
+        )),
+        SynthError::EmptyOutPath | SynthError::Config(_) => value_err(e),
+        SynthError::Interrupted(i) => PyKeyboardInterrupt::new_err(i.to_string()),
+        e => value_err(format!("generating into {}: {e}", out.display())),
+    }
+}
+
+/// Runs the generation on a thread of its own while this one waits with the
+/// GIL released, 100 ms at a time, running Python's signal handlers between
+/// waits: Ctrl-C (a `KeyboardInterrupt`, or any exception a handler raises)
+/// asks the generation to stop, waits for it to finish the frames in progress
+/// (written whole) and is raised.
+fn generate_interruptibly(
+    py: Python<'_>,
+    cfg: &ortrack::data::synth::SynthConfig,
+    out: &std::path::Path,
+) -> PyResult<ortrack::data::synth::SynthSummary> {
+    use std::sync::Condvar;
+    type Outcome = Result<ortrack::data::synth::SynthSummary, ortrack::data::synth::SynthError>;
+    let stop = ortrack::cancel::StopFlag::new();
+    // The worker's result, and the signal that it is there.
+    let done: (Mutex<Option<Outcome>>, Condvar) = (Mutex::new(None), Condvar::new());
+    let take = || done.0.lock().unwrap_or_else(|e| e.into_inner()).take();
+    let panicked = || {
+        PyRuntimeError::new_err(format!(
+            "generating into {}: the generator panicked",
+            out.display()
+        ))
+    };
+    std::thread::scope(|s| {
+        let worker = s.spawn(|| {
+            let r = ortrack::data::synth::generate_with_progress(cfg, out, &|_| {}, &stop);
+            *done.0.lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+            done.1.notify_all();
+        });
+        let outcome = loop {
+            let ready = py.detach(|| {
+                let g = done.0.lock().unwrap_or_else(|e| e.into_inner());
+                let (mut g, _) = done
+                    .1
+                    .wait_timeout_while(g, std::time::Duration::from_millis(100), |r| r.is_none())
+                    .unwrap_or_else(|e| e.into_inner());
+                g.take()
+            });
+            if let Some(r) = ready {
+                break r.map_err(|e| synth_err(e, out));
+            }
+            if worker.is_finished() {
+                // Finished without a result: it panicked (the result is stored
+                // before the thread ends, so a second look settles a race).
+                break match take() {
+                    Some(r) => r.map_err(|e| synth_err(e, out)),
+                    None => Err(panicked()),
+                };
+            }
+            if let Err(e) = py.check_signals() {
+                stop.request();
+                break Err(e);
+            }
+        };
+        // After a stop, the worker finishes the frames in progress first.
+        match py.detach(|| worker.join()) {
+            Err(_) if outcome.is_ok() => Err(panicked()),
+            _ => outcome,
+        }
+    })
+}
+
 /// Writes the synthetic occlusion benchmark into ``out``, as ``ortrack synth``:
 /// returns its summary (sequences, frames, occlusion counts) as a dict.
 ///
 /// ``preset``: ``"tiny"`` or ``"bench"`` (other arguments override its values);
-/// ``layout``: ``"uav123"`` or ``"got10k"``; ``size``: ``"WIDTHxHEIGHT"``;
-/// ``occlusion``: ``"none"``, ``"light"``, ``"moderate"``, ``"heavy"`` or
-/// ``"mixed"``.
+/// ``sequences`` and ``frames`` (per sequence): 1 to 100000; ``seed``: 0 to
+/// 2**64 - 1; ``layout``: ``"uav123"`` or ``"got10k"``; ``size``:
+/// ``"WIDTHxHEIGHT"``; ``occlusion``: ``"none"``, ``"light"``, ``"moderate"``,
+/// ``"heavy"`` or ``"mixed"``; ``quality``: the JPEG quality, 1 to 100.
+///
+/// ``out`` must be empty or absent; ``force=True`` clears it first. Ctrl-C
+/// stops the generation after the frames in progress (the frames written are
+/// whole; the folder is then partial) and raises ``KeyboardInterrupt``.
 #[pyfunction]
 #[pyo3(signature = (out, *, preset=None, sequences=None, frames=None, seed=None, layout=None,
-                    size=None, occlusion=None, motion_blur=false, out_of_view=true, quality=None))]
+                    size=None, occlusion=None, motion_blur=false, out_of_view=true, quality=None,
+                    force=false))]
 #[allow(clippy::too_many_arguments)]
 fn synth<'py>(
     py: Python<'py>,
     out: PathBuf,
     preset: Option<&str>,
-    sequences: Option<usize>,
-    frames: Option<usize>,
-    seed: Option<u64>,
+    sequences: Option<&Bound<'py, PyAny>>,
+    frames: Option<&Bound<'py, PyAny>>,
+    seed: Option<&Bound<'py, PyAny>>,
     layout: Option<&str>,
     size: Option<&str>,
     occlusion: Option<&str>,
     motion_blur: bool,
     out_of_view: bool,
-    quality: Option<u8>,
+    quality: Option<&Bound<'py, PyAny>>,
+    force: bool,
 ) -> PyResult<Bound<'py, PyAny>> {
     use ortrack::data::synth::{self, SynthConfig};
     let mut cfg = match preset {
@@ -618,13 +847,13 @@ fn synth<'py>(
         None => SynthConfig::default(),
     };
     if let Some(v) = sequences {
-        cfg.sequences = v;
+        cfg.sequences = int_arg(v, "sequences", 1, SynthConfig::MAX_SEQUENCES as u64)? as usize;
     }
     if let Some(v) = frames {
-        cfg.frames = v;
+        cfg.frames = int_arg(v, "frames", 1, SynthConfig::MAX_FRAMES as u64)? as usize;
     }
     if let Some(v) = seed {
-        cfg.seed = v;
+        cfg.seed = int_arg(v, "seed", 0, u64::MAX)?;
     }
     if let Some(v) = layout {
         cfg.layout = v.parse().map_err(value_err)?;
@@ -640,12 +869,13 @@ fn synth<'py>(
         cfg.out_of_view = false;
     }
     if let Some(q) = quality {
-        cfg.jpeg_quality = q;
+        cfg.jpeg_quality = int_arg(q, "quality", 1, 100)? as u8;
     }
     cfg.validate().map_err(value_err)?;
-    let summary = py
-        .detach(|| synth::generate(&cfg, &out))
-        .map_err(|e| value_err(format!("generating into {}: {e}", out.display())))?;
+    if force {
+        synth::clear_output_dir(&cfg, &out).map_err(|e| synth_err(e, &out))?;
+    }
+    let summary = generate_interruptibly(py, &cfg, &out)?;
     let v = serde_json::to_value(&summary).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
     json_to_py(py, &v)
 }

@@ -124,5 +124,7 @@ def synth(
     motion_blur: bool = False,
     out_of_view: bool = True,
     quality: Optional[int] = None,
+    force: bool = False,
 ) -> Dict[str, Any]:
-    """Writes the synthetic benchmark into ``out``; returns its summary."""
+    """Writes the synthetic benchmark into ``out`` (empty or absent; ``force=True``
+    clears it first); returns its summary. Ctrl-C raises ``KeyboardInterrupt``."""

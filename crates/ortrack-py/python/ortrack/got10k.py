@@ -33,7 +33,9 @@ class Tracker(_Got10kTracker):
 
     def init(self, image, box):
         """Starts tracking the target in ``box`` ``[x, y, w, h]``."""
-        self.tracker.initialize(_rgb(image), [float(v) for v in box])
+        # Passed as given: the native tracker checks it (a str or bytes is
+        # refused there, not read character by character).
+        self.tracker.initialize(_rgb(image), box)
 
     def update(self, image):
         """The box ``[x, y, w, h]`` of the target in ``image`` (numpy array)."""

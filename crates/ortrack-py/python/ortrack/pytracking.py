@@ -13,9 +13,9 @@ arrays, as their ``_read_image`` returns them.
 >>> tracker.track(image)["target_bbox"]
 
 Options (``checkpoint``, ``engine``, ``threads``, ``hold_below``,
-``keep_size_below``, ``max_size_step``, ``reference_tracker``, ``bgr``) are read
-from the parameter object's attributes of the same names, then from keyword
-arguments.
+``keep_size_below``, ``max_size_step``, ``reference_tracker``, ``bgr``,
+``precision``) are read from the parameter object's attributes of the same
+names, then from keyword arguments.
 """
 
 from collections import OrderedDict
@@ -35,6 +35,7 @@ _OPTIONS = (
     "max_size_step",
     "reference_tracker",
     "bgr",
+    "precision",
 )
 
 
