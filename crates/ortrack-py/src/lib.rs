@@ -289,7 +289,10 @@ struct State {
 /// OpenCV reads them) with ``bgr=True``. Packed RGB arrays, slices included,
 /// are read in place, with the GIL held while the frame is read (the search
 /// crop); the GIL is released for the network, so other Python threads run
-/// during most of a step.
+/// during most of a step. Do not write a frame from another thread while it
+/// is being tracked: Python code cannot (the GIL is held), but numpy
+/// operations that release the GIL (large copies) can, and the box then comes
+/// from a half-written frame.
 #[pyclass(name = "Tracker", module = "ortrack", frozen)]
 struct PyTracker {
     state: Mutex<State>,
@@ -304,9 +307,10 @@ struct PyTracker {
 impl PyTracker {
     /// One step on `frame`: `read`, the part that reads the frame, then `rest`
     /// with the GIL released. A packed RGB array is read in place by `read` with
-    /// the GIL held, so no Python thread can write to it meanwhile (the rest of the
+    /// the GIL held, so no Python code can write to it meanwhile (the rest of the
     /// step does not touch it); any other layout is first packed into the
-    /// tracker's buffer, and then the whole step runs with the GIL released.
+    /// tracker's buffer, with the GIL held, and then the whole step runs with the
+    /// GIL released.
     fn with_frame<T: Send>(
         &self,
         py: Python<'_>,
@@ -340,7 +344,12 @@ impl PyTracker {
                     // element are inside its buffer; `ro` keeps the array alive and
                     // borrowed read-only (no Rust writer), and the GIL is held for
                     // as long as this slice lives (this block), so no Python code
-                    // writes to the array meanwhile.
+                    // writes to the array meanwhile. Native code that writes it
+                    // with the GIL released (numpy's large copies in another
+                    // thread) races with this read as with any reader of the
+                    // array, numpy's own included: that is a data race of the
+                    // caller's program, which no extension can exclude (documented
+                    // on the class and in the README).
                     let data = unsafe { std::slice::from_raw_parts(view.as_ptr(), len) };
                     let f = Frame::new(data, w, h, stride).map_err(value_err)?;
                     read(tracker, &f).map_err(tracker_err)?;
