@@ -284,7 +284,19 @@ fn truncated_and_corrupt_files_are_clear_errors() {
     std::fs::write(&p, b"hello, this is not a video").unwrap();
     assert!(open_err(&p).contains("not an MP4"), "{}", open_err(&p));
     std::fs::write(&p, b"").unwrap();
-    assert!(open_err(&p).contains("notes.mp4"));
+    let e = open_err(&p);
+    assert!(
+        e.contains("notes.mp4") && e.contains("the file is empty"),
+        "{e}"
+    );
+    // A .y4m that is not one is named as such, not as a broken MP4.
+    let y = dir.path().join("clip.y4m");
+    std::fs::write(&y, b"\x00\x01 random bytes, no signature").unwrap();
+    let e = open_err(&y);
+    assert!(
+        e.contains("clip.y4m") && e.contains("not a Y4M stream"),
+        "{e}"
+    );
     // A corrupt NAL unit mid-stream: garbage over the slice data of sample 12.
     let mut bad = full.clone();
     let FrameSource::Mp4(m) = FrameSource::open(&data("baseline_faststart.mp4")).unwrap() else {

@@ -253,6 +253,23 @@ impl FrameSource {
         let mut file = std::fs::File::open(path).map_err(io)?;
         let mut magic = [0u8; 9];
         let n = std::io::Read::read(&mut file, &mut magic).map_err(io)?;
+        let container = |what: &str| VideoError::Container {
+            path: path.to_path_buf(),
+            what: what.to_string(),
+        };
+        if n == 0 {
+            return Err(container(
+                "the file is empty (expected an MP4/MOV file or a Y4M stream)",
+            ));
+        }
+        let y4m_name = path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("y4m"));
+        if y4m_name && &magic[..n] != b"YUV4MPEG2" {
+            return Err(container(
+                "not a Y4M stream: a .y4m file begins with the signature YUV4MPEG2",
+            ));
+        }
         if &magic[..n] == b"YUV4MPEG2" {
             file.rewind().map_err(io)?;
             let input: Box<dyn BufRead + Send> = Box::new(BufReader::with_capacity(1 << 20, file));
