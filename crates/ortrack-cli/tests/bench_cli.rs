@@ -101,31 +101,6 @@ fn bench_json_names_its_precision_and_int8_kernels() {
     assert_eq!(v["int8_kernels"], "portable", "{v}");
 }
 
-/// Sends `signal` (`-INT`, `-TERM`) to `child`.
-fn kill(child: &std::process::Child, signal: &str) {
-    let ok = Command::new("kill")
-        .args([signal, &child.id().to_string()])
-        .status()
-        .unwrap()
-        .success();
-    assert!(ok);
-}
-
-/// The child's output once it exits, at most 60 s after the signal; past that it
-/// is killed and the test fails (it ignored the signal).
-fn output_within_60s(mut child: std::process::Child) -> std::process::Output {
-    let start = std::time::Instant::now();
-    while child.try_wait().unwrap().is_none() {
-        if start.elapsed().as_secs() >= 60 {
-            child.kill().unwrap();
-            child.wait().unwrap();
-            panic!("still running 60 s after the signal");
-        }
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    }
-    child.wait_with_output().unwrap()
-}
-
 #[test]
 fn a_signal_stops_a_long_bench_with_128_plus_its_number() {
     // A million passes: hours of work, unless the loop polls the signal flag.
@@ -139,8 +114,8 @@ fn a_signal_stops_a_long_bench_with_128_plus_its_number() {
             .unwrap();
         // Past the handlers' installation (the first thing `main` does).
         std::thread::sleep(std::time::Duration::from_millis(1500));
-        kill(&child, signal);
-        let o = output_within_60s(child);
+        ortrack_testing::send_signal(&child, signal);
+        let o = ortrack_testing::output_within(child, 60);
         let e = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(code), "{e}");
         assert!(e.contains(&format!("interrupted by {name}")), "{e}");

@@ -450,12 +450,7 @@ fn signal_when(child: &std::process::Child, signal: &str, ready: impl Fn() -> bo
         );
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
-    let ok = Command::new("kill")
-        .args([signal, &child.id().to_string()])
-        .status()
-        .unwrap()
-        .success();
-    assert!(ok);
+    ortrack_testing::send_signal(child, signal);
 }
 
 #[test]

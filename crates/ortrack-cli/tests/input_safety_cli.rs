@@ -177,12 +177,7 @@ fn a_stalled_stream_stops_on_the_first_sigterm_with_its_boxes() {
         stdin.write_all(&y4m_bytes(2)).unwrap();
         stdin.flush().unwrap();
         std::thread::sleep(std::time::Duration::from_millis(2500));
-        let ok = Command::new("kill")
-            .args(["-TERM", &child.id().to_string()])
-            .status()
-            .unwrap()
-            .success();
-        assert!(ok);
+        ortrack_testing::send_signal(&child, "-TERM");
         // It must exit on its own while the writer still holds the pipe open.
         let start = std::time::Instant::now();
         let status = loop {

@@ -149,27 +149,7 @@ fn a_rendering_past_its_memory_bound_is_refused_naming_the_options() {
 /// (past the handlers' installation, the first thing `main` does).
 fn kill_after(child: &std::process::Child, signal: &str, ms: u64) {
     std::thread::sleep(std::time::Duration::from_millis(ms));
-    let ok = Command::new("kill")
-        .args([signal, &child.id().to_string()])
-        .status()
-        .unwrap()
-        .success();
-    assert!(ok);
-}
-
-/// The child's output once it exits, at most 60 s after the signal; past that it
-/// is killed and the test fails (it ignored the signal).
-fn output_within_60s(mut child: std::process::Child) -> std::process::Output {
-    let start = std::time::Instant::now();
-    while child.try_wait().unwrap().is_none() {
-        if start.elapsed().as_secs() >= 60 {
-            child.kill().unwrap();
-            child.wait().unwrap();
-            panic!("still running 60 s after the signal");
-        }
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    }
-    child.wait_with_output().unwrap()
+    ortrack_testing::send_signal(child, signal);
 }
 
 #[test]
@@ -183,7 +163,7 @@ fn a_signal_stops_the_statistics_and_the_rendering_leaving_no_file() {
         .spawn()
         .unwrap();
     kill_after(&child, "-INT", 1500);
-    let o = output_within_60s(child);
+    let o = ortrack_testing::output_within(child, 60);
     let e = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(130), "{e}");
     assert!(e.contains("interrupted by SIGINT"), "{e}");
@@ -199,7 +179,7 @@ fn a_signal_stops_the_statistics_and_the_rendering_leaving_no_file() {
         .spawn()
         .unwrap();
     kill_after(&child, "-TERM", 1500);
-    let o = output_within_60s(child);
+    let o = ortrack_testing::output_within(child, 60);
     let e = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(143), "{e}");
     assert!(ortrack_testing::dir_names(dir.path()).is_empty(), "{e}");

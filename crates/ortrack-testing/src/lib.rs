@@ -247,3 +247,27 @@ mod tests {
         assert!(max_abs_diff(&[1.0, f32::NAN], &[1.0, 2.0]).is_nan());
     }
 }
+
+/// Sends `signal` (`-INT`, `-TERM`, as `kill` spells them) to `child`.
+pub fn send_signal(child: &std::process::Child, signal: &str) {
+    let ok = std::process::Command::new("kill")
+        .args([signal, &child.id().to_string()])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(ok, "kill {signal} {} failed", child.id());
+}
+
+/// The child's output once it exits, at most `secs` seconds from now; past that
+/// it is killed and the test fails (it ignored a signal).
+pub fn output_within(mut child: std::process::Child, secs: u64) -> std::process::Output {
+    let start = std::time::Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if start.elapsed().as_secs() >= secs {
+            child.kill().unwrap();
+            child.wait().unwrap();
+            panic!("still running {secs} s after the signal");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    child.wait_with_output().unwrap()
+}
