@@ -61,7 +61,7 @@ fn edit_line(path: &Path, line: usize, f: impl FnOnce(&str) -> String) {
 #[test]
 fn analyze_refuses_corrupt_result_time_and_annotation_files() {
     type Corruption = (&'static str, fn(&Path, &Path), &'static str);
-    let cases: [Corruption; 6] = [
+    let cases: [Corruption; 8] = [
         (
             "blank line",
             |_, r| edit_line(&r.join("uav_tiny1.txt"), 3, |_| String::new()),
@@ -91,6 +91,18 @@ fn analyze_refuses_corrupt_result_time_and_annotation_files() {
                 std::fs::write(&t, keep.join("\n") + "\n").unwrap();
             },
             "uav_tiny1_time.txt:6: 5 frame times for",
+        ),
+        (
+            // A subnormal time: its FPS was printed as inf (null in JSON).
+            "subnormal time",
+            |_, r| edit_line(&r.join("times/uav_tiny1_time.txt"), 2, |_| "1e-320".into()),
+            "uav_tiny1_time.txt:2: frame time 1e-320 s is below 1e-9 s",
+        ),
+        (
+            // A 300-digit FPS.
+            "tiny time",
+            |_, r| edit_line(&r.join("times/uav_tiny2_time.txt"), 3, |_| "1e-300".into()),
+            "uav_tiny2_time.txt:3: frame time 1e-300 s is below 1e-9 s",
         ),
         (
             "empty ground truth",

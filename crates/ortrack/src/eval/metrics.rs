@@ -562,6 +562,8 @@ pub fn scores(curves: &[&SequenceCurves], fps: &[Option<f64>], protocol: Protoco
 /// Tracking speed of one sequence from its per-frame times in seconds: the
 /// mean of `1 / t` over frames with `t > 0` (as the GOT-10k toolkit and
 /// pytracking's reports compute it). `None` when no frame has a positive time.
+/// The times of a time file are 0 or at least a nanosecond
+/// ([`super::results::read_times`]), so the figure read from one is finite.
 pub fn sequence_fps(times: &[f64]) -> Option<f64> {
     let pos: Vec<f64> = times.iter().copied().filter(|&t| t > 0.0).collect();
     (!pos.is_empty()).then(|| pos.iter().map(|t| 1.0 / t).sum::<f64>() / pos.len() as f64)

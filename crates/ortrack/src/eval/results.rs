@@ -15,15 +15,37 @@ pub use crate::data::boxfile::{
     read_numbers, BoxColumns, BoxFileError, MAX_COORDINATE,
 };
 
+/// The shortest frame time a time file may hold, in seconds, other than 0:
+/// no tracker runs a frame in under a nanosecond, and anything shorter (down
+/// to subnormal numbers such as `1e-320`, whose inverse is infinite) would
+/// make the FPS figure meaningless or infinite. With every time either 0 or
+/// at least this, a sequence's FPS is at most 10^9 and always finite.
+pub const MIN_FRAME_TIME: f64 = 1e-9;
+
 /// Reads a time file (seconds per frame) and checks it against the
-/// `frames` rows of its result file: as many lines, each a time `>= 0`.
+/// `frames` rows of its result file: as many lines, each a time of 0 or at
+/// least [`MIN_FRAME_TIME`] (and at most [`MAX_COORDINATE`], as every value
+/// of these files). A time of 0 is accepted (ortrack writes 8 decimals, so a
+/// frame faster than 5 ns reads back as 0) and is left out of the FPS, as
+/// [`super::metrics::sequence_fps`] says.
 pub fn read_times(path: &Path, frames: usize) -> Result<Vec<f64>, BoxFileError> {
     let times = read_numbers(path)?;
-    if let Some(i) = times.iter().position(|&t| t < 0.0) {
+    for (i, &t) in times.iter().enumerate() {
+        let why = if t < 0.0 {
+            format!("negative frame time {t}")
+        } else if t > 0.0 && t < MIN_FRAME_TIME {
+            format!(
+                "frame time {t:e} s is below {MIN_FRAME_TIME:e} s (one nanosecond; \
+                 no tracker is that fast): expected seconds per frame, or 0 for a \
+                 frame without a time"
+            )
+        } else {
+            continue;
+        };
         return Err(BoxFileError::Invalid {
             path: path.to_path_buf(),
             line: i + 1,
-            why: format!("negative frame time {}", times[i]),
+            why,
         });
     }
     if times.len() != frames {
@@ -157,6 +179,26 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains(":2: negative"));
+    }
+
+    #[test]
+    fn frame_times_under_a_nanosecond_are_refused() {
+        let d = tempfile::tempdir().unwrap();
+        let t = d.path().join("a_time.txt");
+        // 1e-300 made a 300-digit FPS; 1e-320 (subnormal) an infinite one.
+        for tiny in ["1e-300", "1e-320", "5e-324", "9.99e-10"] {
+            std::fs::write(&t, format!("0.1\n{tiny}\n0.2\n")).unwrap();
+            let e = read_times(&t, 3).unwrap_err().to_string();
+            assert!(
+                e.contains("a_time.txt:2: frame time") && e.contains("below 1e-9 s"),
+                "{tiny}: {e}"
+            );
+        }
+        // 0 (left out of the FPS) and one nanosecond are times.
+        std::fs::write(&t, "0\n1e-9\n0.00000001\n").unwrap();
+        let times = read_times(&t, 3).unwrap();
+        let fps = super::super::metrics::sequence_fps(&times).unwrap();
+        assert!(fps.is_finite() && fps <= 1e9, "{fps}");
     }
 
     #[test]
