@@ -190,3 +190,72 @@ fn lasot_and_got10k_visibility() {
     let b = load(BenchmarkKind::Got10kVal, r, &LoadOptions::with_frames()).unwrap();
     assert_eq!(b.sequences[0].target_visible, Some(vec![true, false]));
 }
+
+#[test]
+fn flag_files_hold_only_0_and_1() {
+    // A UAV123 attribute line of values that are no flags set nothing silently.
+    let d = tempfile::tempdir().unwrap();
+    let r = d.path();
+    write(&r.join("anno/UAV123/synth_a.txt"), &gt_lines(3));
+    let att = r.join("anno/UAV123/att/synth_a.txt");
+    let kind = BenchmarkKind::Uav123Layout;
+    for (line, want) in [
+        ("nan,inf,-1,0.5,0,0,0,0,0,0,0,0\n", "\"nan\""),
+        ("0,0,-1,0,0,0,0,0,0,0,0,0\n", "\"-1\""),
+        ("0,0,0,0.5,0,0,0,0,0,0,0,0\n", "\"0.5\""),
+        ("0,0,0,0,2,0,0,0,0,0,0,0\n", "\"2\""),
+    ] {
+        write(&att, line);
+        let e = load(kind, r, &LoadOptions::annotations_only())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("att/synth_a.txt:1: expected a flag, 0 or 1, found ") && e.contains(want),
+            "{line}: {e}"
+        );
+    }
+    write(&att, "0,0,0,0,1,1.0,0,0,0,0,0,0\n");
+    let b = load(kind, r, &LoadOptions::annotations_only()).unwrap();
+    assert_eq!(b.sequences[0].attributes, vec!["FOC", "POC"]);
+
+    // GOT-10k: absence.label is 0/1; cover.label holds eighths, 0 to 8.
+    let g = tempfile::tempdir().unwrap();
+    let r = g.path();
+    let seq = r.join("val/GOT-10k_Val_000001");
+    write(&seq.join("groundtruth.txt"), &gt_lines(3));
+    for (bad, line) in [("0\n2\n0\n", 2), ("0\n0\n-1\n", 3)] {
+        write(&seq.join("absence.label"), bad);
+        let e = load(
+            BenchmarkKind::Got10kVal,
+            r,
+            &LoadOptions::annotations_only(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains(&format!("absence.label:{line}: expected a flag, 0 or 1")),
+            "{bad:?}: {e}"
+        );
+    }
+    write(&seq.join("absence.label"), "0\n1\n0\n");
+    write(&seq.join("cover.label"), "8\n0\n5\n");
+    let b = load(
+        BenchmarkKind::Got10kVal,
+        r,
+        &LoadOptions::annotations_only(),
+    )
+    .unwrap();
+    assert_eq!(b.sequences[0].target_visible, Some(vec![true, false, true]));
+    write(&seq.join("cover.label"), "8\n0\n9\n");
+    let e = load(
+        BenchmarkKind::Got10kVal,
+        r,
+        &LoadOptions::annotations_only(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("cover.label:3: expected an integer from 0 to 8"),
+        "{e}"
+    );
+}

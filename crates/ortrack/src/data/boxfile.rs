@@ -294,29 +294,43 @@ pub fn read_numbers(path: &Path) -> Result<Vec<f64>, BoxFileError> {
     parse_numbers(&text, path)
 }
 
-/// Reads a file of integer flags, one per frame, laid out either way the
+/// Reads a file of integer labels, each in `0..=max`, laid out either way the
 /// datasets use: one per line (GOT-10k `absence.label`, `cover.label`) or all
 /// on one comma-separated line (LaSOT `full_occlusion.txt`,
-/// `out_of_view.txt`); commas, tabs, spaces or semicolons separate them. A
-/// value that is not an integer is an error naming `file:line`.
-pub fn read_flags(path: &Path) -> Result<Vec<i64>, BoxFileError> {
+/// `out_of_view.txt`, UAV123 `att/<seq>.txt`); commas, tabs, spaces or
+/// semicolons separate them. A value that is not an integer (`0.5`, `nan`,
+/// `inf`), or one outside `0..=max` (`-1`), is an error naming `file:line`
+/// and the values expected. An integral float (`1.0`) is that integer.
+pub fn read_labels(path: &Path, max: u32) -> Result<Vec<u32>, BoxFileError> {
     let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+    let expected = if max == 1 {
+        "a flag, 0 or 1".to_string()
+    } else {
+        format!("an integer from 0 to {max}")
+    };
     let mut out = Vec::new();
     for (i, line) in lines(&text).enumerate() {
         for v in split_numbers(line, path, i + 1)? {
             let n = v
                 .parse::<f64>()
                 .ok()
-                .filter(|x| x.fract() == 0.0 && x.abs() <= MAX_COORDINATE)
+                .filter(|x| x.fract() == 0.0 && (0.0..=f64::from(max)).contains(x))
                 .ok_or_else(|| BoxFileError::Invalid {
                     path: path.to_path_buf(),
                     line: i + 1,
-                    why: format!("expected an integer flag, found {v:?}"),
+                    why: format!("expected {expected}, found {v:?}"),
                 })?;
-            out.push(n as i64);
+            out.push(n as u32);
         }
     }
     Ok(out)
+}
+
+/// Reads a file of 0/1 flags (`true` for 1), one per frame or attribute, laid
+/// out as [`read_labels`] says; anything but 0 or 1 (`2`, `-1`, `0.5`, `nan`)
+/// is an error naming `file:line`.
+pub fn read_flags(path: &Path) -> Result<Vec<bool>, BoxFileError> {
+    Ok(read_labels(path, 1)?.into_iter().map(|v| v == 1).collect())
 }
 
 #[cfg(test)]
@@ -328,16 +342,16 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         let p = d.path().join("absence.label");
         std::fs::write(&p, "0\n1\n0\n").unwrap();
-        assert_eq!(read_flags(&p).unwrap(), vec![0, 1, 0]);
-        std::fs::write(&p, "0,1,0,1\n").unwrap();
-        assert_eq!(read_flags(&p).unwrap(), vec![0, 1, 0, 1]);
+        assert_eq!(read_flags(&p).unwrap(), vec![false, true, false]);
+        std::fs::write(&p, "0,1,0,1.0\n").unwrap();
+        assert_eq!(read_flags(&p).unwrap(), vec![false, true, false, true]);
         std::fs::write(&p, "8\t3; 0 1").unwrap();
-        assert_eq!(read_flags(&p).unwrap(), vec![8, 3, 0, 1]);
+        assert_eq!(read_labels(&p, 8).unwrap(), vec![8, 3, 0, 1]);
         for bad in ["0\n1\nx\n", "0\n1\n0.5\n", "0\n1\nnan\n", "0\n1\ninf\n"] {
             std::fs::write(&p, bad).unwrap();
             let e = read_flags(&p).unwrap_err().to_string();
             assert!(
-                e.contains("absence.label:3: expected an integer flag"),
+                e.contains("absence.label:3: expected a flag, 0 or 1, found"),
                 "{bad:?}: {e}"
             );
         }
@@ -345,6 +359,38 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("none.txt"), "{e}");
+    }
+
+    #[test]
+    fn flags_are_0_or_1_and_labels_within_their_range() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("f.txt");
+        // Integers that are no flags: 2 and -1 (GOT-10k absence.label), and
+        // NaN / inf / -1 / 0.5 in a UAV123 attribute line.
+        for (bad, line, found) in [
+            ("0\n2\n", 2, "\"2\""),
+            ("0\n0\n-1\n", 3, "\"-1\""),
+            ("0,0,1\n1,0,-1,0.5\n", 2, "\"-1\""),
+            ("nan,inf,-1,0.5,0\n", 1, "\"nan\""),
+            ("0,1,2\n", 1, "\"2\""),
+        ] {
+            std::fs::write(&p, bad).unwrap();
+            let e = read_flags(&p).unwrap_err().to_string();
+            assert!(
+                e.contains(&format!(
+                    "f.txt:{line}: expected a flag, 0 or 1, found {found}"
+                )),
+                "{bad:?}: {e}"
+            );
+        }
+        std::fs::write(&p, "8\n9\n").unwrap();
+        let e = read_labels(&p, 8).unwrap_err().to_string();
+        assert!(
+            e.contains("f.txt:2: expected an integer from 0 to 8, found \"9\""),
+            "{e}"
+        );
+        std::fs::write(&p, "0\n-1\n").unwrap();
+        assert!(read_labels(&p, 8).is_err());
     }
 
     #[test]

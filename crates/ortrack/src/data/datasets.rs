@@ -17,7 +17,7 @@
 
 use std::path::{Path, PathBuf};
 
-use super::boxfile::{read_flags, read_ground_truth, BoxFileError};
+use super::boxfile::{read_ground_truth, read_labels, BoxFileError};
 
 /// Why a dataset's annotations cannot be read.
 #[derive(Debug, thiserror::Error)]
@@ -53,9 +53,10 @@ fn require(path: PathBuf, what: &'static str) -> Result<PathBuf, AnnotationError
     }
 }
 
-/// Reads flags that must hold one value per frame.
-fn flags_for(path: &Path, frames: usize) -> Result<Vec<i64>, AnnotationError> {
-    let v = read_flags(path)?;
+/// Reads labels in `0..=max` (`max` 1: 0/1 flags) that must hold one value
+/// per frame.
+fn flags_for(path: &Path, frames: usize, max: u32) -> Result<Vec<u32>, AnnotationError> {
+    let v = read_labels(path, max)?;
     if v.len() != frames {
         return Err(AnnotationError::Length {
             path: path.to_path_buf(),
@@ -134,14 +135,14 @@ pub mod lasot {
     }
 
     /// Reads the sequence in `dir`: its ground truth (at least one box) and
-    /// both flag files, each with one value per box.
+    /// both flag files, each with one value, 0 or 1, per box.
     pub fn read(dir: &Path) -> Result<Annotations, AnnotationError> {
         let boxes = read_ground_truth(&require(dir.join("groundtruth.txt"), "annotation")?)?;
         let flags = |name, what| -> Result<Vec<bool>, AnnotationError> {
             let p = require(dir.join(name), what)?;
-            Ok(flags_for(&p, boxes.len())?
+            Ok(flags_for(&p, boxes.len(), 1)?
                 .into_iter()
-                .map(|v| v != 0)
+                .map(|v| v == 1)
                 .collect())
         };
         Ok(Annotations {
@@ -179,16 +180,18 @@ pub mod got10k {
     }
 
     /// Reads the sequence in `dir`: its ground truth (at least one box) and,
-    /// where present, `absence.label` and `cover.label`, each with one value
-    /// per box.
+    /// where present, `absence.label` (0 or 1) and `cover.label` (0 to 8),
+    /// each with one value per box.
     pub fn read(dir: &Path) -> Result<Annotations, AnnotationError> {
         let boxes = read_ground_truth(&require(dir.join("groundtruth.txt"), "annotation")?)?;
-        let optional = |name: &str| -> Result<Option<Vec<i64>>, AnnotationError> {
+        let optional = |name: &str, max| -> Result<Option<Vec<u32>>, AnnotationError> {
             let p = dir.join(name);
-            p.is_file().then(|| flags_for(&p, boxes.len())).transpose()
+            p.is_file()
+                .then(|| flags_for(&p, boxes.len(), max))
+                .transpose()
         };
-        let absent = optional("absence.label")?.map(|a| a.iter().map(|&v| v != 0).collect());
-        let cover = optional("cover.label")?;
+        let absent = optional("absence.label", 1)?.map(|a| a.iter().map(|&v| v == 1).collect());
+        let cover = optional("cover.label", 8)?.map(|c| c.into_iter().map(i64::from).collect());
         Ok(Annotations {
             boxes,
             absent,
@@ -244,6 +247,23 @@ mod tests {
         write(&dir.join("cover.label"), "8\n");
         let e = got10k::read(&dir).unwrap_err().to_string();
         assert!(e.contains("cover.label: 1 values for 2"), "{e}");
+        // absence.label holds flags, cover.label eighths.
+        write(&dir.join("cover.label"), "8\n9\n");
+        let e = got10k::read(&dir).unwrap_err().to_string();
+        assert!(
+            e.contains("cover.label:2: expected an integer from 0 to 8"),
+            "{e}"
+        );
+        write(&dir.join("cover.label"), "8\n0\n");
+        for bad in ["0\n2\n", "0\n-1\n"] {
+            write(&dir.join("absence.label"), bad);
+            let e = got10k::read(&dir).unwrap_err().to_string();
+            assert!(
+                e.contains("absence.label:2: expected a flag, 0 or 1"),
+                "{bad:?}: {e}"
+            );
+        }
+        write(&dir.join("absence.label"), "0\n1\n");
         write(&dir.join("groundtruth.txt"), "10,10,20,20\n\n12,11,20,20\n");
         let e = got10k::read(&dir).unwrap_err().to_string();
         assert!(e.contains("groundtruth.txt:2: blank line"), "{e}");

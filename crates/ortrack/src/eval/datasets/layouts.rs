@@ -206,10 +206,11 @@ fn require_file(path: PathBuf, what: &'static str) -> Result<PathBuf, DatasetErr
     }
 }
 
-/// Reads a flag file (one line of 0/1 values, comma or space separated) and
-/// names the set flags.
-fn read_flags(path: &Path, names: &[&str]) -> Result<Vec<String>, DatasetError> {
-    let v = read_numbers_in_line(path)?;
+/// Reads an attribute file (0/1 flags, one per attribute of `names`, on one
+/// line, comma or space separated) and names the set flags. A value other
+/// than 0 or 1 is an error naming `file:line`.
+fn read_attributes(path: &Path, names: &[&str]) -> Result<Vec<String>, DatasetError> {
+    let v = crate::data::boxfile::read_flags(path)?;
     if v.len() != names.len() {
         return Err(DatasetError::Invalid {
             path: path.to_path_buf(),
@@ -223,23 +224,9 @@ fn read_flags(path: &Path, names: &[&str]) -> Result<Vec<String>, DatasetError> 
     }
     Ok(v.iter()
         .zip(names)
-        .filter(|(f, _)| **f != 0.0)
+        .filter(|(&f, _)| f)
         .map(|(_, n)| n.to_string())
         .collect())
-}
-
-/// All numbers of a file, any separator, any number of lines.
-fn read_numbers_in_line(path: &Path) -> Result<Vec<f64>, DatasetError> {
-    let text = std::fs::read_to_string(path).map_err(io_err(path))?;
-    text.split(|c: char| c == ',' || c.is_whitespace())
-        .filter(|s| !s.is_empty())
-        .map(|s| {
-            s.parse::<f64>().map_err(|_| DatasetError::Invalid {
-                path: path.to_path_buf(),
-                why: format!("'{s}' is not a number"),
-            })
-        })
-        .collect()
 }
 
 fn sequence(
@@ -305,7 +292,7 @@ fn uav123(
         );
         let att = anno_dir.join("att").join(format!("{bare}.txt"));
         let attributes = if att.is_file() {
-            read_flags(&att, &UAV123_ATTRIBUTES)?
+            read_attributes(&att, &UAV123_ATTRIBUTES)?
         } else {
             Vec::new()
         };
@@ -356,7 +343,7 @@ fn uav123_layout(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, Datas
         };
         let att = anno_dir.join("att").join(&n);
         let attributes = if att.is_file() {
-            read_flags(&att, &UAV123_ATTRIBUTES)?
+            read_attributes(&att, &UAV123_ATTRIBUTES)?
         } else {
             Vec::new()
         };
@@ -413,7 +400,7 @@ fn otb_like(
             _ => Vec::new(),
         };
         let attributes = if kind == BenchmarkKind::Dtb70 && dir.join("attributes.txt").is_file() {
-            read_flags(&dir.join("attributes.txt"), &DTB70_ATTRIBUTES)?
+            read_attributes(&dir.join("attributes.txt"), &DTB70_ATTRIBUTES)?
         } else {
             Vec::new()
         };
@@ -486,7 +473,7 @@ fn visdrone(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetErr
         let frames = numbered(&dir, "img", 7, "jpg", 1..=gt.0.len());
         let att = root.join("attributes").join(format!("{name}_attr.txt"));
         let attributes = if att.is_file() {
-            read_flags(&att, &VISDRONE_ATTRIBUTES)?
+            read_attributes(&att, &VISDRONE_ATTRIBUTES)?
         } else {
             Vec::new()
         };

@@ -109,12 +109,12 @@ impl TrackingDataset for FolderDataset {
             check_len(&absence, a.len(), boxes.len())?;
             a
         } else {
-            vec![0; boxes.len()]
+            vec![false; boxes.len()]
         };
         let visible = boxes
             .iter()
             .zip(&absent)
-            .map(|(b, &a)| a == 0 && box_valid(b))
+            .map(|(b, &a)| !a && box_valid(b))
             .collect();
         Ok(SequenceAnno { boxes, visible })
     }

@@ -312,7 +312,7 @@ mod tests {
         assert!(e.contains("gt.txt:1"), "{e}");
         let flags = crate::data::boxfile::read_flags;
         testutil::write(&p, "0,1,0,1\n");
-        assert_eq!(flags(&p).unwrap(), vec![0, 1, 0, 1]);
+        assert_eq!(flags(&p).unwrap(), vec![false, true, false, true]);
         testutil::write(&p, "0\n1\nx\n");
         assert!(flags(&p).unwrap_err().to_string().contains(":3"));
         assert!(open_dataset("imagenet", dir.path()).is_err());
