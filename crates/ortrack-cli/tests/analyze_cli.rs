@@ -169,7 +169,10 @@ fn bad_input_is_an_error_not_a_panic() {
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("no result file for sequence 's'"), "{err}");
+    assert!(
+        err.contains("the results folder") && err.contains("nowhere does not exist"),
+        "{err}"
+    );
     // An --out that is a file is refused before any table is printed.
     let file = d.path().join("s.txt");
     let out = Command::new(env!("CARGO_BIN_EXE_ortrack"))
@@ -189,4 +192,54 @@ fn bad_input_is_an_error_not_a_panic() {
         "{}",
         String::from_utf8_lossy(&out.stdout)
     );
+}
+
+fn analyze_paths(anno: &std::path::Path, results: &std::path::Path) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_ortrack"))
+        .args(["analyze", "--anno"])
+        .arg(anno)
+        .arg("--results")
+        .arg(results)
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[test]
+fn a_path_of_the_wrong_kind_is_named_as_such() {
+    let d = tempfile::tempdir().unwrap();
+    let gt = d.path().join("gt");
+    std::fs::create_dir(&gt).unwrap();
+    std::fs::write(gt.join("s1.txt"), "10,10,20,20\n12,12,20,20\n").unwrap();
+    let res = d.path().join("res");
+    std::fs::create_dir(&res).unwrap();
+    std::fs::write(res.join("s1.txt"), "10,10,20,20\n12,12,20,20\n").unwrap();
+    // A results folder that is not there: not "no result file for sequence s1".
+    let err = analyze_paths(&gt, &d.path().join("nonexist"));
+    assert!(
+        err.contains("tracker 'nonexist': the results folder")
+            && err.contains("nonexist does not exist"),
+        "{err}"
+    );
+    assert!(!err.contains("no result file"), "{err}");
+    // A results "folder" that is a file.
+    let err = analyze_paths(&gt, &res.join("s1.txt"));
+    assert!(
+        err.contains("s1.txt is a file; expected a folder of <seq>.txt result files"),
+        "{err}"
+    );
+    // --anno a file: not "folder not found".
+    let err = analyze_paths(&gt.join("s1.txt"), &res);
+    assert!(err.contains("s1.txt is a file; expected a folder"), "{err}");
+    assert!(!err.contains("not found"), "{err}");
+    // A NUL byte in a row is shown escaped, not written to the terminal.
+    std::fs::write(res.join("s1.txt"), "10,10,20,20\n12,12,20,20,\0\n").unwrap();
+    let err = analyze_paths(&gt, &res);
+    assert!(
+        err.contains("s1.txt:2: expected 4 numbers, found '12,12,20,20,\\0'"),
+        "{err}"
+    );
+    assert!(!err.contains('\0'), "{err:?}");
 }

@@ -180,3 +180,37 @@ fn eval_perturb_maps_changes_the_boxes_and_refuses_a_bad_size() {
         "nothing written for a refused run"
     );
 }
+
+#[test]
+fn an_unusable_init_box_names_its_annotation_file_and_line() {
+    // The bundled model: no fixtures needed.
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("synth");
+    synth(&root, 1, 3, 2);
+    let anno = root.join("anno/UAV123/synth_0001.txt");
+    let text = std::fs::read_to_string(&anno).unwrap();
+    let rest: String = text.lines().skip(1).map(|l| format!("{l}\n")).collect();
+    for (first, want) in [
+        (
+            "NaN,NaN,NaN,NaN",
+            "box NaN,NaN,NaN,NaN cannot initialise the tracker",
+        ),
+        ("76,51,0,18", "box 76,51,0,18 cannot initialise the tracker"),
+        ("500,500,8,18", "lies outside the 256x144 frame"),
+    ] {
+        std::fs::write(&anno, format!("{first}\n{rest}")).unwrap();
+        let o = ortrack()
+            .args(["eval", "--benchmark", "synth", "--jobs", "1"])
+            .arg("--root")
+            .arg(&root)
+            .arg("--output")
+            .arg(dir.path().join("r"))
+            .env("RUST_BACKTRACE", "0")
+            .output()
+            .unwrap();
+        assert!(!o.status.success(), "{first}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        let at = format!("sequence uav_synth_0001, frame 1: {}:1: ", anno.display());
+        assert!(err.contains(&at) && err.contains(want), "{first}: {err}");
+    }
+}

@@ -253,3 +253,72 @@ fn int8_tracks_like_fp32_and_candle_refuses_it() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("fp32, int8"), "{err}");
 }
+
+/// `ortrack synth` of one `frames`-frame 160x120 sequence into `root`; returns
+/// its frames folder and its ground-truth boxes, one `x,y,w,h` line each.
+fn synth_sequence(root: &Path, frames: usize) -> (PathBuf, Vec<String>) {
+    let st = Command::new(env!("CARGO_BIN_EXE_ortrack"))
+        .args([
+            "synth",
+            "--size",
+            "160x120",
+            "--sequences",
+            "1",
+            "--seed",
+            "3",
+        ])
+        .args(["--frames", &frames.to_string()])
+        .arg("--out")
+        .arg(root)
+        .status()
+        .unwrap();
+    assert!(st.success(), "ortrack synth");
+    let gt = std::fs::read_to_string(root.join("anno/UAV123/synth_0001.txt")).unwrap();
+    (
+        root.join("data_seq/UAV123/synth_0001"),
+        gt.lines().map(String::from).collect(),
+    )
+}
+
+/// `ortrack track` with the bundled model (no fixtures needed).
+fn track_bundled(frames: &Path, init: &str, extra: &[&std::ffi::OsStr]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ortrack"))
+        .arg("track")
+        .arg("--frames")
+        .arg(frames)
+        .args(["--init", init, "--threads", "1"])
+        .args(extra)
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn an_output_path_ending_in_a_slash_is_refused_before_tracking() {
+    let d = tempfile::tempdir().unwrap();
+    let (frames, gt) = synth_sequence(&d.path().join("s"), 3);
+    let newdir = format!("{}/", d.path().join("newdir").display());
+    let ok = d.path().join("b.txt");
+    for extra in [
+        vec!["--output", newdir.as_str()],
+        vec!["--output", ok.to_str().unwrap(), "--times", newdir.as_str()],
+        vec![
+            "--output",
+            ok.to_str().unwrap(),
+            "--scores",
+            newdir.as_str(),
+        ],
+    ] {
+        let args: Vec<&std::ffi::OsStr> = extra.iter().map(|a| a.as_ref()).collect();
+        let o = track_bundled(&frames, &gt[0], &args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{extra:?}");
+        assert!(
+            err.contains("newdir/ names a folder (it ends in '/'); expected the path of a file"),
+            "{extra:?}: {err}"
+        );
+        assert!(!err.contains("Not a directory"), "{err}");
+        assert!(!d.path().join("newdir").exists(), "nothing is created");
+        assert!(!ok.exists(), "no output is left");
+    }
+}

@@ -48,9 +48,33 @@ pub fn create_dir_all(path: &Path) -> io::Result<()> {
     }
 }
 
+/// Error (kind `IsADirectory`) when `path` can only name a folder: it ends in
+/// `/` (or `/.`, `..`), as `newdir/` does. A file written there would fail
+/// only when renamed into place, after all the work, with a bare "Not a
+/// directory".
+pub fn check_file_path(path: &Path) -> io::Result<()> {
+    let b = path.as_os_str().as_encoded_bytes();
+    let end = if b.ends_with(b"/") {
+        "'/'"
+    } else if b.ends_with(b"/.") || b == b"." || path.file_name().is_none() {
+        "'.' or '..'"
+    } else {
+        return Ok(());
+    };
+    Err(io::Error::new(
+        io::ErrorKind::IsADirectory,
+        format!(
+            "{} names a folder (it ends in {end}); expected the path of a file",
+            path.display()
+        ),
+    ))
+}
+
 /// Creates the folder a new file at `path` goes in (nothing for a bare file name), as
-/// [`create_dir_all`].
+/// [`create_dir_all`]; a `path` that names a folder is refused first
+/// ([`check_file_path`]).
 pub fn create_parent_dir(path: &Path) -> io::Result<()> {
+    check_file_path(path)?;
     match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => create_dir_all(p),
         _ => Ok(()),
@@ -120,6 +144,7 @@ impl AtomicFile {
                 kind: Kind::Stdout(io::stdout()),
             });
         }
+        check_file_path(path)?;
         let target = follow_links(path)?;
         let existing = std::fs::metadata(&target).ok();
         if let Some(m) = &existing {

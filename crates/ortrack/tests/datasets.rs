@@ -259,3 +259,55 @@ fn flag_files_hold_only_0_and_1() {
         "{e}"
     );
 }
+
+#[test]
+fn a_listed_sequence_without_its_folder_is_named_as_missing() {
+    let g = tempfile::tempdir().unwrap();
+    let r = g.path();
+    write(
+        &r.join("val/GOT-10k_Val_000001/groundtruth.txt"),
+        &gt_lines(2),
+    );
+    write(
+        &r.join("val/list.txt"),
+        "GOT-10k_Val_000001\nGOT-10k_Val_000002\n",
+    );
+    let e = load(
+        BenchmarkKind::Got10kVal,
+        r,
+        &LoadOptions::annotations_only(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("list.txt:2: sequence 'GOT-10k_Val_000002' is listed but its folder")
+            && e.contains("does not exist"),
+        "{e}"
+    );
+    assert!(!e.contains("stray"), "{e}");
+    // LaSOT's testing_set.txt likewise.
+    let d = tempfile::tempdir().unwrap();
+    let r = d.path();
+    write(&r.join("airplane/airplane-1/groundtruth.txt"), &gt_lines(3));
+    write(&r.join("airplane/airplane-1/full_occlusion.txt"), "0,1,0");
+    write(&r.join("airplane/airplane-1/out_of_view.txt"), "0,0,1");
+    write(&r.join("testing_set.txt"), "airplane-1\nbear-4\n");
+    let e = load(BenchmarkKind::Lasot, r, &LoadOptions::annotations_only())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("testing_set.txt:2: sequence 'bear-4' is listed but its folder"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_file_where_a_folder_is_expected_says_so() {
+    let d = tempfile::tempdir().unwrap();
+    let f = d.path().join("s1.txt");
+    write(&f, "1,2,3,4\n");
+    let e = ortrack::eval::datasets::read_anno_dir(&f)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("s1.txt is a file; expected a folder"), "{e}");
+}

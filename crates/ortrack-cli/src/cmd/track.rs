@@ -131,6 +131,8 @@ struct LineFile {
 impl LineFile {
     fn create(path: &Path) -> Result<Self> {
         if path != Path::new("-") {
+            // `newdir/`: a folder where a file is expected, before any folder is made.
+            ortrack::files::check_file_path(path)?;
             ortrack::files::create_parent_dir(path)
                 .with_context(|| format!("creating the folder of {}", path.display()))?;
         }

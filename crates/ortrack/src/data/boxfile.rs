@@ -28,8 +28,9 @@ pub enum BoxFileError {
         /// The underlying error.
         source: std::io::Error,
     },
-    /// A line does not hold the expected number of numbers.
-    #[error("{path}:{line}: expected {expected} numbers, found '{text}'")]
+    /// A line does not hold the expected number of numbers (control
+    /// characters such as a NUL byte shown escaped).
+    #[error("{path}:{line}: expected {expected} numbers, found '{}'", text.escape_debug())]
     Parse {
         /// The file.
         path: PathBuf,
@@ -391,6 +392,18 @@ mod tests {
         );
         std::fs::write(&p, "0\n-1\n").unwrap();
         assert!(read_labels(&p, 8).is_err());
+    }
+
+    #[test]
+    fn control_bytes_in_a_row_are_shown_escaped() {
+        let p = Path::new("r.txt");
+        let e = parse_boxes("1,2,3,4\n10,20\0,30,40\n", p).unwrap_err();
+        assert_eq!(e.to_string(), "r.txt:2: '20\\0' is not a number");
+        let e = parse_boxes("1,2,3,4\n1,2,3,4,\0\u{1b}[2J\n", p).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "r.txt:2: expected 4 numbers, found '1,2,3,4,\\0\\u{1b}[2J'"
+        );
     }
 
     #[test]

@@ -75,6 +75,16 @@ pub enum AnalysisError {
     /// A result or time file could not be read.
     #[error(transparent)]
     File(#[from] BoxFileError),
+    /// A tracker's results folder does not exist, or is not a folder.
+    #[error("tracker '{tracker}': the results folder {dir} {why}")]
+    ResultsFolder {
+        /// Tracker name.
+        tracker: String,
+        /// The path given.
+        dir: PathBuf,
+        /// What is wrong with it.
+        why: String,
+    },
     /// A tracker has no result for a sequence.
     #[error("tracker '{tracker}': no result file for sequence '{sequence}' in {dir}")]
     MissingResult {
@@ -155,6 +165,23 @@ pub fn analyze(
         if !seen.insert(t.name.as_str()) {
             return Err(AnalysisError::DuplicateName(t.name.clone()));
         }
+    }
+    for t in trackers {
+        // A folder that is not there holds no result for any sequence: say so,
+        // not that the first sequence's file is missing.
+        let why = match std::fs::metadata(&t.dir) {
+            Ok(m) if m.is_dir() => continue,
+            Ok(_) => "is a file; expected a folder of <seq>.txt result files".to_string(),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                "does not exist (expected a folder of <seq>.txt result files)".to_string()
+            }
+            Err(e) => format!("cannot be read: {e}"),
+        };
+        return Err(AnalysisError::ResultsFolder {
+            tracker: t.name.clone(),
+            dir: t.dir.clone(),
+            why,
+        });
     }
     let mut kept = Vec::new();
     for s in sequences {

@@ -45,7 +45,19 @@ pub enum RunError {
         /// The tracker's error.
         source: TrackError,
     },
-    /// The sequence cannot be tracked (no frames, or frame 1 not annotated).
+    /// Frame 1's ground-truth box cannot start the tracker (no valid box, or
+    /// one the tracker refuses, such as a box outside the frame).
+    #[error("sequence {sequence}, frame 1: {annotation}: {why}")]
+    InitBox {
+        /// The sequence.
+        sequence: String,
+        /// Where the box comes from: the annotation file and line
+        /// (`anno/UAV123/bike1.txt:1`), or "ground truth" when unknown.
+        annotation: String,
+        /// What is wrong with it.
+        why: String,
+    },
+    /// The sequence cannot be tracked (no frames).
     #[error("sequence {sequence}: {why}")]
     Sequence {
         /// The sequence.
@@ -167,9 +179,21 @@ pub fn track_sequence<T: SequenceTracker>(
         return Err(seq_err("no frames".into()));
     }
     let init = seq.ground_truth[0];
+    // Frame 1's box is the first row of the annotation file (a blank line
+    // before it is refused by the reader, so it is line 1).
+    let init_err = |why: String| RunError::InitBox {
+        sequence: seq.name.clone(),
+        annotation: seq.annotation.as_ref().map_or_else(
+            || "ground truth".to_string(),
+            |p| format!("{}:1", p.display()),
+        ),
+        why,
+    };
     if !super::metrics::is_valid_gt(&init) {
-        return Err(seq_err(format!(
-            "frame 1 has no valid box to initialise from: {init:?}"
+        let b = init.map(|v| v.to_string()).join(",");
+        return Err(init_err(format!(
+            "box {b} cannot initialise the tracker (frame 1 needs the target's box, \
+             width and height above 0)"
         )));
     }
     let mut boxes = Vec::with_capacity(seq.frames.len());
@@ -192,6 +216,10 @@ pub fn track_sequence<T: SequenceTracker>(
             sequence: seq.name.clone(),
             source,
         },
+        // The one tracker call on frame 1 is the initialisation with its box.
+        track_loop::RunError::Tracker {
+            frame: 0, source, ..
+        } => init_err(source.to_string()),
         track_loop::RunError::Tracker { frame, source, .. } => RunError::Tracker {
             sequence: seq.name.clone(),
             frame: frame + 1,

@@ -198,6 +198,26 @@ fn read_sequence_list(path: &Path) -> Result<Vec<String>, DatasetError> {
     Ok(names)
 }
 
+/// Error unless the folder `dir` of sequence `name`, listed in `list`, exists.
+fn require_listed(list: &Path, name: &str, dir: &Path) -> Result<(), DatasetError> {
+    if dir.is_dir() {
+        return Ok(());
+    }
+    if dir.exists() {
+        return Err(DatasetError::NotAFolder(dir.to_path_buf()));
+    }
+    // Rare: find the line for the message.
+    let line = std::fs::read_to_string(list)
+        .ok()
+        .and_then(|t| t.lines().position(|l| l.trim() == name))
+        .map_or_else(String::new, |i| format!(":{}", i + 1));
+    Err(DatasetError::ListedMissing {
+        list: format!("{}{line}", list.display()),
+        name: name.to_string(),
+        path: dir.to_path_buf(),
+    })
+}
+
 fn require_file(path: PathBuf, what: &'static str) -> Result<PathBuf, DatasetError> {
     if path.is_file() {
         Ok(path)
@@ -514,6 +534,9 @@ fn lasot(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetError>
             continue;
         }
         let dir = lasot::sequence_dir(root, &name);
+        if list.is_file() {
+            require_listed(&list, &name, &dir)?;
+        }
         let anno = lasot::read(&dir)?;
         // The toolkit's visibility: neither fully occluded nor out of view.
         let visible = anno.seen();
@@ -547,6 +570,9 @@ fn got10k_val(root: &Path, opts: &LoadOptions) -> Result<Vec<Sequence>, DatasetE
     let mut out = Vec::new();
     for name in names {
         let dir = base.join(&name);
+        if list.is_file() {
+            require_listed(&list, &name, &dir)?;
+        }
         let gt_path = dir.join("groundtruth.txt");
         if !gt_path.is_file() {
             return Err(DatasetError::Stray {

@@ -54,6 +54,20 @@ pub enum DatasetError {
         /// Where.
         path: PathBuf,
     },
+    /// A file where the layout (or an option such as `--anno`) expects a folder.
+    #[error("{0} is a file; expected a folder")]
+    NotAFolder(PathBuf),
+    /// A name in a sequence list (GOT-10k `list.txt`, LaSOT
+    /// `testing_set.txt`) whose folder does not exist.
+    #[error("{list}: sequence '{name}' is listed but its folder {path} does not exist")]
+    ListedMissing {
+        /// The list and line (`list.txt:3`).
+        list: String,
+        /// The name listed.
+        name: String,
+        /// The folder it stands for.
+        path: PathBuf,
+    },
     /// A folder in the benchmark does not belong to the layout.
     #[error("stray entry in {benchmark}: {path} ({why})")]
     Stray {
@@ -120,6 +134,9 @@ pub(crate) fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError
 
 /// Sorted names of the entries of a folder (files and folders).
 pub(crate) fn list_dir(dir: &Path) -> Result<Vec<(String, PathBuf)>, DatasetError> {
+    if dir.exists() && !dir.is_dir() {
+        return Err(DatasetError::NotAFolder(dir.to_path_buf()));
+    }
     if !dir.is_dir() {
         return Err(DatasetError::Missing {
             what: "folder",
