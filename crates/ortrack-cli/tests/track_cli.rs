@@ -294,6 +294,60 @@ fn track_bundled(frames: &Path, init: &str, extra: &[&std::ffi::OsStr]) -> Outpu
 }
 
 #[test]
+fn init_frame_skips_the_earlier_frames_of_a_folder_without_reading_them() {
+    let d = tempfile::tempdir().unwrap();
+    let (frames, gt) = synth_sequence(&d.path().join("s"), 5);
+    // Frames 0 and 1 are unreadable: --init-frame 2 must not open them.
+    std::fs::write(frames.join("000001.jpg"), b"").unwrap();
+    std::fs::write(frames.join("000002.jpg"), b"not a jpeg").unwrap();
+    let out = d.path().join("b.txt");
+    let o = track_bundled(
+        &frames,
+        &gt[2],
+        &[
+            "--init-frame".as_ref(),
+            "2".as_ref(),
+            "--output".as_ref(),
+            out.as_os_str(),
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let boxes = ortrack::eval::results::read_boxes(&out).unwrap();
+    assert_eq!(boxes.len(), 3, "frames 2, 3 and 4");
+    // Past the end: the count of frames the folder has.
+    let o = track_bundled(
+        &frames,
+        &gt[2],
+        &[
+            "--init-frame".as_ref(),
+            "9".as_ref(),
+            "--output".as_ref(),
+            out.as_os_str(),
+        ],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("--init-frame 9: the source has only 5 frame(s)"),
+        "{err}"
+    );
+    // Frame 1 (0-based), the initial one, is read: its error names it.
+    let o = track_bundled(
+        &frames,
+        &gt[1],
+        &[
+            "--init-frame".as_ref(),
+            "1".as_ref(),
+            "--output".as_ref(),
+            out.as_os_str(),
+        ],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(err.contains("000002.jpg"), "{err}");
+}
+
+#[test]
 fn an_output_path_ending_in_a_slash_is_refused_before_tracking() {
     let d = tempfile::tempdir().unwrap();
     let (frames, gt) = synth_sequence(&d.path().join("s"), 3);

@@ -67,7 +67,9 @@ impl<N: TrackingNetwork> SequenceTracker for Tracker<N> {
 pub struct RunOptions {
     /// The target box `[x, y, w, h]` in frame [`Self::init_frame`].
     pub init: [f64; 4],
-    /// The frame to initialise on (frames before it are decoded and skipped).
+    /// The frame to initialise on. The frames before it are skipped without
+    /// being decoded where the source allows ([`Frames::skip`]: a frames
+    /// directory), else decoded and dropped (a video).
     pub init_frame: usize,
     /// Stop after this many frames (counting the initial one), if set.
     pub max_frames: Option<usize>,
@@ -185,12 +187,22 @@ where
     S: Frames + Send + ?Sized,
     T: SequenceTracker + ?Sized,
 {
-    if opts.realtime {
+    // Frames before the initial one: past them without decoding, if the
+    // source can (the modes below drop any it hands over all the same).
+    let skipped = source.skip(opts.init_frame);
+    let result = if opts.realtime {
         run_realtime(source, tracker, opts, sink)
     } else if opts.read_ahead {
         run_read_ahead(source, tracker, opts, sink)
     } else {
         run_every_frame(source, tracker, opts, sink)
+    };
+    match result {
+        Err(RunError::NoInitFrame { init_frame, frames }) => Err(RunError::NoInitFrame {
+            init_frame,
+            frames: frames.max(skipped),
+        }),
+        r => r,
     }
 }
 

@@ -189,6 +189,16 @@ pub trait Frames {
     fn is_stream(&self) -> bool {
         false
     }
+
+    /// Moves past the next `n` frames without decoding them where the source
+    /// can (a frames directory: its files are not even opened), and returns
+    /// how many it moved past (fewer at the end of the source). A source
+    /// that must decode every frame to reach a later one (a video) skips
+    /// none: the default.
+    fn skip(&mut self, n: usize) -> usize {
+        let _ = n;
+        0
+    }
 }
 
 impl Frames for FrameSource {
@@ -203,11 +213,25 @@ impl Frames for FrameSource {
     fn is_stream(&self) -> bool {
         FrameSource::is_stream(self)
     }
+
+    fn skip(&mut self, n: usize) -> usize {
+        match self {
+            Self::Dir(d) => d.skip(n),
+            // H.264 frames depend on earlier ones; Y4M frames are read anyway.
+            Self::Mp4(_) | Self::Y4m(_) => 0,
+        }
+    }
 }
 
 impl Frames for DirSource {
     fn next_frame(&mut self) -> Result<Option<SourceFrame<'_>>, VideoError> {
         DirSource::next_frame(self)
+    }
+
+    fn skip(&mut self, n: usize) -> usize {
+        let k = n.min(self.dir.len().saturating_sub(self.next));
+        self.next += k;
+        k
     }
 }
 
