@@ -164,10 +164,14 @@ impl<R: BufRead> Y4mReader<R> {
             Ok(true) => {}
             Err(e) => return Err(bad(format!("frame {i}: reading its FRAME line: {e}"))),
         }
-        if !self.line.starts_with(b"FRAME") {
+        // `FRAME`, alone or followed by a space and its parameters: not
+        // `FRAMEX`, which is no frame header (a corrupt or misaligned stream).
+        let line = self.line.as_slice();
+        if line != b"FRAME" && !line.starts_with(b"FRAME ") {
             return Err(bad(format!(
-                "frame {i}: expected a FRAME line, found {:?}",
-                truncate(&String::from_utf8_lossy(&self.line))
+                "frame {i}: expected a FRAME line (FRAME, then a newline or a space and \
+                 its parameters), found {:?}",
+                truncate(&String::from_utf8_lossy(line))
             )));
         }
         let n = self.frame_bytes();
@@ -262,6 +266,20 @@ mod tests {
         assert!(e(b"YUV4MPEG2 W4 H4 It\n").contains("interlaced"));
         assert!(e(b"YUV4MPEG2 W0 H4\n").contains("outside"));
         assert!(e(b"YUV4MPEG2 W4 H4\nGARBAGE\n").contains("expected a FRAME line"));
+        // `FRAME` must end the word: FRAMEX is no frame header.
+        let mut bad = stream("YUV4MPEG2 W4 H4", 2, 4, 4);
+        let second = bad.len() - 24 - 1;
+        bad.splice(second..second, *b"X");
+        let msg = e(&bad);
+        assert!(
+            msg.contains("frame 1: expected a FRAME line") && msg.contains("\"FRAMEX\""),
+            "{msg}"
+        );
+        assert!(e(b"YUV4MPEG2 W4 H4\nFRAMEX\n").contains("frame 0: expected a FRAME line"));
+        // Frame parameters after a space are read past.
+        let mut params = b"YUV4MPEG2 W4 H4\nFRAME Ixyz XFOO=1\n".to_vec();
+        params.extend([0u8; 24]);
+        assert_eq!(e(&params), "no error");
         assert!(e(b"YUV4MPEG2 W4 H4").contains("cut short"));
         // A tag whose first byte is not ASCII (found by the fuzz suite: it
         // panicked slicing inside a character).
