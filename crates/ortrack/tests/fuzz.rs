@@ -480,7 +480,8 @@ fn fuzz_box_and_time_files() {
         b"1,2,3,4\n5.5,6,7,8\nNaN,NaN,NaN,NaN\n".to_vec(),
         b"10\t20\t30\t40\n11\t21\t31\t41\n".to_vec(),
         b"0.013\n0.012\n0.0125\n".to_vec(),
-        b"1 2 3 4 0 1 2 3\n5 6 7 8 1 1 1 1\n".to_vec(),
+        // x,y,w,h and two flag columns (8 a row would be two boxes run together).
+        b"1 2 3 4 0 1\n5 6 7 8 1 1\n".to_vec(),
     ];
     let p = Path::new("fuzz.txt");
     fuzz(
