@@ -190,3 +190,124 @@ fn lasot_and_got10k_visibility() {
     let b = load(BenchmarkKind::Got10kVal, r, &LoadOptions::with_frames()).unwrap();
     assert_eq!(b.sequences[0].target_visible, Some(vec![true, false]));
 }
+
+#[test]
+fn flag_files_hold_only_0_and_1() {
+    // A UAV123 attribute line of values that are no flags set nothing silently.
+    let d = tempfile::tempdir().unwrap();
+    let r = d.path();
+    write(&r.join("anno/UAV123/synth_a.txt"), &gt_lines(3));
+    let att = r.join("anno/UAV123/att/synth_a.txt");
+    let kind = BenchmarkKind::Uav123Layout;
+    for (line, want) in [
+        ("nan,inf,-1,0.5,0,0,0,0,0,0,0,0\n", "\"nan\""),
+        ("0,0,-1,0,0,0,0,0,0,0,0,0\n", "\"-1\""),
+        ("0,0,0,0.5,0,0,0,0,0,0,0,0\n", "\"0.5\""),
+        ("0,0,0,0,2,0,0,0,0,0,0,0\n", "\"2\""),
+    ] {
+        write(&att, line);
+        let e = load(kind, r, &LoadOptions::annotations_only())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("att/synth_a.txt:1: expected a flag, 0 or 1, found ") && e.contains(want),
+            "{line}: {e}"
+        );
+    }
+    write(&att, "0,0,0,0,1,1.0,0,0,0,0,0,0\n");
+    let b = load(kind, r, &LoadOptions::annotations_only()).unwrap();
+    assert_eq!(b.sequences[0].attributes, vec!["FOC", "POC"]);
+
+    // GOT-10k: absence.label is 0/1; cover.label holds eighths, 0 to 8.
+    let g = tempfile::tempdir().unwrap();
+    let r = g.path();
+    let seq = r.join("val/GOT-10k_Val_000001");
+    write(&seq.join("groundtruth.txt"), &gt_lines(3));
+    for (bad, line) in [("0\n2\n0\n", 2), ("0\n0\n-1\n", 3)] {
+        write(&seq.join("absence.label"), bad);
+        let e = load(
+            BenchmarkKind::Got10kVal,
+            r,
+            &LoadOptions::annotations_only(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains(&format!("absence.label:{line}: expected a flag, 0 or 1")),
+            "{bad:?}: {e}"
+        );
+    }
+    write(&seq.join("absence.label"), "0\n1\n0\n");
+    write(&seq.join("cover.label"), "8\n0\n5\n");
+    let b = load(
+        BenchmarkKind::Got10kVal,
+        r,
+        &LoadOptions::annotations_only(),
+    )
+    .unwrap();
+    assert_eq!(b.sequences[0].target_visible, Some(vec![true, false, true]));
+    write(&seq.join("cover.label"), "8\n0\n9\n");
+    let e = load(
+        BenchmarkKind::Got10kVal,
+        r,
+        &LoadOptions::annotations_only(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("cover.label:3: expected an integer from 0 to 8"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_listed_sequence_without_its_folder_is_named_as_missing() {
+    let g = tempfile::tempdir().unwrap();
+    let r = g.path();
+    write(
+        &r.join("val/GOT-10k_Val_000001/groundtruth.txt"),
+        &gt_lines(2),
+    );
+    write(
+        &r.join("val/list.txt"),
+        "GOT-10k_Val_000001\nGOT-10k_Val_000002\n",
+    );
+    let e = load(
+        BenchmarkKind::Got10kVal,
+        r,
+        &LoadOptions::annotations_only(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("list.txt:2: sequence 'GOT-10k_Val_000002' is listed but its folder")
+            && e.contains("does not exist"),
+        "{e}"
+    );
+    assert!(!e.contains("stray"), "{e}");
+    // LaSOT's testing_set.txt likewise.
+    let d = tempfile::tempdir().unwrap();
+    let r = d.path();
+    write(&r.join("airplane/airplane-1/groundtruth.txt"), &gt_lines(3));
+    write(&r.join("airplane/airplane-1/full_occlusion.txt"), "0,1,0");
+    write(&r.join("airplane/airplane-1/out_of_view.txt"), "0,0,1");
+    write(&r.join("testing_set.txt"), "airplane-1\nbear-4\n");
+    let e = load(BenchmarkKind::Lasot, r, &LoadOptions::annotations_only())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("testing_set.txt:2: sequence 'bear-4' is listed but its folder"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_file_where_a_folder_is_expected_says_so() {
+    let d = tempfile::tempdir().unwrap();
+    let f = d.path().join("s1.txt");
+    write(&f, "1,2,3,4\n");
+    let e = ortrack::eval::datasets::read_anno_dir(&f)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("s1.txt is a file; expected a folder"), "{e}");
+}
