@@ -195,3 +195,72 @@ fn ground_truth_without_a_valid_box_is_refused_under_every_protocol() {
         );
     }
 }
+
+#[test]
+fn a_listed_name_that_leaves_the_benchmark_is_refused_naming_its_line() {
+    // `../../evil/victim` in GOT-10k's list.txt read frames outside the root and
+    // wrote `<output>/../../evil/victim.txt` over a file outside the results.
+    for bad in ["../../evil/victim", "/tmp/victim", "a/b", ".."] {
+        let g = tempfile::tempdir().unwrap();
+        let val = g.path().join("val");
+        write(
+            &val.join("list.txt"),
+            &format!("GOT-10k_Val_000001\n{bad}\n"),
+        );
+        write(
+            &val.join("GOT-10k_Val_000001/groundtruth.txt"),
+            &gt_lines(2),
+        );
+        let e = load(
+            BenchmarkKind::Got10kVal,
+            g.path(),
+            &LoadOptions::annotations_only(),
+        )
+        .unwrap_err();
+        assert!(
+            matches!(e, DatasetError::BadSequenceName { .. }),
+            "{bad}: {e}"
+        );
+        let msg = e.to_string();
+        assert!(msg.contains("list.txt:2") && msg.contains(bad), "{msg}");
+        // LaSOT's testing_set.txt likewise.
+        let l = tempfile::tempdir().unwrap();
+        write(&l.path().join("testing_set.txt"), &format!("{bad}\n"));
+        let e = load(
+            BenchmarkKind::Lasot,
+            l.path(),
+            &LoadOptions::annotations_only(),
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("testing_set.txt:1"), "{bad}: {e}");
+    }
+}
+
+#[test]
+fn a_benchmark_without_sequences_is_an_error() {
+    let empty = tempfile::tempdir().unwrap();
+    for kind in [BenchmarkKind::Lasot, BenchmarkKind::Got10kVal] {
+        let e = load(kind, empty.path(), &LoadOptions::annotations_only());
+        assert!(e.is_err(), "{kind:?} of an empty root loaded");
+    }
+    let e = load(
+        BenchmarkKind::Lasot,
+        empty.path(),
+        &LoadOptions::annotations_only(),
+    )
+    .unwrap_err();
+    assert!(matches!(e, DatasetError::NoSequences(_)), "{e}");
+    // An empty list file.
+    let g = tempfile::tempdir().unwrap();
+    write(&g.path().join("val/list.txt"), "");
+    let e = load(
+        BenchmarkKind::Got10kVal,
+        g.path(),
+        &LoadOptions::annotations_only(),
+    )
+    .unwrap_err();
+    assert!(
+        matches!(e, DatasetError::NoSequences(ref p) if p.ends_with("list.txt")),
+        "{e}"
+    );
+}

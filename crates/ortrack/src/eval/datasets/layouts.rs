@@ -77,6 +77,9 @@ pub fn load(
         BenchmarkKind::Lasot => lasot(root, opts)?,
         BenchmarkKind::Got10kVal => got10k_val(root, opts)?,
     };
+    if sequences.is_empty() && opts.sequences.is_empty() {
+        return Err(DatasetError::NoSequences(root.to_path_buf()));
+    }
     super::check_unique_names(&sequences)?;
     if opts.check_frames {
         for s in &sequences {
@@ -175,6 +178,21 @@ fn images_in(dir: &Path) -> Result<Vec<PathBuf>, DatasetError> {
 /// a name listed twice is an error naming both lines.
 fn read_sequence_list(path: &Path) -> Result<Vec<String>, DatasetError> {
     let names = read_list(path)?;
+    if let Some(bad) = names.iter().find(|n| !super::is_plain_name(n)) {
+        // Before any folder is looked up: `../x` or `/abs` would be read from,
+        // and written to (`<output>/<name>.txt`), outside the benchmark.
+        let line = std::fs::read_to_string(path)
+            .ok()
+            .and_then(|t| t.lines().position(|l| l.trim() == bad))
+            .map_or_else(String::new, |i| format!(":{}", i + 1));
+        return Err(DatasetError::BadSequenceName {
+            origin: format!("{}{line}", path.display()),
+            name: bad.clone(),
+        });
+    }
+    if names.is_empty() {
+        return Err(DatasetError::NoSequences(path.to_path_buf()));
+    }
     let mut seen = std::collections::HashSet::new();
     if names.iter().all(|n| seen.insert(n.as_str())) {
         return Ok(names);

@@ -99,6 +99,21 @@ pub enum DatasetError {
         /// Where the second comes from.
         second: String,
     },
+    /// A sequence name that is not a plain folder name: its results file
+    /// (`<output>/<name>.txt`) would be written outside the results folder.
+    #[error(
+        "{origin}: sequence name '{name}' is not a plain folder name (no '/', '\\', '..' or \
+         absolute path): its results would be written outside the results folder"
+    )]
+    BadSequenceName {
+        /// Where the name comes from (a list file and line, or a sequence).
+        origin: String,
+        /// The name.
+        name: String,
+    },
+    /// The benchmark holds no sequence (an empty root or an empty list).
+    #[error("no sequences found in {0}")]
+    NoSequences(PathBuf),
     /// A frames folder cannot be ordered (names without numbers, two with one number).
     #[error(transparent)]
     Frames(#[from] crate::data::FrameDirError),
@@ -202,7 +217,24 @@ pub fn read_anno_dir(dir: &Path) -> Result<Vec<Sequence>, DatasetError> {
 /// Error when two sequences carry the same name, or names that denote the
 /// same sequence (`uav_bike1` and `bike1`, see [`same_sequence`]): their result
 /// files would be one file, and one set of results would be scored against both.
+/// Whether `name` can name a sequence: one plain path component (its results
+/// go to `<output>/<name>.txt`, its frames are looked up under the root).
+pub(crate) fn is_plain_name(name: &str) -> bool {
+    !name.is_empty() && name != "." && name != ".." && !name.contains(['/', '\\', '\0'])
+}
+
+/// Error unless every sequence has a plain name ([`is_plain_name`]) and the
+/// names are unique, `uav_` prefix aside.
 pub(crate) fn check_unique_names(sequences: &[Sequence]) -> Result<(), DatasetError> {
+    if let Some(s) = sequences.iter().find(|s| !is_plain_name(&s.name)) {
+        return Err(DatasetError::BadSequenceName {
+            origin: s.annotation.as_ref().map_or_else(
+                || format!("sequence {:?}", s.name),
+                |p| p.display().to_string(),
+            ),
+            name: s.name.clone(),
+        });
+    }
     let mut seen: std::collections::HashMap<String, &Sequence> = Default::default();
     let origin = |s: &Sequence| {
         s.annotation.as_ref().map_or_else(
