@@ -82,8 +82,22 @@ pub fn load(
     }
     super::check_unique_names(&sequences)?;
     if opts.check_frames {
+        // Layouts whose frame list is numbered from the ground truth's rows (as the
+        // reference toolkits build it): frames past the last row are not tracked,
+        // which is worth a word (a cut annotation file). UAV123's sequences are
+        // frame ranges of shared folders by design.
+        let numbered_from_gt = !matches!(
+            kind,
+            BenchmarkKind::Uav123
+                | BenchmarkKind::Uav123_10fps
+                | BenchmarkKind::Uav123Layout
+                | BenchmarkKind::Otb
+        );
         for s in &sequences {
             check_frames(s)?;
+            if numbered_from_gt {
+                warn_on_untracked_frames(s);
+            }
         }
     }
     if !opts.sequences.is_empty() {
@@ -116,6 +130,34 @@ pub fn load(
 /// Whether a sequence is wanted, so unwanted ones are not read at all.
 fn wanted(opts: &LoadOptions, name: &str) -> bool {
     opts.sequences.is_empty() || opts.sequences.iter().any(|w| same_sequence(w, name))
+}
+
+/// Warns when the folder of `s`'s frames holds more images than it has
+/// ground-truth rows: the frames after the last row are not tracked nor scored.
+fn warn_on_untracked_frames(s: &Sequence) {
+    let Some(dir) = s.frames.first().and_then(|f| f.parent()) else {
+        return;
+    };
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    let images = entries
+        .flatten()
+        .filter(|e| {
+            let name = e.file_name().to_string_lossy().to_ascii_lowercase();
+            [".jpg", ".jpeg", ".png"].iter().any(|x| name.ends_with(x))
+        })
+        .count();
+    if images > s.frames.len() {
+        tracing::warn!(
+            sequence = %s.name,
+            annotation = %s.annotation.as_ref().map_or_else(String::new, |p| p.display().to_string()),
+            "{} holds {images} frames but the ground truth {} rows: the last {} frames are not tracked",
+            dir.display(),
+            s.frames.len(),
+            images - s.frames.len()
+        );
+    }
 }
 
 fn check_frames(s: &Sequence) -> Result<(), DatasetError> {
