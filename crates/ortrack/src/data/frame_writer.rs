@@ -72,7 +72,7 @@ pub struct FrameWriter(Kind);
 
 enum Kind {
     /// One PNG a frame in a folder.
-    Pngs(PathBuf),
+    Pngs(PngDir),
     /// An H.264 MP4 (boxed: the encoder's state is several kilobytes).
     Mp4 {
         /// The file.
@@ -95,10 +95,27 @@ enum Kind {
     },
 }
 
+/// The folder of a PNG sequence. One this writer created and never wrote a
+/// frame into (the run failed first) is removed when the writer is dropped.
+struct PngDir {
+    dir: PathBuf,
+    created: bool,
+    written: usize,
+}
+
+impl Drop for PngDir {
+    fn drop(&mut self) {
+        if self.created && self.written == 0 {
+            // Only an empty folder is removed; anything else in it stays.
+            let _ = std::fs::remove_dir(&self.dir);
+        }
+    }
+}
+
 impl std::fmt::Debug for FrameWriter {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match &self.0 {
-            Kind::Pngs(p) => write!(f, "FrameWriter::Pngs({})", p.display()),
+            Kind::Pngs(p) => write!(f, "FrameWriter::Pngs({})", p.dir.display()),
             Kind::Mp4 { path, .. } => write!(f, "FrameWriter::Mp4({})", path.display()),
             Kind::Gif { path, .. } => write!(f, "FrameWriter::Gif({})", path.display()),
         }
@@ -119,8 +136,13 @@ impl FrameWriter {
         };
         let (mp4, gif) = (has_extension(path, "mp4"), has_extension(path, "gif"));
         if !mp4 && !gif {
+            let created = !path.is_dir();
             crate::files::create_dir_all(path).map_err(|e| fail(&e))?;
-            return Ok(Self(Kind::Pngs(path.to_path_buf())));
+            return Ok(Self(Kind::Pngs(PngDir {
+                dir: path.to_path_buf(),
+                created,
+                written: 0,
+            })));
         }
         crate::files::create_parent_dir(path).map_err(|e| fail(&e))?;
         let file = BufWriter::new(AtomicFile::create(path).map_err(|e| fail(&e))?);
@@ -157,12 +179,12 @@ impl FrameWriter {
                         reason: e.to_string(),
                     })
             }
-            Kind::Pngs(dir) => {
+            Kind::Pngs(pngs) => {
                 // `seq.001.jpg` -> `seq.001.png` (not `seq.png`, which every
                 // frame of such a folder would overwrite).
                 let mut file = name.file_stem().unwrap_or_default().to_os_string();
                 file.push(".png");
-                let out = dir.join(file);
+                let out = pngs.dir.join(file);
                 let fail = |e: &dyn std::fmt::Display| FrameWriterError {
                     path: out.clone(),
                     reason: e.to_string(),
@@ -171,7 +193,9 @@ impl FrameWriter {
                 img.into_rgb_image()
                     .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
                     .map_err(|e| fail(&e))?;
-                crate::files::write_atomic(&out, &png).map_err(|e| fail(&e))
+                crate::files::write_atomic(&out, &png).map_err(|e| fail(&e))?;
+                pngs.written += 1;
+                Ok(())
             }
             Kind::Gif {
                 encoder,
@@ -288,6 +312,25 @@ mod tests {
             .filter(|n| n.contains("ortrack-tmp"))
             .collect();
         assert!(left.is_empty(), "{left:?}");
+    }
+
+    #[test]
+    fn a_png_folder_made_for_a_run_that_wrote_nothing_is_removed() {
+        let d = tempfile::tempdir().unwrap();
+        // Made by the writer, no frame: gone when the writer is dropped.
+        let p = d.path().join("new");
+        drop(FrameWriter::create(&p, FrameWriterOptions::default()).unwrap());
+        assert!(!p.exists());
+        // A folder that was there before stays, empty or not.
+        let old = d.path().join("old");
+        std::fs::create_dir(&old).unwrap();
+        drop(FrameWriter::create(&old, FrameWriterOptions::default()).unwrap());
+        assert!(old.is_dir());
+        // One frame written: the folder and the frame stay.
+        let mut w = FrameWriter::create(&p, FrameWriterOptions::default()).unwrap();
+        w.write(frame(1), Path::new("000001.jpg")).unwrap();
+        drop(w);
+        assert_eq!(ortrack_testing::dir_names(&p), ["000001.png"]);
     }
 
     #[test]
