@@ -565,10 +565,10 @@ fn sigterm_during_synth_leaves_whole_frames_and_exits_143() {
     }
 }
 
-#[test]
-fn sigterm_during_train_checkpoints_the_last_step_and_resume_continues() {
-    let d = tempfile::tempdir().unwrap();
-    let data = d.path().join("data");
+/// The tiny synthetic benchmark in the GOT-10k layout, written to `dir/data`
+/// (training data for the `train` / `distill` tests).
+fn tiny_got10k(dir: &Path) -> PathBuf {
+    let data = dir.join("data");
     let o = ortrack(&[
         "synth".as_ref(),
         "--preset".as_ref(),
@@ -579,6 +579,13 @@ fn sigterm_during_train_checkpoints_the_last_step_and_resume_continues() {
         data.as_os_str(),
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
+    data
+}
+
+#[test]
+fn sigterm_during_train_checkpoints_the_last_step_and_resume_continues() {
+    let d = tempfile::tempdir().unwrap();
+    let data = tiny_got10k(d.path());
     let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/smoke.yaml");
     let run = d.path().join("run");
     let train = |extra: &[&str]| {
@@ -705,17 +712,7 @@ fn track_refuses_absurd_thread_and_frame_counts_with_one_clear_line() {
 #[test]
 fn train_and_distill_refuse_a_folder_holding_a_run_unless_resumed() {
     let d = tempfile::tempdir().unwrap();
-    let data = d.path().join("data");
-    let o = ortrack(&[
-        "synth".as_ref(),
-        "--preset".as_ref(),
-        "tiny".as_ref(),
-        "--layout".as_ref(),
-        "got10k".as_ref(),
-        "--out".as_ref(),
-        data.as_os_str(),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    let data = tiny_got10k(d.path());
     let configs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
     let run = d.path().join("run");
     let go = |cmd: &str, config: &str, extra: &[&str]| {
