@@ -224,30 +224,6 @@ unsafe impl std::alloc::GlobalAlloc for CountingAllocator {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_committed_small_set_is_there() {
-        let d = repo_root().join("fixtures");
-        for f in [
-            "metrics/expected_pytracking.json",
-            "masking/masking_stats.json",
-            "losses/losses.json",
-            "config/ortrack_deit.yaml",
-        ] {
-            assert!(d.join(f).is_file(), "{} missing", d.join(f).display());
-        }
-    }
-
-    #[test]
-    fn max_abs_diff_sees_nan() {
-        assert_eq!(max_abs_diff(&[1.0, 2.0], &[1.5, 2.0]), 0.5);
-        assert!(max_abs_diff(&[1.0, f32::NAN], &[1.0, 2.0]).is_nan());
-    }
-}
-
 /// Sends `signal` (`-INT`, `-TERM`, as `kill` spells them) to `child`.
 pub fn send_signal(child: &std::process::Child, signal: &str) {
     let ok = std::process::Command::new("kill")
@@ -270,4 +246,28 @@ pub fn output_within(mut child: std::process::Child, secs: u64) -> std::process:
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
     child.wait_with_output().unwrap()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_committed_small_set_is_there() {
+        let d = repo_root().join("fixtures");
+        for f in [
+            "metrics/expected_pytracking.json",
+            "masking/masking_stats.json",
+            "losses/losses.json",
+            "config/ortrack_deit.yaml",
+        ] {
+            assert!(d.join(f).is_file(), "{} missing", d.join(f).display());
+        }
+    }
+
+    #[test]
+    fn max_abs_diff_sees_nan() {
+        assert_eq!(max_abs_diff(&[1.0, 2.0], &[1.5, 2.0]), 0.5);
+        assert!(max_abs_diff(&[1.0, f32::NAN], &[1.0, 2.0]).is_nan());
+    }
 }
