@@ -131,7 +131,12 @@ fn dtb70_and_otb() {
     let e = load(BenchmarkKind::Dtb70, r, &LoadOptions::with_frames()).unwrap_err();
     assert!(e.to_string().contains("00002.jpg"), "{e}");
     let e = load(BenchmarkKind::Otb, r, &LoadOptions::with_frames()).unwrap_err();
-    assert!(e.to_string().contains("1 frames but 2"), "{e}");
+    let msg = e.to_string();
+    assert!(
+        msg.contains("1 frames but 2 ground-truth boxes in ")
+            && msg.contains("Animal1/groundtruth_rect.txt"),
+        "{msg}"
+    );
     fs::create_dir_all(r.join("notes")).unwrap();
     let e = load(BenchmarkKind::Dtb70, r, &LoadOptions::annotations_only()).unwrap_err();
     assert!(e.to_string().contains("notes"), "{e}");

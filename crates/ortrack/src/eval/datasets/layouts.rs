@@ -178,10 +178,13 @@ fn check_frames(s: &Sequence) -> Result<(), DatasetError> {
                 .unwrap_or(Path::new(""))
                 .to_path_buf(),
             why: format!(
-                "sequence {}: {} frames but {} ground-truth boxes",
+                "sequence {}: {} frames but {} ground-truth boxes{}",
                 s.name,
                 s.frames.len(),
-                s.ground_truth.len()
+                s.ground_truth.len(),
+                s.annotation
+                    .as_ref()
+                    .map_or_else(String::new, |a| format!(" in {}", a.display()))
             ),
         });
     }
