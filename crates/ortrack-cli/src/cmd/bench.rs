@@ -3,14 +3,13 @@
 //! (`--peak`: that peak alone).
 
 use std::path::PathBuf;
-use std::time::Instant;
 
 use anyhow::{Context, Result};
 use ortrack::backend::{network_from_weights, EngineKind};
-use ortrack::engine::bench::{fma_peak, peak_fraction, peak_rss_mb, synthetic_inputs, Latency};
+use ortrack::engine::bench::{fma_peak, peak_fraction, peak_rss_mb, time_forward, Latency};
 use ortrack::engine::FastNetwork;
 use ortrack::network::profile::profile;
-use ortrack::network::{HeadMaps, TrackingNetwork};
+use ortrack::network::TrackingNetwork;
 use ortrack::tracker::TrackerParams;
 use ortrack::Isa;
 
@@ -72,34 +71,6 @@ fn track_fps(net: Box<dyn TrackingNetwork>, frames: usize) -> Result<f64> {
     Ok((s.times.len() - 1) as f64 / t.max(1e-12))
 }
 
-/// `warmup` untimed then `iters` timed forward passes on the synthetic inputs,
-/// as `ortrack::engine::bench::time_forward` runs them, but checking for a
-/// signal before every pass ([`ortrack::cancel`]): a million passes stop at
-/// Ctrl-C. Returns each timed pass's milliseconds; `after_each` runs after every
-/// timed pass (the per-stage profile).
-fn timed_passes<N: TrackingNetwork>(
-    net: &mut N,
-    warmup: usize,
-    iters: usize,
-    mut after_each: impl FnMut(&N),
-) -> Result<Vec<f64>> {
-    let (z, x) = synthetic_inputs(&*net);
-    let mut out = HeadMaps::default();
-    for _ in 0..warmup {
-        ortrack::cancel::check()?;
-        net.forward(&z, &x, &mut out)?;
-    }
-    let mut ms = Vec::with_capacity(iters.min(1 << 20));
-    for _ in 0..iters {
-        ortrack::cancel::check()?;
-        let t = Instant::now();
-        net.forward(&z, &x, &mut out)?;
-        ms.push(t.elapsed().as_secs_f64() * 1e3);
-        after_each(net);
-    }
-    Ok(ms)
-}
-
 /// Runs `ortrack bench`.
 pub fn run(args: Args) -> Result<()> {
     anyhow::ensure!(args.iters > 0, "--iters must be at least 1");
@@ -122,7 +93,7 @@ pub fn run(args: Args) -> Result<()> {
         let isa = ortrack::Isa::detect();
         let mut net = FastNetwork::with_precision(&cfg, &weights, threads, isa, args.precision)
             .with_context(load)?;
-        timed_passes(&mut net, args.warmup, args.iters, |net| {
+        time_forward(&mut net, args.warmup, args.iters, |net| {
             let prof = net.last_profile();
             if stages.is_empty() {
                 stages = prof.iter().map(|(n, _)| (n.clone(), 0.0)).collect();
@@ -135,7 +106,7 @@ pub fn run(args: Args) -> Result<()> {
         let mut net: Box<dyn TrackingNetwork> =
             network_from_weights(&weights, args.engine, args.precision, threads)
                 .with_context(load)?;
-        timed_passes(&mut net, args.warmup, args.iters, |_| {})?
+        time_forward(&mut net, args.warmup, args.iters, |_| {})?
     };
     let lat = Latency::from_samples(&ms).context("no timed passes")?;
     let macs = profile(&weights.config().with_context(load)?).macs;

@@ -55,22 +55,37 @@ pub fn synthetic_inputs(net: &dyn TrackingNetwork) -> (Vec<f32>, Vec<f32>) {
     (gen(cfg.template_size, 1), gen(cfg.search_size, 2))
 }
 
-/// Runs `warmup` untimed then `iters` timed forward passes; returns each timed
-/// pass's milliseconds and calls `after_each` after every timed pass (e.g. to
-/// collect a per-stage profile).
-pub fn time_forward(
-    net: &mut dyn TrackingNetwork,
+/// Why [`time_forward`] stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum TimingError {
+    /// A forward pass failed.
+    #[error(transparent)]
+    Network(#[from] NetworkError),
+    /// A signal arrived ([`crate::cancel`]) before a pass.
+    #[error(transparent)]
+    Interrupted(#[from] crate::cancel::Interrupted),
+}
+
+/// Runs `warmup` untimed then `iters` timed forward passes on
+/// [`synthetic_inputs`]; returns each timed pass's milliseconds and calls
+/// `after_each` with the network after every timed pass (e.g. to collect a
+/// per-stage profile). Polls [`crate::cancel`] before every pass, so a long
+/// run stops at Ctrl-C.
+pub fn time_forward<N: TrackingNetwork>(
+    net: &mut N,
     warmup: usize,
     iters: usize,
-    mut after_each: impl FnMut(&dyn TrackingNetwork),
-) -> Result<Vec<f64>, NetworkError> {
-    let (z, x) = synthetic_inputs(net);
+    mut after_each: impl FnMut(&N),
+) -> Result<Vec<f64>, TimingError> {
+    let (z, x) = synthetic_inputs(&*net);
     let mut out = HeadMaps::default();
     for _ in 0..warmup {
+        crate::cancel::check()?;
         net.forward(&z, &x, &mut out)?;
     }
-    let mut ms = Vec::with_capacity(iters);
+    let mut ms = Vec::with_capacity(iters.min(1 << 20));
     for _ in 0..iters {
+        crate::cancel::check()?;
         let t = Instant::now();
         net.forward(&z, &x, &mut out)?;
         ms.push(t.elapsed().as_secs_f64() * 1e3);
