@@ -226,12 +226,8 @@ fn read_sequence_list(path: &Path) -> Result<Vec<String>, DatasetError> {
     if let Some(bad) = names.iter().find(|n| !super::is_plain_name(n)) {
         // Before any folder is looked up: `../x` or `/abs` would be read from,
         // and written to (`<output>/<name>.txt`), outside the benchmark.
-        let line = std::fs::read_to_string(path)
-            .ok()
-            .and_then(|t| t.lines().position(|l| l.trim() == bad))
-            .map_or_else(String::new, |i| format!(":{}", i + 1));
         return Err(DatasetError::BadSequenceName {
-            origin: format!("{}{line}", path.display()),
+            origin: listed_at(path, bad),
             name: bad.clone(),
         });
     }
@@ -261,6 +257,16 @@ fn read_sequence_list(path: &Path) -> Result<Vec<String>, DatasetError> {
     Ok(names)
 }
 
+/// `list:N`, the list file and the line that names `name` (the list alone if
+/// no line does), for an error about that entry: read again only then.
+fn listed_at(list: &Path, name: &str) -> String {
+    let line = std::fs::read_to_string(list)
+        .ok()
+        .and_then(|t| t.lines().position(|l| l.trim() == name))
+        .map_or_else(String::new, |i| format!(":{}", i + 1));
+    format!("{}{line}", list.display())
+}
+
 /// Error unless the folder `dir` of sequence `name`, listed in `list`, exists.
 fn require_listed(list: &Path, name: &str, dir: &Path) -> Result<(), DatasetError> {
     if dir.is_dir() {
@@ -269,13 +275,8 @@ fn require_listed(list: &Path, name: &str, dir: &Path) -> Result<(), DatasetErro
     if dir.exists() {
         return Err(DatasetError::NotAFolder(dir.to_path_buf()));
     }
-    // Rare: find the line for the message.
-    let line = std::fs::read_to_string(list)
-        .ok()
-        .and_then(|t| t.lines().position(|l| l.trim() == name))
-        .map_or_else(String::new, |i| format!(":{}", i + 1));
     Err(DatasetError::ListedMissing {
-        list: format!("{}{line}", list.display()),
+        list: listed_at(list, name),
         name: name.to_string(),
         path: dir.to_path_buf(),
     })

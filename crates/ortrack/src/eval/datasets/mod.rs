@@ -214,34 +214,31 @@ pub fn read_anno_dir(dir: &Path) -> Result<Vec<Sequence>, DatasetError> {
     Ok(out)
 }
 
-/// Error when two sequences carry the same name, or names that denote the
-/// same sequence (`uav_bike1` and `bike1`, see [`same_sequence`]): their result
-/// files would be one file, and one set of results would be scored against both.
 /// Whether `name` can name a sequence: one plain path component (its results
 /// go to `<output>/<name>.txt`, its frames are looked up under the root).
 pub(crate) fn is_plain_name(name: &str) -> bool {
     !name.is_empty() && name != "." && name != ".." && !name.contains(['/', '\\', '\0'])
 }
 
-/// Error unless every sequence has a plain name ([`is_plain_name`]) and the
-/// names are unique, `uav_` prefix aside.
+/// Error unless every sequence has a plain name ([`is_plain_name`]), and when
+/// two sequences carry the same name, or names that denote the same sequence
+/// (`uav_bike1` and `bike1`, see [`same_sequence`]): their result files would
+/// be one file, and one set of results would be scored against both.
 pub(crate) fn check_unique_names(sequences: &[Sequence]) -> Result<(), DatasetError> {
+    // Where a sequence comes from, for the messages: its annotation file.
+    let origin = |s: &Sequence| {
+        s.annotation.as_ref().map_or_else(
+            || format!("sequence {:?}", s.name),
+            |p| p.display().to_string(),
+        )
+    };
     if let Some(s) = sequences.iter().find(|s| !is_plain_name(&s.name)) {
         return Err(DatasetError::BadSequenceName {
-            origin: s.annotation.as_ref().map_or_else(
-                || format!("sequence {:?}", s.name),
-                |p| p.display().to_string(),
-            ),
+            origin: origin(s),
             name: s.name.clone(),
         });
     }
     let mut seen: std::collections::HashMap<String, &Sequence> = Default::default();
-    let origin = |s: &Sequence| {
-        s.annotation.as_ref().map_or_else(
-            || format!("sequence {}", s.name),
-            |p| p.display().to_string(),
-        )
-    };
     for s in sequences {
         let bare = s.name.strip_prefix("uav_").unwrap_or(&s.name).to_string();
         if let Some(first) = seen.insert(bare, s) {
