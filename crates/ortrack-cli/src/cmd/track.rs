@@ -131,8 +131,7 @@ struct LineFile {
 impl LineFile {
     fn create(path: &Path) -> Result<Self> {
         if path != Path::new("-") {
-            // `newdir/`: a folder where a file is expected, before any folder is made.
-            ortrack::files::check_file_path(path)?;
+            // Refuses `newdir/` (a folder where a file is expected) before making any.
             ortrack::files::create_parent_dir(path)
                 .with_context(|| format!("creating the folder of {}", path.display()))?;
         }
@@ -166,7 +165,6 @@ struct Outputs {
     times: Option<LineFile>,
     scores: Option<LineFile>,
     vis: Option<FrameWriter>,
-    vis_path: PathBuf,
     /// Why `--visualize` stopped (the other outputs go on, see [`Self::record`]).
     vis_error: Option<(PathBuf, anyhow::Error)>,
     frames: usize,
@@ -232,7 +230,6 @@ impl Outputs {
                     FrameWriter::create(p, opts)
                 })
                 .transpose()?,
-            vis_path: args.visualize.clone().unwrap_or_default(),
             vis_error: None,
             frames: 0,
         })
@@ -281,7 +278,7 @@ impl Outputs {
             // temporary removed) and reported when the run ends.
             if let Err(e) = v.write(img, name) {
                 tracing::warn!("{e}; tracking goes on without --visualize");
-                let path = self.vis_path.clone();
+                let path = v.path().to_path_buf();
                 self.vis = None;
                 self.vis_error = Some((path, e.into()));
             }

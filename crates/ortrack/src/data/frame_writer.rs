@@ -114,11 +114,12 @@ impl Drop for PngDir {
 
 impl std::fmt::Debug for FrameWriter {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match &self.0 {
-            Kind::Pngs(p) => write!(f, "FrameWriter::Pngs({})", p.dir.display()),
-            Kind::Mp4 { path, .. } => write!(f, "FrameWriter::Mp4({})", path.display()),
-            Kind::Gif { path, .. } => write!(f, "FrameWriter::Gif({})", path.display()),
-        }
+        let kind = match &self.0 {
+            Kind::Pngs(_) => "Pngs",
+            Kind::Mp4 { .. } => "Mp4",
+            Kind::Gif { .. } => "Gif",
+        };
+        write!(f, "FrameWriter::{kind}({})", self.path().display())
     }
 }
 
@@ -128,6 +129,14 @@ fn has_extension(path: &Path, ext: &str) -> bool {
 }
 
 impl FrameWriter {
+    /// Where the frames go: the PNG folder, or the MP4 / GIF file.
+    pub fn path(&self) -> &Path {
+        match &self.0 {
+            Kind::Pngs(p) => &p.dir,
+            Kind::Mp4 { path, .. } | Kind::Gif { path, .. } => path,
+        }
+    }
+
     /// Starts writing annotated frames to `path`.
     pub fn create(path: &Path, opts: FrameWriterOptions) -> Result<Self, FrameWriterError> {
         let fail = |e: &dyn std::fmt::Display| FrameWriterError {
