@@ -429,33 +429,6 @@ mod tests {
     use std::os::unix::fs::PermissionsExt;
 
     #[test]
-    fn an_output_that_is_its_input_is_refused() {
-        let d = tempfile::tempdir().unwrap();
-        let a = d.path().join("a.bin");
-        std::fs::write(&a, "x").unwrap();
-        let check =
-            |o: &Path| check_outputs_spare_inputs(&[("OUTPUT", o)], &[("INPUT", a.as_path())]);
-        // The same path, spelt another way, a symlink to it, a hard link to it.
-        let link = d.path().join("link.bin");
-        std::os::unix::fs::symlink("a.bin", &link).unwrap();
-        let hard = d.path().join("hard.bin");
-        std::fs::hard_link(&a, &hard).unwrap();
-        for o in [a.clone(), d.path().join("./a.bin"), link, hard] {
-            let e = check(&o).unwrap_err();
-            assert_eq!(e.kind(), io::ErrorKind::InvalidInput);
-            assert!(e.to_string().contains("is the INPUT"), "{e}");
-        }
-        // Another file, a file still to be made, a device.
-        let b = d.path().join("b.bin");
-        check(&b).unwrap();
-        std::fs::write(&b, "x").unwrap();
-        check(&b).unwrap();
-        check(Path::new("/dev/null")).unwrap();
-        check(Path::new("-")).unwrap();
-        assert_eq!(std::fs::read_to_string(&a).unwrap(), "x");
-    }
-
-    #[test]
     fn create_dir_all_names_the_file_in_the_way() {
         let d = tempfile::tempdir().unwrap();
         let file = d.path().join("f");
@@ -633,6 +606,30 @@ mod tests {
         let fresh = frames.join("boxes.txt");
         let ok = [("--output", fresh.as_path()), ("--times", Path::new("-"))];
         check_outputs_spare_inputs(&ok, &ins).unwrap();
+
+        // One file against one input.
+        let a = d.path().join("a.bin");
+        std::fs::write(&a, "x").unwrap();
+        let check =
+            |o: &Path| check_outputs_spare_inputs(&[("OUTPUT", o)], &[("INPUT", a.as_path())]);
+        // The same path, spelt another way, a symlink to it, a hard link to it.
+        let link = d.path().join("link.bin");
+        std::os::unix::fs::symlink("a.bin", &link).unwrap();
+        let hard = d.path().join("hard.bin");
+        std::fs::hard_link(&a, &hard).unwrap();
+        for o in [a.clone(), d.path().join("./a.bin"), link, hard] {
+            let e = check(&o).unwrap_err();
+            assert_eq!(e.kind(), io::ErrorKind::InvalidInput);
+            assert!(e.to_string().contains("is the INPUT"), "{e}");
+        }
+        // Another file, a file still to be made, a device.
+        let b = d.path().join("b.bin");
+        check(&b).unwrap();
+        std::fs::write(&b, "x").unwrap();
+        check(&b).unwrap();
+        check(Path::new("/dev/null")).unwrap();
+        check(Path::new("-")).unwrap();
+        assert_eq!(std::fs::read_to_string(&a).unwrap(), "x");
     }
 
     #[test]
