@@ -758,7 +758,7 @@ fn synth_err(e: ortrack::data::synth::SynthError, out: &std::path::Path) -> PyEr
 }
 
 /// Runs the generation on a thread of its own while this one waits with the
-/// GIL released, 100 ms at a time, running Python's signal handlers between
+/// GIL released, 20 ms at a time, running Python's signal handlers between
 /// waits: Ctrl-C (a `KeyboardInterrupt`, or any exception a handler raises)
 /// asks the generation to stop, waits for it to finish the frames in progress
 /// (written whole) and is raised.
@@ -767,53 +767,27 @@ fn generate_interruptibly(
     cfg: &ortrack::data::synth::SynthConfig,
     out: &std::path::Path,
 ) -> PyResult<ortrack::data::synth::SynthSummary> {
-    use std::sync::Condvar;
-    type Outcome = Result<ortrack::data::synth::SynthSummary, ortrack::data::synth::SynthError>;
     let stop = ortrack::cancel::StopFlag::new();
-    // The worker's result, and the signal that it is there.
-    let done: (Mutex<Option<Outcome>>, Condvar) = (Mutex::new(None), Condvar::new());
-    let take = || done.0.lock().unwrap_or_else(|e| e.into_inner()).take();
-    let panicked = || {
-        PyRuntimeError::new_err(format!(
-            "generating into {}: the generator panicked",
-            out.display()
-        ))
-    };
     std::thread::scope(|s| {
-        let worker = s.spawn(|| {
-            let r = ortrack::data::synth::generate_with_progress(cfg, out, &|_| {}, &stop);
-            *done.0.lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
-            done.1.notify_all();
-        });
-        let outcome = loop {
-            let ready = py.detach(|| {
-                let g = done.0.lock().unwrap_or_else(|e| e.into_inner());
-                let (mut g, _) = done
-                    .1
-                    .wait_timeout_while(g, std::time::Duration::from_millis(100), |r| r.is_none())
-                    .unwrap_or_else(|e| e.into_inner());
-                g.take()
-            });
-            if let Some(r) = ready {
-                break r.map_err(|e| synth_err(e, out));
+        let worker =
+            s.spawn(|| ortrack::data::synth::generate_with_progress(cfg, out, &|_| {}, &stop));
+        let mut raised = None;
+        while !worker.is_finished() {
+            py.detach(|| std::thread::sleep(std::time::Duration::from_millis(20)));
+            if raised.is_none() {
+                if let Err(e) = py.check_signals() {
+                    stop.request();
+                    raised = Some(e);
+                }
             }
-            if worker.is_finished() {
-                // Finished without a result: it panicked (the result is stored
-                // before the thread ends, so a second look settles a race).
-                break match take() {
-                    Some(r) => r.map_err(|e| synth_err(e, out)),
-                    None => Err(panicked()),
-                };
-            }
-            if let Err(e) = py.check_signals() {
-                stop.request();
-                break Err(e);
-            }
-        };
-        // After a stop, the worker finishes the frames in progress first.
-        match py.detach(|| worker.join()) {
-            Err(_) if outcome.is_ok() => Err(panicked()),
-            _ => outcome,
+        }
+        match (raised, py.detach(|| worker.join())) {
+            (Some(e), _) => Err(e),
+            (None, Ok(r)) => r.map_err(|e| synth_err(e, out)),
+            (None, Err(_)) => Err(PyRuntimeError::new_err(format!(
+                "generating into {}: the generator panicked",
+                out.display()
+            ))),
         }
     })
 }
