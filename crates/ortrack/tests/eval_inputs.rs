@@ -27,6 +27,24 @@ fn names(files: &[PathBuf]) -> Vec<String> {
         .collect()
 }
 
+/// The error of loading a GOT-10k val benchmark whose `val/list.txt` is
+/// `list` and which holds one sequence, `GOT-10k_Val_000001`, of 2 frames.
+fn got10k_val_error(list: &str) -> DatasetError {
+    let g = tempfile::tempdir().unwrap();
+    let val = g.path().join("val");
+    write(&val.join("list.txt"), list);
+    write(
+        &val.join("GOT-10k_Val_000001/groundtruth.txt"),
+        &gt_lines(2),
+    );
+    load(
+        BenchmarkKind::Got10kVal,
+        g.path(),
+        &LoadOptions::annotations_only(),
+    )
+    .unwrap_err()
+}
+
 #[test]
 fn unpadded_frame_names_are_read_in_number_order() {
     let d = tempfile::tempdir().unwrap();
@@ -80,22 +98,7 @@ fn two_sequences_with_one_name_are_refused_naming_both() {
     assert!(matches!(e, DatasetError::DuplicateSequence { .. }), "{e}");
 
     // GOT-10k's list.txt naming a sequence twice: both lines named.
-    let g = tempfile::tempdir().unwrap();
-    let val = g.path().join("val");
-    write(
-        &val.join("list.txt"),
-        "GOT-10k_Val_000001\nGOT-10k_Val_000001\n",
-    );
-    write(
-        &val.join("GOT-10k_Val_000001/groundtruth.txt"),
-        &gt_lines(2),
-    );
-    let e = load(
-        BenchmarkKind::Got10kVal,
-        g.path(),
-        &LoadOptions::annotations_only(),
-    )
-    .unwrap_err();
+    let e = got10k_val_error("GOT-10k_Val_000001\nGOT-10k_Val_000001\n");
     let msg = e.to_string();
     assert!(
         msg.contains("list.txt:1 and ") && msg.contains("list.txt:2"),
@@ -201,22 +204,7 @@ fn a_listed_name_that_leaves_the_benchmark_is_refused_naming_its_line() {
     // `../../evil/victim` in GOT-10k's list.txt read frames outside the root and
     // wrote `<output>/../../evil/victim.txt` over a file outside the results.
     for bad in ["../../evil/victim", "/tmp/victim", "a/b", ".."] {
-        let g = tempfile::tempdir().unwrap();
-        let val = g.path().join("val");
-        write(
-            &val.join("list.txt"),
-            &format!("GOT-10k_Val_000001\n{bad}\n"),
-        );
-        write(
-            &val.join("GOT-10k_Val_000001/groundtruth.txt"),
-            &gt_lines(2),
-        );
-        let e = load(
-            BenchmarkKind::Got10kVal,
-            g.path(),
-            &LoadOptions::annotations_only(),
-        )
-        .unwrap_err();
+        let e = got10k_val_error(&format!("GOT-10k_Val_000001\n{bad}\n"));
         assert!(
             matches!(e, DatasetError::BadSequenceName { .. }),
             "{bad}: {e}"
@@ -251,14 +239,7 @@ fn a_benchmark_without_sequences_is_an_error() {
     .unwrap_err();
     assert!(matches!(e, DatasetError::NoSequences(_)), "{e}");
     // An empty list file.
-    let g = tempfile::tempdir().unwrap();
-    write(&g.path().join("val/list.txt"), "");
-    let e = load(
-        BenchmarkKind::Got10kVal,
-        g.path(),
-        &LoadOptions::annotations_only(),
-    )
-    .unwrap_err();
+    let e = got10k_val_error("");
     assert!(
         matches!(e, DatasetError::NoSequences(ref p) if p.ends_with("list.txt")),
         "{e}"
