@@ -151,11 +151,9 @@ impl Weights {
     /// data tensors without that check).
     pub fn load(path: impl AsRef<Path>) -> Result<Weights, WeightsError> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|source| WeightsError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        Self::from_bytes(path, &bytes)
+        let w = Self::load_tensors(path)?;
+        w.check_values(path)?;
+        Ok(w)
     }
 
     /// Reads a checkpoint held in memory (the formats of [`Weights::load`], e.g. a
@@ -164,7 +162,6 @@ impl Weights {
         let path = path.as_ref();
         let w = Self::tensors_from_bytes(path, bytes)?;
         w.check_values(path)?;
-        tracing::debug!("loaded {} tensors from {}", w.tensors.len(), path.display());
         Ok(w)
     }
 
@@ -201,6 +198,7 @@ impl Weights {
                 "neither a PyTorch zip checkpoint nor a safetensors file",
             ));
         };
+        tracing::debug!("loaded {} tensors from {}", w.tensors.len(), path.display());
         Ok(w)
     }
 
